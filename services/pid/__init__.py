@@ -1,0 +1,4 @@
+"""PID controller service."""
+from services.pid.core import PidConfig, PidCore
+
+__all__ = ["PidConfig", "PidCore"]

@@ -1,0 +1,3 @@
+from services.pid.main import main
+
+main()

@@ -1,0 +1,102 @@
+"""Vectorised PID position control of K arms, pure: time and state are passed in.
+
+tau = Kp e + Ki integral(e) - Kd qd  (derivative on measurement: no kick when the target jumps),
+saturated at the UR5 limits. No gravity feed-forward: as in the paper, the integrator carries the
+load. Anti-windup: the integral only grows while the output is unsaturated (or the error unwinds
+it), and it is clamped so Ki * integral alone never exceeds the torque limit.
+"""
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.config import require
+from shared.ur5.params import JOINT_LIMIT_RAD, N_JOINTS, TORQUE_LIMIT_NM
+
+# Triple pole at omega = 40 rad/s on nominal joint inertias I incl. armature 0.1 kg m^2
+# (Kp = 3 I w^2, Kd = 3 I w, Ki = I w^3): stable over 300 random postures at a 2 ms step
+# (ur5.md); omega >= 60 went unstable for some.
+NOMINAL_INERTIA_KGM2 = np.array([1.0, 2.5, 0.65, 0.11, 0.10, 0.10])
+OMEGA_RADPS = 40.0
+DEFAULT_KP = tuple(3 * NOMINAL_INERTIA_KGM2 * OMEGA_RADPS ** 2)
+DEFAULT_KI = tuple(NOMINAL_INERTIA_KGM2 * OMEGA_RADPS ** 3)
+DEFAULT_KD = tuple(3 * NOMINAL_INERTIA_KGM2 * OMEGA_RADPS)
+
+
+@dataclass(frozen=True)
+class PidConfig:
+    SECTION = "pid"
+    sampler_id: str = field(default="s0", metadata={"help": "sampler stack id"})
+    kp_nm_per_rad: tuple[float, ...] = field(default=DEFAULT_KP, metadata={"help": "proportional gains"})
+    ki_nm_per_rad_s: tuple[float, ...] = field(default=DEFAULT_KI, metadata={"help": "integral gains"})
+    kd_nms_per_rad: tuple[float, ...] = field(default=DEFAULT_KD, metadata={"help": "derivative gains (on measurement)"})
+    torque_limit_nm: tuple[float, ...] = field(default=tuple(TORQUE_LIMIT_NM), metadata={"help": "saturation"})
+    watchdog_timeout_s: float = field(default=0.05, metadata={"help": "state older than this in sim time or wall time is stale"})
+    stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+
+    def __post_init__(self):
+        for name in ("kp_nm_per_rad", "ki_nm_per_rad_s", "kd_nms_per_rad", "torque_limit_nm"):
+            v = getattr(self, name)
+            require(len(v) == N_JOINTS, f"{name} needs {N_JOINTS} values, got {len(v)}")
+            require(all(np.isfinite(x) and x >= 0 for x in v), f"{name} must be finite and >= 0, got {v}")
+        require(all(np.asarray(self.torque_limit_nm) <= TORQUE_LIMIT_NM + 1e-9),
+                f"torque_limit_nm may not exceed the UR5 limits {tuple(TORQUE_LIMIT_NM)}")
+        require(self.watchdog_timeout_s > 0, f"watchdog_timeout_s must be > 0, got {self.watchdog_timeout_s}")
+        require(self.stats_period_s > 0, "stats_period_s must be > 0")
+
+
+def target_in_limits(target: np.ndarray) -> np.ndarray:
+    """Per arm: True where the (finite) target lies inside the joint limits, or the row is all NaN."""
+    target = np.asarray(target, dtype=float)
+    nan_row = np.isnan(target).all(axis=-1)
+    inside = np.all(np.abs(target) <= JOINT_LIMIT_RAD, axis=-1)
+    return nan_row | inside
+
+
+class PidCore:
+    """State of K arms' PID loops. Call update(q, qd, dt) once per tick."""
+
+    def __init__(self, cfg: PidConfig, arms: int):
+        self.cfg = cfg
+        self.arms = arms
+        self.kp = np.asarray(cfg.kp_nm_per_rad)
+        self.ki = np.asarray(cfg.ki_nm_per_rad_s)
+        self.kd = np.asarray(cfg.kd_nms_per_rad)
+        self.limit = np.asarray(cfg.torque_limit_nm)
+        # Integral clamp: Ki * integral within the limit (joints with Ki = 0 keep no integral).
+        with np.errstate(divide="ignore"):
+            self.integral_max = np.where(self.ki > 0, self.limit / np.where(self.ki > 0, self.ki, 1), 0.0)
+        self.integral = np.zeros((arms, N_JOINTS))
+        self.target = np.full((arms, N_JOINTS), np.nan)  # NaN: latch the current posture on next update
+        self._holding = True
+
+    def reset(self, arms_mask=None, q=None) -> None:
+        """Zero the integral of the masked arms; their target becomes q (or 'hold current')."""
+        mask = np.ones(self.arms, bool) if arms_mask is None else np.asarray(arms_mask, bool)
+        self.integral[mask] = 0.0
+        self.target[mask] = np.nan if q is None else np.asarray(q, dtype=float).reshape(self.arms, -1)[mask]
+        self._holding = self._holding or q is None
+
+    def set_target(self, target: np.ndarray) -> np.ndarray:
+        """Take a (K, 6) target; NaN rows mean hold the current posture. Returns per-arm accepted mask.
+
+        Rows outside the joint limits are rejected (previous target kept)."""
+        target = np.asarray(target, dtype=float).reshape(self.arms, N_JOINTS)
+        ok = target_in_limits(target)
+        self.target[ok] = target[ok]
+        self._holding = self._holding or bool(np.isnan(target[ok]).any())
+        return ok
+
+    def update(self, q: np.ndarray, qd: np.ndarray, dt_s: float) -> np.ndarray:
+        """One control step; returns the torque command (K, 6)."""
+        if self._holding:
+            hold = np.isnan(self.target[:, 0])
+            self.target[hold] = q[hold]
+            self._holding = False
+        error = self.target - q
+        pd = self.kp * error - self.kd * qd
+        candidate = np.clip(self.integral + error * dt_s, -self.integral_max, self.integral_max)
+        unsat = pd + self.ki * candidate
+        # Anti-windup: keep the old integral where the output saturates and the error pushes further.
+        winding = (np.abs(unsat) > self.limit) & (error * unsat > 0)
+        self.integral = np.where(winding, self.integral, candidate)
+        return np.clip(pd + self.ki * self.integral, -self.limit, self.limit)

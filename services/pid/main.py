@@ -1,0 +1,163 @@
+"""PID controller service: STATE + TARGET in, TORQUE out, for all K arms of one sampler stack.
+
+Every STATE message is answered by one TORQUE message with the same seq. A teleport (the state's
+teleport epoch changed) resets that arm's integrator and makes the teleported posture its target.
+Stale state (no STATE for watchdog_timeout_s, or a jump in simulator time) -> on the next state the
+integrators reset and every arm holds the posture it is found in; no torque is sent without state.
+"""
+import argparse
+import logging
+import queue
+import time
+
+import numpy as np
+import zenoh
+
+from services.pid.core import PidConfig, PidCore
+from shared import codec, keys
+from shared.codec import STATUS_EPOCH, CodecError, Kind
+from shared.config import add_config_args, as_dict, config_from_args
+from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
+from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+
+SERVICE = "pid"
+
+
+class PidService:
+    def __init__(self, session: zenoh.Session, cfg: PidConfig, log: logging.Logger):
+        sid = cfg.sampler_id
+        self.cfg, self.log = cfg, log
+        self.core: PidCore | None = None
+        self.rejections = Rejections(log)
+        self.counters = dict(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0)
+        self.stale = False
+        self._last_state_at = None
+        self._last_sim_time = None
+        self._last_seq = None
+        self._last_tau = None
+        self._epochs = None
+        self.states = queue.SimpleQueue()
+        self.targets = queue.SimpleQueue()
+        self.pub_torque = session.declare_publisher(
+            keys.pid_torque(sid), congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME, express=True)
+        self.pub_stats = session.declare_publisher(keys.pid_stats(sid))
+        self._subs = [
+            session.declare_subscriber(keys.sim_state(sid), lambda s: self.states.put(s.payload.to_bytes())),
+            session.declare_subscriber(keys.pid_target(sid), lambda s: self.targets.put(s.payload.to_bytes())),
+        ]
+        self._token = session.liveliness().declare_token(keys.alive(sid, SERVICE))
+        self._started = time.monotonic()
+
+    def _newest_state(self, timeout_s: float):
+        try:
+            raw = self.states.get(timeout=timeout_s)
+        except queue.Empty:
+            return None
+        while True:  # a real-time loop acts on the freshest state only
+            try:
+                raw = self.states.get_nowait()
+                self.counters["dropped_states"] += 1
+            except queue.Empty:
+                return raw
+
+    def _apply_targets(self) -> None:
+        while True:
+            try:
+                raw = self.targets.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                msg = codec.decode(raw, Kind.TARGET, self.core.arms)
+            except CodecError as e:
+                self.rejections.reject("target", e)
+                continue
+            ok = self.core.set_target(msg["q"])
+            self.counters["targets"] += 1
+            if not ok.all():
+                self.rejections.reject("target", f"arms {np.flatnonzero(~ok).tolist()} outside the joint limits")
+
+    def handle_state(self, raw: bytes, now: float) -> None:
+        try:
+            msg = codec.decode(raw, Kind.STATE, self.core.arms if self.core else None)
+        except CodecError as e:
+            self.rejections.reject("state", e)
+            return
+        q, qd, epochs = msg["q"], msg["qd"], msg["status"][:, STATUS_EPOCH]
+        if self.core is None:
+            self.core = PidCore(self.cfg, msg.arms)
+            self._epochs = epochs.copy()
+            self.log.info("controlling %d arm(s)", msg.arms)
+        if self._last_seq is not None and msg.seq == self._last_seq:
+            # The simulator offered the same state again: answer the same command, integrate nothing.
+            self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, self._last_tau))
+            return
+        dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
+        gap_wall = self._last_state_at is not None and now - self._last_state_at > self.cfg.watchdog_timeout_s
+        if self._last_sim_time is not None and (dt <= 0 or dt > self.cfg.watchdog_timeout_s or gap_wall):
+            self.counters["stale_events"] += 1
+            self.log.warning("state stream broke (sim dt %.4f s): integrators reset, holding postures", dt)
+            self.core.reset(q=q)
+            dt = 0.0
+        moved = epochs != self._epochs
+        if moved.any():
+            self.core.reset(moved, q)
+            self.counters["teleport_resets"] += int(moved.sum())
+            self._epochs = epochs.copy()
+        self._apply_targets()
+        tau = self.core.update(q, qd, dt)
+        self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, tau))
+        self.counters["states"] += 1
+        self._last_seq, self._last_sim_time, self._last_tau, self._last_state_at = msg.seq, msg.sim_time_s, tau, now
+        if self.stale:
+            self.log.info("state fresh again")
+            self.stale = False
+
+    def stats(self) -> dict:
+        return dict(service=SERVICE, sampler_id=self.cfg.sampler_id, stale=self.stale,
+                    arms=self.core.arms if self.core else None, wall_s=time.monotonic() - self._started,
+                    rejected=dict(self.rejections.counts), rejected_total=self.rejections.total, **self.counters)
+
+    def run(self, stop) -> None:
+        stats_due = Periodic(self.cfg.stats_period_s)
+        while not stop.is_set():
+            raw = self._newest_state(self.cfg.watchdog_timeout_s)
+            if raw is None:
+                if self.core is not None and not self.stale:
+                    self.stale = True
+                    self.log.warning("no state for %.0f ms: sending no torque", self.cfg.watchdog_timeout_s * 1e3)
+            else:
+                self.handle_state(raw, time.monotonic())
+            if stats_due.due():
+                self.pub_stats.put(encode_stats(self.stats()))
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self.pub_stats.put(encode_stats(self.stats()))
+
+
+def run(conf: zenoh.Config, cfg: PidConfig, stop, log: logging.Logger) -> dict:
+    with zenoh.open(conf) as session:
+        service = PidService(session, cfg, log)
+        log.info("PID up: %s", as_dict(cfg))
+        try:
+            service.run(stop)
+        finally:
+            stats = service.stats()
+            service.close()
+            log.info("PID stopped: %s", stats)
+        return stats
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="ahl-pid", description=__doc__.splitlines()[0])
+    add_zenoh_args(parser)
+    add_config_args(parser, PidConfig)
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    log = setup_logging(f"pid[{args.sampler_id or 's0'}]", args.log_level)
+    run(zenoh_config_from_args(args), config_from_args(PidConfig, args), install_shutdown(), log)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,4 @@
+"""Simulator service."""
+from services.sim.core import SimConfig, Simulator
+
+__all__ = ["SimConfig", "Simulator"]

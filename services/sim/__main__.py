@@ -1,0 +1,3 @@
+from services.sim.main import main
+
+main()

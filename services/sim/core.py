@@ -1,0 +1,209 @@
+"""The simulator core: K UR5 arms in one MuJoCo model, torque in, state out. No Zenoh, no clock.
+
+One control tick applies a torque command (saturated at the UR5 limits) and advances
+control_period_s / physics_step_s physics steps. Teleports, payload changes and wrenches are
+applied between ticks. The reported torque is the applied one plus optional Gaussian sensor noise.
+"""
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from shared.config import require
+from shared.ur5.dh import DEFAULT_PAYLOAD_COG_M
+from shared.ur5.mjcf import JointSettings, arm_prefix, build_mjcf
+from shared.ur5.params import N_JOINTS, Q_UPRIGHT, TORQUE_LIMIT_NM
+
+CLOCK_MODES = ("lockstep", "realtime")
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    SECTION = "sim"
+    sampler_id: str = field(default="s0", metadata={"help": "sampler stack id (one key chunk)"})
+    arms: int = field(default=1, metadata={"help": "number of arms K simulated in this process"})
+    physics_step_s: float = field(default=0.002, metadata={"help": "MuJoCo time step"})
+    control_period_s: float = field(default=0.002, metadata={"help": "one tick: state out, torque in"})
+    clock_mode: str = field(default="lockstep", metadata={"help": "lockstep | realtime"})
+    damping_nms_per_rad: float = field(default=0.0, metadata={"help": "joint viscous damping"})
+    armature_kgm2: float = field(default=0.1, metadata={"help": "reflected rotor inertia per joint"})
+    frictionloss_nm: float = field(default=0.0, metadata={"help": "joint dry friction"})
+    torque_noise_std_nm: float = field(default=0.0, metadata={"help": "Gaussian torque-sensor noise"})
+    noise_seed: int = field(default=0, metadata={"help": "seed of the sensor noise"})
+    payload_kg: float = field(default=0.0, metadata={"help": "initial payload mass of every arm"})
+    payload_cog_m: tuple[float, ...] = field(default=tuple(DEFAULT_PAYLOAD_COG_M),
+                                             metadata={"help": "initial payload CoG x,y,z in the flange frame"})
+    initial_q_rad: tuple[float, ...] = field(default=tuple(Q_UPRIGHT), metadata={"help": "initial posture"})
+    lockstep_timeout_s: float = field(default=1.0, metadata={"help": "lockstep: republish state if no torque by then"})
+    command_timeout_s: float = field(default=0.1, metadata={"help": "realtime: no torque for this long -> hold alarm"})
+    stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+
+    def __post_init__(self):
+        require(1 <= self.arms <= 4096, f"arms must be in 1..4096, got {self.arms}")
+        require(self.physics_step_s > 0, f"physics_step_s must be > 0, got {self.physics_step_s}")
+        ratio = self.control_period_s / self.physics_step_s
+        require(ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6,
+                f"control_period_s ({self.control_period_s}) must be a whole multiple of physics_step_s "
+                f"({self.physics_step_s})")
+        require(self.clock_mode in CLOCK_MODES, f"clock_mode must be one of {CLOCK_MODES}, got {self.clock_mode!r}")
+        for name in ("damping_nms_per_rad", "armature_kgm2", "frictionloss_nm", "torque_noise_std_nm", "payload_kg"):
+            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        require(len(self.payload_cog_m) == 3, f"payload_cog_m needs 3 values, got {self.payload_cog_m}")
+        require(len(self.initial_q_rad) == N_JOINTS, f"initial_q_rad needs 6 values, got {self.initial_q_rad}")
+        require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
+                "timeouts and stats_period_s must be > 0")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.control_period_s / self.physics_step_s))
+
+    @property
+    def joints(self) -> JointSettings:
+        return JointSettings(self.damping_nms_per_rad, self.armature_kgm2, self.frictionloss_nm)
+
+
+def build_model(cfg: SimConfig, arms: int | None = None) -> mujoco.MjModel:
+    xml = build_mjcf(arms or cfg.arms, cfg.physics_step_s, cfg.joints, cfg.payload_kg, cfg.payload_cog_m)
+    return mujoco.MjModel.from_xml_string(xml)
+
+
+class Simulator:
+    """K arms stepped together. Arrays are (K, 6) float64; rows are arms."""
+
+    def __init__(self, cfg: SimConfig):
+        self.cfg = cfg
+        self.model = build_model(cfg)
+        self.data = mujoco.MjData(self.model)
+        k = cfg.arms
+        self.arms = k
+        self._payload_body = np.array([self._body(f"{arm_prefix(i)}payload") for i in range(k)])
+        self._flange_body = self._payload_body  # the payload body's frame is the flange frame
+        self._flange_site = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"{arm_prefix(i)}flange")
+                                      for i in range(k)])
+        self._rng = np.random.default_rng(cfg.noise_seed)
+        self.tick = 0
+        self.teleport_epoch = np.zeros(k)
+        self.payload = np.tile(np.r_[cfg.payload_kg, cfg.payload_cog_m], (k, 1))
+        self.wrench = np.zeros((k, 6))
+        self.applied_tau = np.zeros((k, N_JOINTS))
+        self._pushed = np.zeros(0, dtype=int)  # arms with a non-zero wrench
+        self._status = np.zeros((k, 6))
+        self._refresh_status()
+        self.data.qpos[:] = np.tile(cfg.initial_q_rad, k)
+        mujoco.mj_forward(self.model, self.data)
+        # A single-arm model of the same settings answers static-torque queries for any posture.
+        self._static_model = build_model(cfg, arms=1)
+        self._static_data = mujoco.MjData(self._static_model)
+        self._static_payload_body = mujoco.mj_name2id(self._static_model, mujoco.mjtObj.mjOBJ_BODY, "a0_payload")
+
+    def _body(self, name):
+        i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
+        if i < 0:
+            raise KeyError(name)
+        return i
+
+    @property
+    def sim_time_s(self) -> float:
+        return self.tick * self.cfg.control_period_s
+
+    @property
+    def q(self) -> np.ndarray:
+        return self.data.qpos.reshape(self.arms, N_JOINTS)
+
+    @property
+    def qd(self) -> np.ndarray:
+        return self.data.qvel.reshape(self.arms, N_JOINTS)
+
+    def measured_tau(self) -> np.ndarray:
+        """The torque a UR5 reports: applied torque plus sensor noise."""
+        if self.cfg.torque_noise_std_nm > 0:
+            return self.applied_tau + self._rng.normal(0.0, self.cfg.torque_noise_std_nm, self.applied_tau.shape)
+        return self.applied_tau.copy()
+
+    def status(self) -> np.ndarray:
+        """(K, 6): teleport epoch, payload kg, CoG xyz, |force| of the external wrench."""
+        return self._status
+
+    def _refresh_status(self) -> None:
+        self._status = np.column_stack([self.teleport_epoch, self.payload, np.linalg.norm(self.wrench[:, :3], axis=1)])
+
+    def step(self, tau: np.ndarray) -> None:
+        """One control tick under torque command tau (K, 6), saturated at the UR5 limits."""
+        tau = np.clip(np.reshape(tau, (self.arms, N_JOINTS)), -TORQUE_LIMIT_NM, TORQUE_LIMIT_NM)
+        self.applied_tau = tau
+        self.data.ctrl[:] = tau.ravel()
+        pushed = self._pushed
+        for _ in range(self.cfg.substeps):
+            if pushed.size:
+                self._apply_wrenches(pushed)
+            mujoco.mj_step(self.model, self.data)
+        self.tick += 1
+
+    def _apply_wrenches(self, arms_idx) -> None:
+        # The wrench acts at the flange origin (not the payload CoM): mj_applyFT maps it to joint space.
+        self.data.qfrc_applied[:] = 0.0
+        for i in arms_idx:
+            point = self.data.xpos[self._flange_body[i]]
+            mujoco.mj_applyFT(self.model, self.data, self.wrench[i, :3], self.wrench[i, 3:], point,
+                              int(self._flange_body[i]), self.data.qfrc_applied)
+
+    def teleport(self, q: np.ndarray) -> np.ndarray:
+        """Set postures of the arms whose row is finite (qvel = 0); returns the mask of arms moved."""
+        q = np.asarray(q, dtype=float).reshape(self.arms, N_JOINTS)
+        mask = np.isfinite(q).all(axis=1)
+        self.q[mask] = q[mask]
+        self.qd[mask] = 0.0
+        self.data.qacc_warmstart[:] = 0.0
+        self.teleport_epoch[mask] += 1
+        self._refresh_status()
+        mujoco.mj_forward(self.model, self.data)
+        return mask
+
+    def set_payload(self, payload: np.ndarray) -> np.ndarray:
+        """Rows (mass kg, CoG xyz m); NaN rows are left alone. Returns the mask of arms changed."""
+        payload = np.asarray(payload, dtype=float).reshape(self.arms, 4)
+        mask = np.isfinite(payload).all(axis=1)
+        for i in np.flatnonzero(mask):
+            self._set_body_payload(self.model, int(self._payload_body[i]), payload[i])
+        self.payload[mask] = payload[mask]
+        self._refresh_status()
+        return mask
+
+    @staticmethod
+    def _set_body_payload(model, body, row):
+        mass = float(row[0])
+        model.body_mass[body] = mass
+        model.body_ipos[body] = row[1:4]
+        model.body_inertia[body] = max(mass, 1e-9) * 0.4 * 0.04 ** 2
+
+    def set_wrench(self, wrench: np.ndarray) -> None:
+        self.wrench = np.asarray(wrench, dtype=float).reshape(self.arms, 6).copy()
+        self._pushed = np.flatnonzero(np.any(self.wrench != 0, axis=1))
+        if not self._pushed.size:
+            self.data.qfrc_applied[:] = 0.0
+        self._refresh_status()
+
+    def static_torque(self, q: np.ndarray, payload: np.ndarray) -> np.ndarray:
+        """Exact static torque (qvel = qacc = 0) of postures q (N, 6) with payload rows (N, >=4)."""
+        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
+        payload = np.asarray(payload, dtype=float).reshape(q.shape[0], -1)
+        m, d = self._static_model, self._static_data
+        out = np.empty_like(q)
+        for n in range(q.shape[0]):
+            self._set_body_payload(m, self._static_payload_body, payload[n, :4])
+            d.qpos[:] = q[n]
+            d.qvel[:] = 0.0
+            d.qacc[:] = 0.0
+            mujoco.mj_inverse(m, d)
+            out[n] = d.qfrc_inverse
+        return out
+
+
+def brake(sim: Simulator) -> None:
+    """Safe hold when no command arrives in real time: the brakes lock the joints.
+
+    Time advances, the posture stays, velocity is zero and the motors carry no torque."""
+    sim.qd[:] = 0.0
+    sim.applied_tau = np.zeros_like(sim.applied_tau)
+    sim.data.ctrl[:] = 0.0
+    sim.tick += 1

@@ -1,0 +1,232 @@
+"""Simulator service: K UR5 arms in MuJoCo, one STATE message per control tick over Zenoh.
+
+Clock modes: ``lockstep`` (a tick advances only once that tick's TORQUE has arrived: deterministic
+and as fast as the machine allows) and ``realtime`` (paced to the wall clock, zero-order hold of the
+last command; late commands and missed deadlines counted; no command for command_timeout_s -> the
+brakes hold the arm and an alarm is raised).
+"""
+import argparse
+import logging
+import queue
+import time
+
+import numpy as np
+import zenoh
+
+from services.sim.core import SimConfig, Simulator, brake
+from shared import codec, keys
+from shared.codec import CodecError, Kind
+from shared.config import add_config_args, as_dict, config_from_args
+from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
+from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+
+SERVICE = "sim"
+LATENCY_WINDOW = 4096
+
+
+class SimService:
+    """Ports of one simulator, wired to a Simulator core."""
+
+    def __init__(self, session: zenoh.Session, cfg: SimConfig, log: logging.Logger):
+        sid = cfg.sampler_id
+        self.cfg, self.log, self.session = cfg, log, session
+        self.sim = Simulator(cfg)
+        self.rejections = Rejections(log)
+        self.counters = dict(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
+                             teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0)
+        self.braked = False
+        self._latency_us = np.zeros(LATENCY_WINDOW)
+        self._latency_n = 0
+        self.torques = queue.SimpleQueue()   # (arrival monotonic s, bytes)
+        self.commands = queue.SimpleQueue()  # (port, payload bytes | Query)
+        self.pub_state = session.declare_publisher(
+            keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME, express=True)
+        self.pub_stats = session.declare_publisher(keys.sim_stats(sid))
+        # Callbacks only enqueue: decoding and acting happen on the loop's thread.
+        self._subs = [
+            session.declare_subscriber(keys.pid_torque(sid),
+                                       lambda s: self.torques.put((time.monotonic(), s.payload.to_bytes()))),
+            session.declare_subscriber(keys.sim_teleport(sid), lambda s: self.commands.put(("teleport", s.payload.to_bytes()))),
+            session.declare_subscriber(keys.sim_payload(sid), lambda s: self.commands.put(("payload", s.payload.to_bytes()))),
+            session.declare_subscriber(keys.sim_wrench(sid), lambda s: self.commands.put(("wrench", s.payload.to_bytes()))),
+        ]
+        self._queryable = session.declare_queryable(keys.sim_static_torque(sid), lambda q: self.commands.put(("static", q)))
+        self._token = session.liveliness().declare_token(keys.alive(sid, SERVICE))
+        self.seq = 0
+        self._published_at = time.monotonic()
+        self._started = time.monotonic()
+
+    # --- ports ------------------------------------------------------------------------------
+    def publish_state(self) -> None:
+        s = self.sim
+        self.pub_state.put(codec.encode(Kind.STATE, self.seq, s.sim_time_s, s.q, s.qd, s.measured_tau(), s.status()))
+        self._published_at = time.monotonic()
+
+    def apply_commands(self) -> None:
+        k = self.sim.arms
+        while True:
+            try:
+                port, item = self.commands.get_nowait()
+            except queue.Empty:
+                return
+            if port == "static":
+                self._answer_static(item)
+                continue
+            try:
+                if port == "teleport":
+                    msg = codec.decode(item, Kind.TELEPORT, k)
+                    self.counters["teleports"] += int(self.sim.teleport(msg["q"]).sum())
+                elif port == "payload":
+                    msg = codec.decode(item, Kind.PAYLOAD, k)
+                    if np.any(msg["payload"][:, 0] < 0):
+                        raise CodecError("negative payload mass")
+                    self.sim.set_payload(msg["payload"])
+                    self.counters["payload_changes"] += 1
+                elif port == "wrench":
+                    msg = codec.decode(item, Kind.WRENCH, k)
+                    self.sim.set_wrench(msg["wrench"])
+                    self.counters["wrench_changes"] += 1
+            except CodecError as e:
+                self.rejections.reject(port, e)
+
+    def _answer_static(self, query: zenoh.Query) -> None:
+        try:
+            if query.payload is None:
+                raise CodecError("static_torque query carries no payload")
+            msg = codec.decode(query.payload.to_bytes(), Kind.STATIC_REQUEST)
+            if np.any(msg["payload"][:, 0] < 0):
+                raise CodecError("negative payload mass")
+            tau = self.sim.static_torque(msg["q"], msg["payload"])
+            query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, self.sim.sim_time_s, tau))
+            self.counters["static_queries"] += 1
+        except CodecError as e:
+            self.rejections.reject("static_torque", e)
+            query.reply_err(str(e).encode())
+        finally:
+            query.drop()
+
+    def take_torque(self, block_s: float | None):
+        """Next valid TORQUE message (arrival time, Message), or None when none came in block_s."""
+        while True:
+            try:
+                arrived, raw = self.torques.get(timeout=block_s) if block_s else self.torques.get_nowait()
+            except queue.Empty:
+                return None
+            try:
+                return arrived, codec.decode(raw, Kind.TORQUE, self.sim.arms)
+            except CodecError as e:
+                self.rejections.reject("torque", e)
+
+    def _record_latency(self, arrived: float) -> None:
+        self._latency_us[self._latency_n % LATENCY_WINDOW] = (arrived - self._published_at) * 1e6
+        self._latency_n += 1
+
+    def stats(self) -> dict:
+        n = min(self._latency_n, LATENCY_WINDOW)
+        lat = self._latency_us[:n]
+        return dict(service=SERVICE, sampler_id=self.cfg.sampler_id, clock_mode=self.cfg.clock_mode,
+                    arms=self.sim.arms, tick=self.sim.tick, seq=self.seq, sim_time_s=self.sim.sim_time_s,
+                    wall_s=time.monotonic() - self._started, braked=self.braked,
+                    rejected=dict(self.rejections.counts), rejected_total=self.rejections.total,
+                    latency_p50_us=float(np.percentile(lat, 50)) if n else None,
+                    latency_p99_us=float(np.percentile(lat, 99)) if n else None, **self.counters)
+
+    # --- loops ------------------------------------------------------------------------------
+    def run_lockstep(self, stop) -> None:
+        stats_due = Periodic(self.cfg.stats_period_s)
+        self.publish_state()
+        while not stop.is_set():
+            got = self.take_torque(self.cfg.lockstep_timeout_s)
+            if got is None:
+                # No answer (PID not up yet, or a message lost): offer the same state again.
+                self.apply_commands()
+                self.publish_state()
+                self.counters["republished"] += 1
+            elif got[1].seq != self.seq:
+                self.counters["stale_torque"] += 1
+            else:
+                self._record_latency(got[0])
+                self.sim.step(got[1]["tau"])
+                self.seq += 1
+                self.apply_commands()
+                self.publish_state()
+            if stats_due.due():
+                self.pub_stats.put(encode_stats(self.stats()))
+
+    def run_realtime(self, stop) -> None:
+        period = self.cfg.control_period_s
+        stats_due = Periodic(self.cfg.stats_period_s)
+        tau = None
+        last_command_at = time.monotonic()
+        self.publish_state()
+        deadline = time.monotonic() + period
+        while not stop.is_set():
+            remaining = deadline - time.monotonic()
+            if remaining > 3e-4:
+                time.sleep(remaining - 3e-4)
+            while time.monotonic() < deadline:  # short spin: sleep overshoots by ~60-100 us
+                pass
+            on_time = False
+            while (got := self.take_torque(None)) is not None:
+                if got[1].seq == self.seq:
+                    self._record_latency(got[0])
+                    on_time = True
+                tau, last_command_at = got[1]["tau"], got[0]
+            if not on_time and tau is not None:
+                self.counters["late_commands"] += 1
+            now = time.monotonic()
+            if tau is None or now - last_command_at > self.cfg.command_timeout_s:
+                if not self.braked and tau is not None:
+                    self.counters["brake_events"] += 1
+                    self.log.error("no torque command for %.0f ms: brakes hold the arms", (now - last_command_at) * 1e3)
+                self.braked = True
+                brake(self.sim)
+            else:
+                if self.braked:
+                    self.log.info("torque commands back: brakes released")
+                self.braked = False
+                self.sim.step(tau)
+            self.seq += 1
+            self.apply_commands()
+            self.publish_state()
+            deadline += period
+            late_by = time.monotonic() - deadline
+            if late_by > 0:
+                missed = int(late_by // period) + 1
+                self.counters["missed_deadlines"] += missed
+                deadline += missed * period
+            if stats_due.due():
+                self.pub_stats.put(encode_stats(self.stats()))
+
+    def close(self) -> None:
+        self._token.undeclare()
+        self.pub_stats.put(encode_stats(self.stats()))
+
+
+def run(conf: zenoh.Config, cfg: SimConfig, stop, log: logging.Logger) -> dict:
+    with zenoh.open(conf) as session:
+        service = SimService(session, cfg, log)
+        log.info("simulator up: %s", as_dict(cfg))
+        try:
+            (service.run_lockstep if cfg.clock_mode == "lockstep" else service.run_realtime)(stop)
+        finally:
+            stats = service.stats()
+            service.close()
+            log.info("simulator stopped: %s", stats)
+        return stats
+
+
+def main(argv=None) -> None:
+    parser = argparse.ArgumentParser(prog="ahl-sim", description=__doc__.splitlines()[0])
+    add_zenoh_args(parser)
+    add_config_args(parser, SimConfig)
+    parser.add_argument("--log-level", default="INFO")
+    args = parser.parse_args(argv)
+    log = setup_logging(f"sim[{args.sampler_id or 's0'}]", args.log_level)
+    cfg = config_from_args(SimConfig, args)
+    run(zenoh_config_from_args(args), cfg, install_shutdown(), log)
+
+
+if __name__ == "__main__":
+    main()

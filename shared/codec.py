@@ -1,0 +1,134 @@
+"""The versioned binary codec for joint-vector messages.
+
+Layout (little-endian)::
+
+    offset size  field
+    0      2     magic b"AH"
+    2      1     schema version (SCHEMA_VERSION)
+    3      1     message kind (Kind)
+    4      8     sequence number, uint64
+    12     8     simulator time [s], float64
+    20     2     number of arms K, uint16 (>= 1)
+    22     2     reserved, 0
+    24     ...   fields: for each field of the kind, K x width float64, row-major
+
+Each kind fixes its fields and their widths (FIELDS). The decoder rejects a wrong magic, version,
+kind, K or length, infinities, and NaN except where a kind allows a whole NaN row ("leave this arm
+alone" / "hold the current posture"). It raises CodecError with a message that says which.
+"""
+import enum
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+
+MAGIC = b"AH"
+SCHEMA_VERSION = 1
+HEADER = struct.Struct("<2sBBQdHH")
+HEADER_SIZE = HEADER.size  # 24
+MAX_ARMS = 4096
+
+
+class Kind(enum.IntEnum):
+    STATE = 1          # sim -> all: q, qd, tau (applied), status
+    TORQUE = 2         # PID -> sim: torque command
+    TARGET = 3         # interaction/collector -> PID: target posture (NaN row = hold)
+    TELEPORT = 4       # collector -> sim: set posture, qvel = 0 (NaN row = leave)
+    PAYLOAD = 5        # collector -> sim: mass [kg], CoG xyz [m] in flange frame (NaN row = leave)
+    WRENCH = 6         # virtual human -> sim: force xyz [N], torque xyz [Nm], world frame, at flange
+    STATIC_REQUEST = 7  # query to sim: postures + payloads
+    STATIC_REPLY = 8    # reply: static torque
+
+
+# Per kind: (field names, width of one arm's row). STATE.status is
+# (teleport_epoch, payload_kg, cog_x_m, cog_y_m, cog_z_m, wrench_norm_n).
+FIELDS = {
+    Kind.STATE: (("q", "qd", "tau", "status"), 6),
+    Kind.TORQUE: (("tau",), 6),
+    Kind.TARGET: (("q",), 6),
+    Kind.TELEPORT: (("q",), 6),
+    Kind.PAYLOAD: (("payload",), 4),
+    Kind.WRENCH: (("wrench",), 6),
+    Kind.STATIC_REQUEST: (("q", "payload"), 6),  # payload row: mass, cog xyz, 0, 0
+    Kind.STATIC_REPLY: (("tau",), 6),
+}
+NAN_ROWS_ALLOWED = frozenset({Kind.TARGET, Kind.TELEPORT, Kind.PAYLOAD})
+STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5), 5
+
+
+class CodecError(ValueError):
+    """A message that must not be acted on."""
+
+
+@dataclass(frozen=True)
+class Message:
+    kind: Kind
+    seq: int
+    sim_time_s: float
+    arms: int
+    fields: dict  # name -> (K, width) float64 array (read-only view into the buffer)
+
+    def __getitem__(self, name):
+        return self.fields[name]
+
+
+def message_size(kind: Kind, arms: int) -> int:
+    names, width = FIELDS[kind]
+    return HEADER_SIZE + len(names) * arms * width * 8
+
+
+def encode(kind: Kind, seq: int, sim_time_s: float, *arrays) -> bytes:
+    """Encode one message; arrays are the kind's fields in order, each (K, width) or (width,)."""
+    kind = Kind(kind)
+    names, width = FIELDS[kind]
+    if len(arrays) != len(names):
+        raise CodecError(f"{kind.name} takes {len(names)} fields {names}, got {len(arrays)}")
+    first = np.asarray(arrays[0])
+    arms = first.size // width
+    if not 1 <= arms <= MAX_ARMS or any(np.size(a) != arms * width for a in arrays):
+        raise CodecError(f"{kind.name}: every field needs the same K in 1..{MAX_ARMS} rows of {width}")
+    buf = bytearray(HEADER_SIZE + len(names) * arms * width * 8)
+    HEADER.pack_into(buf, 0, MAGIC, SCHEMA_VERSION, int(kind), int(seq), float(sim_time_s), arms, 0)
+    body = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE).reshape(len(names), arms * width)
+    for i, a in enumerate(arrays):
+        body[i] = np.ravel(a)
+    return bytes(buf)
+
+
+def decode(buf, expected_kind: Kind | None = None, expected_arms: int | None = None) -> Message:
+    """Decode and validate one message; raise CodecError on anything malformed."""
+    buf = bytes(buf) if not isinstance(buf, (bytes, bytearray, memoryview)) else buf
+    if len(buf) < HEADER_SIZE:
+        raise CodecError(f"message of {len(buf)} bytes is shorter than the {HEADER_SIZE}-byte header")
+    magic, version, kind_raw, seq, sim_time_s, arms, _reserved = HEADER.unpack_from(buf, 0)
+    if magic != MAGIC:
+        raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
+    if version != SCHEMA_VERSION:
+        raise CodecError(f"schema version {version}, this decoder reads {SCHEMA_VERSION}")
+    try:
+        kind = Kind(kind_raw)
+    except ValueError:
+        raise CodecError(f"unknown message kind {kind_raw}") from None
+    if expected_kind is not None and kind != expected_kind:
+        raise CodecError(f"kind {kind.name} where {Kind(expected_kind).name} was expected")
+    if not 1 <= arms <= MAX_ARMS:
+        raise CodecError(f"K = {arms} arms outside 1..{MAX_ARMS}")
+    if expected_arms is not None and arms != expected_arms:
+        raise CodecError(f"K = {arms} arms where {expected_arms} were expected")
+    if not np.isfinite(sim_time_s):
+        raise CodecError(f"simulator time {sim_time_s} is not finite")
+    size = message_size(kind, arms)
+    if len(buf) != size:
+        raise CodecError(f"{kind.name} with K = {arms} is {size} bytes, got {len(buf)}")
+    names, width = FIELDS[kind]
+    data = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE).reshape(len(names), arms, width)
+    finite = np.isfinite(data)
+    if not finite.all():
+        if kind not in NAN_ROWS_ALLOWED:
+            raise CodecError(f"{kind.name} holds NaN or inf")
+        if np.isinf(data).any():
+            raise CodecError(f"{kind.name} holds inf")
+        nan_rows = ~finite.any(axis=-1)
+        if (nan_rows != ~finite.all(axis=-1)).any():
+            raise CodecError(f"{kind.name} holds a partly NaN row (a row is all NaN or all finite)")
+    return Message(kind, seq, sim_time_s, arms, {n: data[i] for i, n in enumerate(names)})

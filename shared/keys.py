@@ -1,0 +1,87 @@
+"""Every Zenoh key expression of the system is built here, and nowhere else.
+
+Namespace: ``ahl/<sampler_id>/<service>/<port>`` for one sampler stack (a simulator with K arms and
+its controllers); ``ahl/model/...`` for the model server. docs/protocol.md lists every key with its
+publisher, subscribers, encoding, shape, units, rate and trigger.
+"""
+import re
+
+ROOT = "ahl"
+_ID_RE = re.compile(r"^[A-Za-z0-9_\-]{1,64}$")
+
+
+def check_id(sampler_id: str) -> str:
+    """A sampler id is one key chunk: letters, digits, '_' and '-' (no '/', '*', '$')."""
+    if not isinstance(sampler_id, str) or not _ID_RE.match(sampler_id):
+        raise ValueError(f"sampler id must match {_ID_RE.pattern}, got {sampler_id!r}")
+    return sampler_id
+
+
+def _k(sampler_id: str, *chunks: str) -> str:
+    return "/".join((ROOT, check_id(sampler_id)) + chunks)
+
+
+# --- simulator ---------------------------------------------------------------------------------
+def sim_state(sampler_id: str) -> str:
+    """STATE messages, one per control tick: q, qd, applied torque, status of all K arms."""
+    return _k(sampler_id, "sim", "state")
+
+
+def sim_teleport(sampler_id: str) -> str:
+    """TELEPORT messages: set arms' postures (qvel = 0); a NaN row leaves that arm alone."""
+    return _k(sampler_id, "sim", "teleport")
+
+
+def sim_payload(sampler_id: str) -> str:
+    """PAYLOAD messages: payload mass and CoG per arm; a NaN row leaves that arm alone."""
+    return _k(sampler_id, "sim", "payload")
+
+
+def sim_wrench(sampler_id: str) -> str:
+    """WRENCH messages: external force/torque at each arm's flange (the 'virtual human')."""
+    return _k(sampler_id, "sim", "wrench")
+
+
+def sim_static_torque(sampler_id: str) -> str:
+    """Queryable: exact static torque of the given postures and payloads under the sim's model."""
+    return _k(sampler_id, "sim", "static_torque")
+
+
+def sim_stats(sampler_id: str) -> str:
+    """JSON counters of the simulator, published once a second."""
+    return _k(sampler_id, "sim", "stats")
+
+
+# --- PID controller ----------------------------------------------------------------------------
+def pid_torque(sampler_id: str) -> str:
+    """TORQUE messages: the PID's torque command answering one STATE (same seq)."""
+    return _k(sampler_id, "pid", "torque")
+
+
+def pid_target(sampler_id: str) -> str:
+    """TARGET messages: target posture per arm; a NaN row means hold the current posture."""
+    return _k(sampler_id, "pid", "target")
+
+
+def pid_stats(sampler_id: str) -> str:
+    """JSON counters of the PID controller, published once a second."""
+    return _k(sampler_id, "pid", "stats")
+
+
+# --- liveliness ---------------------------------------------------------------------------------
+def alive(sampler_id: str, service: str) -> str:
+    """Liveliness token of one service of one sampler stack."""
+    return _k(sampler_id, "alive", check_id(service))
+
+
+def alive_all(service: str = "*") -> str:
+    """Liveliness selector matching that service of every sampler stack."""
+    return f"{ROOT}/*/alive/{service}"
+
+
+def sampler_of(key: str) -> str:
+    """The sampler id chunk of any key built here."""
+    parts = str(key).split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        raise ValueError(f"not an {ROOT} key: {key!r}")
+    return parts[1]

@@ -1,0 +1,71 @@
+"""What every service process shares: logging, shutdown on SIGINT/SIGTERM, counters, stats."""
+import json
+import logging
+import signal
+import threading
+import time
+from collections import Counter
+
+
+def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
+    logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
+                        format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    return logging.getLogger(name)
+
+
+def install_shutdown() -> threading.Event:
+    """An event set by SIGINT or SIGTERM; the service loop checks it and cleans up in finally."""
+    stop = threading.Event()
+
+    def handler(signum, _frame):
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
+    return stop
+
+
+class Rejections:
+    """Counts rejected inputs per reason and logs each reason's first few occurrences, then rate-limits."""
+
+    def __init__(self, log: logging.Logger, log_first: int = 5, log_every_s: float = 5.0):
+        self.counts = Counter()
+        self.log = log
+        self.log_first = log_first
+        self.log_every_s = log_every_s
+        self._last_log = {}
+
+    def reject(self, port: str, error) -> None:
+        self.counts[port] += 1
+        n = self.counts[port]
+        now = time.monotonic()
+        if n <= self.log_first or now - self._last_log.get(port, 0.0) >= self.log_every_s:
+            self._last_log[port] = now
+            self.log.warning("rejected message on %s (%d so far): %s", port, n, error)
+
+    @property
+    def total(self) -> int:
+        return sum(self.counts.values())
+
+
+class Periodic:
+    """True once every period_s of monotonic time (checked from a loop)."""
+
+    def __init__(self, period_s: float):
+        self.period_s = period_s
+        self._next = time.monotonic() + period_s
+
+    def due(self) -> bool:
+        now = time.monotonic()
+        if now >= self._next:
+            self._next = now + self.period_s
+            return True
+        return False
+
+
+def encode_stats(stats: dict) -> bytes:
+    return json.dumps(stats, sort_keys=True).encode()
+
+
+def decode_stats(payload: bytes) -> dict:
+    return json.loads(bytes(payload).decode())

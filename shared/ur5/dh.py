@@ -1,0 +1,87 @@
+"""An independent numpy model of the UR5 straight from the DH table (no MuJoCo).
+
+Used as the reference the MuJoCo model is tested against, and as the *nominal analytic model* an
+industrial controller computes (learning baseline (a)). The static torque is the gradient of the
+potential energy U(q) = sum_i m_i g z_ci(q); it is linear in the inertial parameters
+theta = (m_i, m_i c_ix, m_i c_iy, m_i c_iz) of every body, which gives the gravity regressor Y(q).
+"""
+import numpy as np
+
+from shared.ur5.params import (
+    A_M, ALPHA_RAD, D_M, GRAVITY_MPS2, LINK_COM_M, LINK_MASS_KG, N_JOINTS,
+)
+
+# Default payload CoG: on the flange axis, 5 cm out (matches the measured facts in ur5.md).
+DEFAULT_PAYLOAD_COG_M = np.array([0.0, 0.0, 0.05])
+
+
+def forward_frames(q):
+    """Homogeneous transforms of DH frames 0..6 for postures q (..., 6) -> (..., 7, 4, 4)."""
+    q = np.asarray(q, dtype=float)
+    batch = q.shape[:-1]
+    frames = np.empty(batch + (N_JOINTS + 1, 4, 4))
+    frames[..., 0, :, :] = np.eye(4)
+    ca, sa = np.cos(ALPHA_RAD), np.sin(ALPHA_RAD)
+    for i in range(N_JOINTS):
+        ct, st = np.cos(q[..., i]), np.sin(q[..., i])
+        a = np.zeros(batch + (4, 4))
+        a[..., 0, 0], a[..., 0, 1], a[..., 0, 2], a[..., 0, 3] = ct, -st * ca[i], st * sa[i], A_M[i] * ct
+        a[..., 1, 0], a[..., 1, 1], a[..., 1, 2], a[..., 1, 3] = st, ct * ca[i], -ct * sa[i], A_M[i] * st
+        a[..., 2, 1], a[..., 2, 2], a[..., 2, 3] = sa[i], ca[i], D_M[i]
+        a[..., 3, 3] = 1.0
+        frames[..., i + 1, :, :] = frames[..., i, :, :] @ a
+    return frames
+
+
+def flange_position(q):
+    """Flange (DH frame 6) origin in the base frame, (..., 3) metres."""
+    return forward_frames(q)[..., N_JOINTS, :3, 3]
+
+
+def nominal_parameters(payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):
+    """Raw inertial parameters theta (24,) = per link (m, m cx, m cy, m cz), payload lumped into link 6."""
+    theta = np.empty((N_JOINTS, 4))
+    theta[:, 0] = LINK_MASS_KG
+    theta[:, 1:] = LINK_MASS_KG[:, None] * LINK_COM_M
+    theta[5, 0] += payload_kg
+    theta[5, 1:] += payload_kg * np.asarray(payload_cog_m, dtype=float)
+    return theta.reshape(-1)
+
+
+def gravity_regressor(q):
+    """Y(q) with static torque tau = Y(q) @ theta, shape (..., 6, 24).
+
+    For body i (rigidly in frame i) and joint j <= i (axis z_{j-1} through o_{j-1}):
+    dU/dq_j = g e_z . (z_{j-1} x (m_i o_i + R_i (m_i c_i) - m_i o_{j-1})), linear in (m_i, m_i c_i).
+    """
+    frames = forward_frames(q)
+    batch = frames.shape[:-3]
+    y = np.zeros(batch + (N_JOINTS, N_JOINTS, 4))
+    ez = np.array([0.0, 0.0, 1.0])
+    for j in range(N_JOINTS):
+        z_axis = frames[..., j, :3, 2]
+        origin = frames[..., j, :3, 3]
+        for i in range(j, N_JOINTS):
+            rot = frames[..., i + 1, :3, :3]
+            o_i = frames[..., i + 1, :3, 3]
+            # Coefficient of m_i: g e_z . (z x (o_i - o_{j-1})); of m_i c_i: g e_z . (z x R_i e_k).
+            y[..., j, i, 0] = GRAVITY_MPS2 * np.cross(z_axis, o_i - origin) @ ez
+            for k in range(3):
+                y[..., j, i, 1 + k] = GRAVITY_MPS2 * np.cross(z_axis, rot[..., :, k]) @ ez
+    return y.reshape(batch + (N_JOINTS, N_JOINTS * 4))
+
+
+def static_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):
+    """Joint torque that holds posture q still against gravity, (..., 6) Nm.
+
+    payload_kg may be a scalar or broadcast against q's batch shape; payload_cog_m is in the flange frame.
+    """
+    q = np.asarray(q, dtype=float)
+    y = gravity_regressor(q)
+    links = nominal_parameters(0.0).reshape(N_JOINTS, 4)
+    tau = y @ links.reshape(-1)
+    payload_kg = np.asarray(payload_kg, dtype=float)
+    cog = np.broadcast_to(np.asarray(payload_cog_m, dtype=float), q.shape[:-1] + (3,))
+    payload_theta = np.concatenate([np.ones(q.shape[:-1] + (1,)), cog], axis=-1)  # per unit mass
+    tau_payload = np.einsum("...jk,...k->...j", y[..., 20:24], payload_theta)
+    return tau + payload_kg[..., None] * tau_payload
