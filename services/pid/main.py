@@ -2,8 +2,9 @@
 
 Every STATE message is answered by one TORQUE message with the same seq. A teleport (the state's
 teleport epoch changed) resets that arm's integrator and makes the teleported posture its target.
-Stale state (no STATE for watchdog_timeout_s, or a jump in simulator time) -> on the next state the
-integrators reset and every arm holds the posture it is found in; no torque is sent without state.
+Stale state (no STATE for watchdog_timeout_s of wall time: the PID says so and, having no state,
+sends nothing; a jump of more than watchdog_timeout_s in simulator time between two states) -> the
+integrators reset and every arm holds the posture it is found in.
 """
 import argparse
 import logging
@@ -31,7 +32,6 @@ class PidService:
         self.rejections = Rejections(log)
         self.counters = dict(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0)
         self.stale = False
-        self._last_state_at = None
         self._last_sim_time = None
         self._last_seq = None
         self._last_tau = None
@@ -49,17 +49,28 @@ class PidService:
         self._token = session.liveliness().declare_token(keys.alive(sid, SERVICE))
         self._started = time.monotonic()
 
-    def _newest_state(self, timeout_s: float):
+    def _newest_state(self, timeout_s: float) -> codec.Message | None:
+        """The freshest valid STATE; every message queued is validated (and rejections counted)."""
         try:
-            raw = self.states.get(timeout=timeout_s)
+            raws = [self.states.get(timeout=timeout_s)]
         except queue.Empty:
             return None
-        while True:  # a real-time loop acts on the freshest state only
+        while True:
             try:
-                raw = self.states.get_nowait()
-                self.counters["dropped_states"] += 1
+                raws.append(self.states.get_nowait())
             except queue.Empty:
-                return raw
+                break
+        newest = None
+        for raw in raws:
+            try:
+                msg = codec.decode(raw, Kind.STATE, self.core.arms if self.core else None)
+            except CodecError as e:
+                self.rejections.reject("state", e)
+                continue
+            if newest is not None:
+                self.counters["dropped_states"] += 1  # a real-time loop acts on the freshest only
+            newest = msg
+        return newest
 
     def _apply_targets(self) -> None:
         while True:
@@ -77,12 +88,7 @@ class PidService:
             if not ok.all():
                 self.rejections.reject("target", f"arms {np.flatnonzero(~ok).tolist()} outside the joint limits")
 
-    def handle_state(self, raw: bytes, now: float) -> None:
-        try:
-            msg = codec.decode(raw, Kind.STATE, self.core.arms if self.core else None)
-        except CodecError as e:
-            self.rejections.reject("state", e)
-            return
+    def handle_state(self, msg: codec.Message) -> None:
         q, qd, epochs = msg["q"], msg["qd"], msg["status"][:, STATUS_EPOCH]
         if self.core is None:
             self.core = PidCore(self.cfg, msg.arms)
@@ -92,9 +98,9 @@ class PidService:
             # The simulator offered the same state again: answer the same command, integrate nothing.
             self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, self._last_tau))
             return
+        # Simulator time is the truth (in lockstep the wall clock says nothing about the arm).
         dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
-        gap_wall = self._last_state_at is not None and now - self._last_state_at > self.cfg.watchdog_timeout_s
-        if self._last_sim_time is not None and (dt <= 0 or dt > self.cfg.watchdog_timeout_s or gap_wall):
+        if self._last_sim_time is not None and not 0 < dt <= self.cfg.watchdog_timeout_s:
             self.counters["stale_events"] += 1
             self.log.warning("state stream broke (sim dt %.4f s): integrators reset, holding postures", dt)
             self.core.reset(q=q)
@@ -108,7 +114,7 @@ class PidService:
         tau = self.core.update(q, qd, dt)
         self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, tau))
         self.counters["states"] += 1
-        self._last_seq, self._last_sim_time, self._last_tau, self._last_state_at = msg.seq, msg.sim_time_s, tau, now
+        self._last_seq, self._last_sim_time, self._last_tau = msg.seq, msg.sim_time_s, tau
         if self.stale:
             self.log.info("state fresh again")
             self.stale = False
@@ -121,13 +127,13 @@ class PidService:
     def run(self, stop) -> None:
         stats_due = Periodic(self.cfg.stats_period_s)
         while not stop.is_set():
-            raw = self._newest_state(self.cfg.watchdog_timeout_s)
-            if raw is None:
+            msg = self._newest_state(self.cfg.watchdog_timeout_s)
+            if msg is None:
                 if self.core is not None and not self.stale:
                     self.stale = True
                     self.log.warning("no state for %.0f ms: sending no torque", self.cfg.watchdog_timeout_s * 1e3)
             else:
-                self.handle_state(raw, time.monotonic())
+                self.handle_state(msg)
             if stats_due.due():
                 self.pub_stats.put(encode_stats(self.stats()))
 
