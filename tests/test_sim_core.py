@@ -88,3 +88,16 @@ def test_substeps_follow_control_period():
     assert sim.cfg.substeps == 4
     np.testing.assert_allclose(sim.data.time, 0.004)
     np.testing.assert_allclose(sim.sim_time_s, 0.004)
+
+
+def test_prepared_step_is_bit_identical_to_a_plain_step():
+    a, b = Simulator(SimConfig(arms=2)), Simulator(SimConfig(arms=2))
+    rng = np.random.default_rng(7)
+    for n in range(100):
+        tau = rng.normal(scale=5.0, size=(2, 6))
+        if n % 3 == 0:
+            b.prepare()  # computed ahead while the torque is on its way
+        a.step(tau)
+        b.step(tau)
+    np.testing.assert_array_equal(a.q, b.q)
+    np.testing.assert_array_equal(a.qd, b.qd)

@@ -87,6 +87,7 @@ class Simulator:
         self.wrench = np.zeros((k, 6))
         self.applied_tau = np.zeros((k, N_JOINTS))
         self._pushed = np.zeros(0, dtype=int)  # arms with a non-zero wrench
+        self._prepared = False  # mj_step1 of the next step already done
         self._status = np.zeros((k, 6))
         self._refresh_status()
         self.data.qpos[:] = np.tile(cfg.initial_q_rad, k)
@@ -127,6 +128,16 @@ class Simulator:
     def _refresh_status(self) -> None:
         self._status = np.column_stack([self.teleport_epoch, self.payload, np.linalg.norm(self.wrench[:, :3], axis=1)])
 
+    def prepare(self) -> None:
+        """Run the torque-independent first half of the next physics step (mj_step1) ahead of time.
+
+        The service calls this right after publishing a state, so the physics overlaps the
+        round trip to the controller; step() then only finishes it. Results are bit-identical
+        to mj_step (checked in the tests)."""
+        if not self._prepared:
+            mujoco.mj_step1(self.model, self.data)
+            self._prepared = True
+
     def step(self, tau: np.ndarray) -> None:
         """One control tick under torque command tau (K, 6), saturated at the UR5 limits."""
         tau = np.clip(np.reshape(tau, (self.arms, N_JOINTS)), -TORQUE_LIMIT_NM, TORQUE_LIMIT_NM)
@@ -134,9 +145,12 @@ class Simulator:
         self.data.ctrl[:] = tau.ravel()
         pushed = self._pushed
         for _ in range(self.cfg.substeps):
+            if not self._prepared:
+                mujoco.mj_step1(self.model, self.data)
+            self._prepared = False
             if pushed.size:
                 self._apply_wrenches(pushed)
-            mujoco.mj_step(self.model, self.data)
+            mujoco.mj_step2(self.model, self.data)
         self.tick += 1
 
     def _apply_wrenches(self, arms_idx) -> None:
@@ -155,6 +169,7 @@ class Simulator:
         self.qd[mask] = 0.0
         self.data.qacc_warmstart[:] = 0.0
         self.teleport_epoch[mask] += 1
+        self._prepared = False
         self._refresh_status()
         mujoco.mj_forward(self.model, self.data)
         return mask
@@ -163,6 +178,7 @@ class Simulator:
         """Rows (mass kg, CoG xyz m); NaN rows are left alone. Returns the mask of arms changed."""
         payload = np.asarray(payload, dtype=float).reshape(self.arms, 4)
         mask = np.isfinite(payload).all(axis=1)
+        self._prepared = False
         for i in np.flatnonzero(mask):
             self._set_body_payload(self.model, int(self._payload_body[i]), payload[i])
         self.payload[mask] = payload[mask]
@@ -204,6 +220,7 @@ def brake(sim: Simulator) -> None:
 
     Time advances, the posture stays, velocity is zero and the motors carry no torque."""
     sim.qd[:] = 0.0
+    sim._prepared = False
     sim.applied_tau = np.zeros_like(sim.applied_tau)
     sim.data.ctrl[:] = 0.0
     sim.tick += 1

@@ -21,7 +21,7 @@ from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown,
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 SERVICE = "sim"
-LATENCY_WINDOW = 4096
+LATENCY_WINDOW = 65536  # 131 s at 500 Hz
 
 
 class SimService:
@@ -151,6 +151,7 @@ class SimService:
                 self.seq += 1
                 self.apply_commands()
                 self.publish_state()
+                self.sim.prepare()  # overlaps the physics with the round trip to the PID
             if stats_due.due():
                 self.pub_stats.put(encode_stats(self.stats()))
 
@@ -190,6 +191,8 @@ class SimService:
             self.seq += 1
             self.apply_commands()
             self.publish_state()
+            if not self.braked:
+                self.sim.prepare()
             deadline += period
             late_by = time.monotonic() - deadline
             if late_by > 0:

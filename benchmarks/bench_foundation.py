@@ -1,0 +1,133 @@
+"""Foundation benchmarks B1 (lockstep throughput) and B2 (real-time 500 Hz), see docs/benchmarks.md.
+
+    python -m benchmarks.bench_foundation            # both, B2 for 60 s
+    python -m benchmarks.bench_foundation --b1 --arms 1 64
+    python -m benchmarks.bench_foundation --b2 --seconds 60
+
+B1: robot-steps/s of separate sim and PID processes over Zenoh (lockstep) against the same PID core
+and physics stepped in one process without Zenoh, in the same run; prints the ratio.
+B2: a real-time stack at 500 Hz: achieved rate, state-to-torque latency p50/p99 and missed
+deadlines, beside a raw Zenoh ping-pong round trip of the same message size.
+"""
+import argparse
+import time
+
+import numpy as np
+import zenoh
+
+from services.pid.core import PidConfig, PidCore
+from services.sim.core import SimConfig, Simulator
+from shared import codec, keys
+from shared.procs import ServiceProcess, free_port, wait_port
+from shared.stack_client import wait_alive
+from shared.stats_watch import StatsWatch
+from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
+
+
+def in_process_steps_per_s(arms: int, seconds: float) -> float:
+    sim = Simulator(SimConfig(arms=arms))
+    pid = PidCore(PidConfig(), arms)
+    dt = sim.cfg.control_period_s
+    for _ in range(50):
+        sim.step(pid.update(sim.q, sim.qd, dt))
+    n, t0 = 0, time.perf_counter()
+    while time.perf_counter() - t0 < seconds:
+        for _ in range(100):
+            sim.step(pid.update(sim.q, sim.qd, dt))
+        n += 100
+    return arms * n / (time.perf_counter() - t0)
+
+
+class Stack:
+    """Router + sim + PID as processes on loopback, and a session of our own."""
+
+    def __init__(self, sid: str, *sim_args: str):
+        port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{port}"
+        self.procs = [ServiceProcess("services.router", "--listen", self.endpoint)]
+        wait_port(port)
+        common = ("--connect", self.endpoint, "--sampler-id", sid, "--log-level", "WARNING")
+        self.procs.append(ServiceProcess("services.sim", *common, *sim_args))
+        self.procs.append(ServiceProcess("services.pid", *common))
+        self.session = zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[self.endpoint]))
+        wait_alive(self.session, keys.alive(sid, "sim"))
+        wait_alive(self.session, keys.alive(sid, "pid"))
+        self.stats = StatsWatch(self.session, keys.sim_stats(sid))
+
+    def close(self):
+        self.session.close()
+        for p in reversed(self.procs):
+            p.stop()
+
+
+def zenoh_steps_per_s(arms: int, seconds: float) -> float:
+    stack = Stack("b1", "--arms", str(arms), "--stats-period-s", "0.25")
+    try:
+        a = stack.stats.wait(lambda s: s["tick"] > 200)
+        b = stack.stats.wait(lambda s: s["wall_s"] > a["wall_s"] + seconds, timeout_s=seconds + 30)
+        return arms * (b["tick"] - a["tick"]) / (b["wall_s"] - a["wall_s"])
+    finally:
+        stack.close()
+
+
+def b1(arm_counts, seconds):
+    print("B1 lockstep: robot-steps/s (K arms x ticks/s)")
+    print(f"{'K':>4} {'in-process':>12} {'over Zenoh':>12} {'ratio':>7}")
+    rows = []
+    for k in arm_counts:
+        base = in_process_steps_per_s(k, seconds)
+        over = zenoh_steps_per_s(k, seconds)
+        rows.append((k, base, over, over / base))
+        print(f"{k:>4} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}", flush=True)
+    return rows
+
+
+def pingpong(endpoint: str, size: int, count: int = 5000) -> str:
+    echo = ServiceProcess("benchmarks.pingpong", "echo", "--connect", endpoint)
+    try:
+        ping = ServiceProcess("benchmarks.pingpong", "ping", "--connect", endpoint, "--size", str(size),
+                              "--count", str(count))
+        ping.proc.wait(120)
+        return ping.output().strip().splitlines()[-1]
+    finally:
+        echo.stop()
+
+
+def b2(seconds: float, arms: int = 1):
+    print(f"B2 real time: {seconds:.0f} s at 500 Hz, K = {arms}")
+    stack = Stack("b2", "--arms", str(arms), "--clock-mode", "realtime")
+    try:
+        a = stack.stats.wait(lambda s: s["tick"] > 500)
+        b = stack.stats.wait(lambda s: s["wall_s"] > a["wall_s"] + seconds, timeout_s=seconds + 30)
+        ticks = b["tick"] - a["tick"]
+        rate = ticks / (b["wall_s"] - a["wall_s"])
+        missed = b["missed_deadlines"] - a["missed_deadlines"]
+        late = b["late_commands"] - a["late_commands"]
+        print(f"  achieved rate      {rate:.2f} Hz (goal >= 499.5)")
+        print(f"  latency p50 / p99  {b['latency_p50_us']:.0f} / {b['latency_p99_us']:.0f} us "
+              f"(state published -> torque received; goal <= 150 / 1000)")
+        print(f"  missed deadlines   {missed} of {ticks} ({100 * missed / max(ticks, 1):.3f} %, goal <= 0.1 %)")
+        print(f"  late commands      {late} ({100 * late / max(ticks, 1):.3f} %)")
+        size = codec.message_size(codec.Kind.STATE, arms)
+        print(f"  raw Zenoh ping-pong, {size} B: {pingpong(stack.endpoint, size)}")
+    finally:
+        stack.close()
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--b1", action="store_true")
+    p.add_argument("--b2", action="store_true")
+    p.add_argument("--arms", type=int, nargs="+", default=[1, 64])
+    p.add_argument("--b1-seconds", type=float, default=5.0)
+    p.add_argument("--seconds", type=float, default=60.0, help="B2 duration")
+    args = p.parse_args()
+    both = not (args.b1 or args.b2)
+    if args.b1 or both:
+        b1(args.arms, args.b1_seconds)
+    if args.b2 or both:
+        b2(args.seconds)
+
+
+if __name__ == "__main__":
+    main()
