@@ -68,6 +68,17 @@ def pid_stats(sampler_id: str) -> str:
     return _k(sampler_id, "pid", "stats")
 
 
+# --- collector ---------------------------------------------------------------------------------
+def collector_alive() -> str:
+    """Liveliness token of the collector."""
+    return f"{ROOT}/collector/alive"
+
+
+def collector_progress() -> str:
+    """JSON progress of the collector (done, total, samples/s, per-sampler counts), once a period."""
+    return f"{ROOT}/collector/progress"
+
+
 # --- liveliness ---------------------------------------------------------------------------------
 def alive(sampler_id: str, service: str) -> str:
     """Liveliness token of one service of one sampler stack."""
