@@ -47,15 +47,21 @@ class Stack:
         self.procs = [ServiceProcess("services.router", "--listen", self.endpoint)]
         wait_port(port)
         common = ("--connect", self.endpoint, "--sampler-id", sid, "--log-level", "WARNING")
-        self.procs.append(ServiceProcess("services.sim", *common, *sim_args))
-        self.procs.append(ServiceProcess("services.pid", *common))
-        self.session = zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[self.endpoint]))
-        wait_alive(self.session, keys.alive(sid, "sim"))
-        wait_alive(self.session, keys.alive(sid, "pid"))
-        self.stats = StatsWatch(self.session, keys.sim_stats(sid))
+        self.session = None
+        try:
+            self.procs.append(ServiceProcess("services.sim", *common, *sim_args))
+            self.procs.append(ServiceProcess("services.pid", *common))
+            self.session = zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[self.endpoint]))
+            wait_alive(self.session, keys.alive(sid, "sim"))
+            wait_alive(self.session, keys.alive(sid, "pid"))
+            self.stats = StatsWatch(self.session, keys.sim_stats(sid))
+        except BaseException:
+            self.close()
+            raise
 
     def close(self):
-        self.session.close()
+        if self.session is not None:
+            self.session.close()
         for p in reversed(self.procs):
             p.stop()
 

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Collect one dataset preset with N sampler stacks of K arms on this machine.
+#   deploy/collect.sh PRESET [SAMPLERS=1] [ARMS=64] [extra collector flags...]
+# e.g. deploy/collect.sh fixed_0kg 1 64    -> data/fixed_0kg (15625 postures)
+# Resumes when data/PRESET already holds part of the dataset.
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
+preset="${1:?preset: fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg}"
+samplers="${2:-1}"; arms="${3:-64}"; shift $(( $# < 3 ? $# : 3 ))
+export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/collect-$preset}"
+export AHL_HUB_PORT="${AHL_HUB_PORT:-7451}"
+DATA="${AHL_DATA_DIR:-$ROOT/data}"
+trap '"$ROOT/deploy/ahl" stop-all >/dev/null' EXIT
+"$ROOT/deploy/ahl" hub start >/dev/null
+for n in $(seq 0 $((samplers - 1))); do "$ROOT/deploy/ahl" stack start "s$n" --arms "$arms" >/dev/null; done
+"$PY" -m services.collector --connect "tcp/127.0.0.1:$AHL_HUB_PORT" --preset "$preset" \
+  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "$@"
+"$PY" -m services.collector check "$DATA/$preset"
