@@ -1,0 +1,293 @@
+"""Equilibrium datasets on disk: a manifest plus parquet shards.
+
+Layout of a dataset directory::
+
+    <dataset>/manifest.json        schema_version, config (dict), seed, code_version, counts, ...
+    <dataset>/shards/*.parquet     one or more shards, each a table with the columns below
+
+Columns (``COLUMNS``; one row per posture):
+    posture_id            int64    unique id of the posture within the dataset
+    q1..q6                float64  measured joint angles at equilibrium [rad]
+    tau1..tau6            float64  controller torque at equilibrium [Nm] (the training target)
+    payload_kg            float64  payload mass at the flange [kg]
+    cog_x_m, cog_y_m, cog_z_m  float64  payload centre of gravity in the flange frame [m]
+    sampler               string   which posture generator produced the row ("grid", "uniform", ...)
+    settle_s              float64  simulated time waited before recording [s]
+    settled               bool     whether the settle criterion was met
+    split                 string   "train" or "test" (see assign_split)
+    tau_static1..6        float64  exact simulator static torque at q [Nm]: for analysis (noise floor)
+                                   only, NEVER a training input
+
+Writing (the collector's API)::
+
+    writer = ShardWriter(dataset_dir, sampler="grid")
+    writer.write({"posture_id": ids, "q1": ..., ...})       # one call = one shard, atomically visible
+    write_manifest(dataset_dir, config={...}, seed=0, code_version="...")   # counts filled in from shards
+
+``ShardWriter.write`` validates the batch (all columns, equal lengths, dtypes), writes a temp file in
+``shards/`` and ``os.replace``s it to ``shard-<sampler>-<uuid8>-<n>.parquet``: readers never see a
+partial shard; names are unique per writer. ``split`` may be omitted from the batch when the writer was
+given ``split_seed``: it is then filled in by ``assign_split``.
+
+Reading::
+
+    data = read_dataset(dir)            # dict column -> np.ndarray, all shards, sorted by posture_id
+    q, tau = get_q(data), get_tau(data) # (N, 6) each;  get_tau_static(data) for analysis
+    train = select(data, data["split"] == "train")
+    manifest_hash(dir)                  # sha256 over the manifest's content and the shards' bytes
+
+``make_synthetic_dataset`` writes a SYNTHETIC dataset (tau = nominal analytic static torque + Gaussian
+noise) for tests and benchmarks before the simulator-collected data exist.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SCHEMA_VERSION = 1
+N_JOINTS = 6
+Q_COLUMNS = tuple(f"q{i}" for i in range(1, N_JOINTS + 1))
+TAU_COLUMNS = tuple(f"tau{i}" for i in range(1, N_JOINTS + 1))
+TAU_STATIC_COLUMNS = tuple(f"tau_static{i}" for i in range(1, N_JOINTS + 1))
+COG_COLUMNS = ("cog_x_m", "cog_y_m", "cog_z_m")
+SPLITS = ("train", "test")
+
+# column -> numpy dtype kind used for validation and the arrow type
+_SCHEMA = (
+    [("posture_id", pa.int64())]
+    + [(c, pa.float64()) for c in Q_COLUMNS]
+    + [(c, pa.float64()) for c in TAU_COLUMNS]
+    + [("payload_kg", pa.float64())]
+    + [(c, pa.float64()) for c in COG_COLUMNS]
+    + [("sampler", pa.string()), ("settle_s", pa.float64()), ("settled", pa.bool_()), ("split", pa.string())]
+    + [(c, pa.float64()) for c in TAU_STATIC_COLUMNS]
+)
+COLUMNS = tuple(name for name, _ in _SCHEMA)
+ARROW_SCHEMA = pa.schema(_SCHEMA)
+MANIFEST_NAME = "manifest.json"
+SHARD_DIR = "shards"
+
+
+def assign_split(posture_ids, seed: int) -> np.ndarray:
+    """Deterministic ~50/50 "train"/"test" labels, a pure function of (posture_id, seed).
+
+    A hash (splitmix64) of id and seed decides each row, so a resumed or sharded run labels every
+    posture the same way regardless of order or batch boundaries.
+    """
+    ids = np.asarray(posture_ids, dtype=np.int64).astype(np.uint64)
+    with np.errstate(over="ignore"):
+        z = ids + np.uint64(0x9E3779B97F4A7C15) * (np.uint64(seed & 0xFFFFFFFFFFFFFFFF) + np.uint64(1))
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        z = z ^ (z >> np.uint64(31))
+    return np.where((z >> np.uint64(63)) == 0, "train", "test").astype(object)
+
+
+def _validate_batch(batch: dict) -> int:
+    missing = [c for c in COLUMNS if c not in batch]
+    if missing:
+        raise ValueError(f"batch lacks columns {missing}")
+    extra = [c for c in batch if c not in COLUMNS]
+    if extra:
+        raise ValueError(f"batch has unknown columns {extra}")
+    lengths = {c: len(np.asarray(batch[c]).reshape(-1)) for c in COLUMNS}
+    n = lengths["posture_id"]
+    bad = {c: k for c, k in lengths.items() if k != n}
+    if bad:
+        raise ValueError(f"columns differ in length from posture_id ({n}): {bad}")
+    split = np.asarray(batch["split"]).astype(str)
+    if not np.all(np.isin(split, SPLITS)):
+        raise ValueError(f"split must be one of {SPLITS}")
+    return n
+
+
+class ShardWriter:
+    """Writes batches as parquet shards of one dataset, atomically (temp file + os.replace)."""
+
+    def __init__(self, dataset_dir, sampler: str, split_seed: int | None = None):
+        if not sampler or not all(ch.isalnum() or ch in "_-" for ch in sampler):
+            raise ValueError(f"sampler must be a non-empty [A-Za-z0-9_-] name, got {sampler!r}")
+        self.dataset_dir = Path(dataset_dir)
+        self.shard_dir = self.dataset_dir / SHARD_DIR
+        self.shard_dir.mkdir(parents=True, exist_ok=True)
+        self.sampler = sampler
+        self.split_seed = split_seed
+        self.writer_id = uuid.uuid4().hex[:8]
+        self.n_written = 0
+        self.paths: list[Path] = []
+
+    def write(self, batch: dict) -> Path | None:
+        """Write one shard from column arrays; returns its path (None for an empty batch)."""
+        batch = dict(batch)
+        if "sampler" not in batch and "posture_id" in batch:
+            batch["sampler"] = np.full(len(np.asarray(batch["posture_id"])), self.sampler, dtype=object)
+        if "split" not in batch and self.split_seed is not None and "posture_id" in batch:
+            batch["split"] = assign_split(batch["posture_id"], self.split_seed)
+        n = _validate_batch(batch)
+        if n == 0:
+            return None
+        arrays = []
+        for name, typ in _SCHEMA:
+            col = np.asarray(batch[name]).reshape(-1)
+            if typ == pa.string():
+                col = col.astype(str).astype(object)
+            arrays.append(pa.array(col, type=typ))
+        table = pa.Table.from_arrays(arrays, schema=ARROW_SCHEMA)
+        name = f"shard-{self.sampler}-{self.writer_id}-{self.n_written:05d}.parquet"
+        final = self.shard_dir / name
+        tmp = self.shard_dir / f".{name}.tmp"
+        pq.write_table(table, tmp)
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, final)
+        self.n_written += 1
+        self.paths.append(final)
+        return final
+
+
+def shard_paths(dataset_dir) -> list[Path]:
+    """Completed shards (temp files excluded), sorted by name."""
+    d = Path(dataset_dir) / SHARD_DIR
+    if not d.is_dir():
+        return []
+    return sorted(p for p in d.glob("*.parquet") if not p.name.startswith("."))
+
+
+def read_dataset(dataset_dir, columns=None) -> dict[str, np.ndarray]:
+    """All shards as column arrays, sorted by posture_id (strings as object arrays)."""
+    paths = shard_paths(dataset_dir)
+    if not paths:
+        raise FileNotFoundError(f"{dataset_dir}: no shards in {SHARD_DIR}/")
+    cols = list(COLUMNS if columns is None else columns)
+    if "posture_id" not in cols:
+        cols = ["posture_id"] + cols
+    tables = [pq.read_table(p, columns=cols) for p in paths]
+    table = pa.concat_tables(tables)
+    out = {}
+    for c in cols:
+        arr = table.column(c).to_numpy()
+        out[c] = arr.astype(object) if arr.dtype.kind in "OUS" else arr
+    order = np.argsort(out["posture_id"], kind="stable")
+    return {c: v[order] for c, v in out.items()}
+
+
+def select(data: dict, mask) -> dict[str, np.ndarray]:
+    """Rows of data where mask (bool or index array)."""
+    return {c: v[mask] for c, v in data.items()}
+
+
+def get_q(data) -> np.ndarray:
+    return np.stack([np.asarray(data[c], dtype=np.float64) for c in Q_COLUMNS], axis=1)
+
+
+def get_tau(data) -> np.ndarray:
+    return np.stack([np.asarray(data[c], dtype=np.float64) for c in TAU_COLUMNS], axis=1)
+
+
+def get_tau_static(data) -> np.ndarray:
+    """Exact simulator static torque (analysis only: never a training input)."""
+    return np.stack([np.asarray(data[c], dtype=np.float64) for c in TAU_STATIC_COLUMNS], axis=1)
+
+
+def get_cog(data) -> np.ndarray:
+    return np.stack([np.asarray(data[c], dtype=np.float64) for c in COG_COLUMNS], axis=1)
+
+
+def code_version() -> str:
+    """git describe of the working tree this runs from, or "unknown"."""
+    try:
+        return subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True, text=True,
+                              cwd=Path(__file__).resolve().parent, timeout=5).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def write_manifest(dataset_dir, config: dict, seed: int, code_version_str: str | None = None,
+                   extra: dict | None = None) -> dict:
+    """Write manifest.json atomically; counts (rows, per split, shards, settled) come from the shards."""
+    d = Path(dataset_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    counts = {"rows": 0, "shards": 0, "train": 0, "test": 0, "settled": 0}
+    paths = shard_paths(d)
+    if paths:
+        data = read_dataset(d, columns=["split", "settled"])
+        counts = {"rows": int(len(data["posture_id"])), "shards": len(paths),
+                  "train": int(np.sum(data["split"] == "train")), "test": int(np.sum(data["split"] == "test")),
+                  "settled": int(np.sum(data["settled"]))}
+    manifest = {"schema_version": SCHEMA_VERSION, "config": config, "seed": int(seed),
+                "code_version": code_version_str if code_version_str is not None else code_version(),
+                "counts": counts, "columns": list(COLUMNS)}
+    manifest.update(extra or {})
+    tmp = d / f".{MANIFEST_NAME}.tmp"
+    tmp.write_text(json.dumps(manifest, indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, d / MANIFEST_NAME)
+    return manifest
+
+
+def read_manifest(dataset_dir) -> dict:
+    m = json.loads((Path(dataset_dir) / MANIFEST_NAME).read_text())
+    if m.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(f"{dataset_dir}: schema_version {m.get('schema_version')} != {SCHEMA_VERSION}")
+    return m
+
+
+def manifest_hash(dataset_dir) -> str:
+    """sha256 over the canonical manifest JSON and every shard's name and bytes (identifies a dataset)."""
+    d = Path(dataset_dir)
+    h = hashlib.sha256()
+    h.update(json.dumps(json.loads((d / MANIFEST_NAME).read_text()), sort_keys=True).encode())
+    for p in shard_paths(d):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    return h.hexdigest()
+
+
+def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed: int,
+                           cog_m=(0.0, 0.0, 0.05), sampler: str = "synthetic", split_seed: int | None = None,
+                           shard_rows: int = 8192) -> dict:
+    """SYNTHETIC dataset for tests/benchmarks: tau = nominal static torque + N(0, noise_std^2) noise.
+
+    postures (N, 6) [rad]; payload_kg scalar or (N,); noise_std_nm scalar or (6,) per joint [Nm].
+    tau_static = the noise-free nominal static torque (shared.ur5.dh.static_torque). The split uses
+    assign_split(posture_id, split_seed if given else seed). Returns the manifest (config marks
+    ``"synthetic": True``).
+    """
+    from shared.ur5.dh import static_torque
+
+    q = np.asarray(postures, dtype=np.float64)
+    n = q.shape[0]
+    p = np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)).copy()
+    cog = np.broadcast_to(np.asarray(cog_m, dtype=np.float64), (n, 3)).copy()
+    noise = np.broadcast_to(np.asarray(noise_std_nm, dtype=np.float64), (N_JOINTS,))
+    rng = np.random.default_rng(seed)
+    tau_static = static_torque(q, p, cog[0]) if np.all(cog == cog[0]) else np.stack(
+        [static_torque(q[i], p[i], cog[i]) for i in range(n)])
+    tau = tau_static + rng.standard_normal((n, N_JOINTS)) * noise
+    ids = np.arange(n, dtype=np.int64)
+    split_seed = seed if split_seed is None else split_seed
+    writer = ShardWriter(dataset_dir, sampler)
+    for s in range(0, n, shard_rows):
+        sl = slice(s, s + shard_rows)
+        batch = {"posture_id": ids[sl], "payload_kg": p[sl], "sampler": np.full(len(ids[sl]), sampler, object),
+                 "settle_s": np.zeros(len(ids[sl])), "settled": np.ones(len(ids[sl]), bool),
+                 "split": assign_split(ids[sl], split_seed)}
+        for j in range(N_JOINTS):
+            batch[Q_COLUMNS[j]] = q[sl, j]
+            batch[TAU_COLUMNS[j]] = tau[sl, j]
+            batch[TAU_STATIC_COLUMNS[j]] = tau_static[sl, j]
+        for k, c in enumerate(COG_COLUMNS):
+            batch[c] = cog[sl, k]
+        writer.write(batch)
+    config = {"synthetic": True, "generator": "shared.dataset.make_synthetic_dataset",
+              "noise_std_nm": noise.tolist(), "payload_kg": "per-row" if np.ptp(p) > 0 else float(p[0]),
+              "payload_range_kg": [float(p.min()), float(p.max())] if n else None,
+              "cog_m": list(map(float, cog[0])) if n else None, "split_seed": int(split_seed)}
+    return write_manifest(dataset_dir, config=config, seed=seed)
