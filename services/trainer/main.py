@@ -1,0 +1,171 @@
+"""CLI: ``python -m services.trainer {train,cv,report,synth}`` (see docs/learning.md)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from shared import dataset as ds
+from shared.elm import save_artifact
+from services.trainer import core
+
+KINDS = ("fixed", "input_extension", "payload_predictor", "model_space", "model_space_linear")
+
+
+def _bar(desc: str):
+    """A tqdm progress callback (done, total) when tqdm is installed, else a quiet one."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return lambda done, total: None, lambda: None
+    state = {}
+
+    def cb(done, total):
+        if "bar" not in state:
+            state["bar"] = tqdm(total=total, desc=desc, file=sys.stderr)
+        state["bar"].n = done
+        state["bar"].refresh()
+
+    return cb, lambda: state.get("bar") and state["bar"].close()
+
+
+def _floats(s):
+    return tuple(float(v) for v in s.split(","))
+
+
+def _ints(s):
+    return tuple(int(v) for v in s.split(","))
+
+
+def _load_train(paths, split="train"):
+    qs, ts, ps, hashes = [], [], [], {}
+    for p in paths:
+        data = ds.read_dataset(p)
+        d = ds.select(data, data["split"] == split) if split else data
+        qs.append(ds.get_q(d)), ts.append(ds.get_tau(d)), ps.append(np.asarray(d["payload_kg"], float))
+        hashes[str(p)] = ds.manifest_hash(p)
+    return np.concatenate(qs), np.concatenate(ts), np.concatenate(ps), hashes
+
+
+def cmd_train(a) -> int:
+    q, tau, p, hashes = _load_train(a.data)
+    if a.max_samples and len(q) > a.max_samples:
+        idx = core.subsample(len(q), a.max_samples, a.seed)
+        q, tau, p = q[idx], tau[idx], p[idx]
+    cfg = core.ELMConfig(a.hidden, a.ridge_lambda, a.seed)
+    meta = {"dataset_manifest_hash": hashes, "n_train": int(len(q))}
+    if a.kind == "fixed":
+        if np.ptp(p) > 0:
+            raise SystemExit("fixed: the training data hold several payloads")
+        model = core.train_fixed(q, tau, float(p[0]), cfg, meta)
+    elif a.kind == "input_extension":
+        model = core.train_input_extension(q, p, tau, cfg, meta)
+    elif a.kind == "payload_predictor":
+        model = core.train_payload_predictor(q, tau, p, cfg, meta)
+    else:
+        gen = core.ELMConfig(a.generalist_hidden, a.generalist_lambda, a.seed)
+        model = core.train_model_space(q, p, tau, cfg, gen, linear=a.kind == "model_space_linear", metadata=meta)
+    if a.eval:
+        qe, te, pe, eh = _load_train([a.eval], split="test" if a.eval_split == "test" else None)
+        if a.kind == "payload_predictor":
+            model.metadata["metrics"] = {"payload_rmse_kg": core.rmse(model.predict_payload(qe, te), pe)}
+        else:
+            model.metadata["metrics"] = {"test_mse_per_joint_nm2": core.mse_per_output(
+                model.predict_torque(qe, pe if a.kind != "fixed" else None), te).tolist()}
+        model.metadata["eval_dataset_manifest_hash"] = eh
+    npz, js = save_artifact(a.out, model)
+    print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": model.metadata.get("metrics")}))
+    return 0
+
+
+def cmd_cv(a) -> int:
+    q, tau, p, _ = _load_train(a.data)
+    if a.samples and len(q) > a.samples:
+        idx = core.subsample(len(q), a.samples, a.seed)
+        q, tau, p = q[idx], tau[idx], p[idx]
+    score = (0,) if a.target == "payload" else core.JOINTS_2_5
+    cfg = core.CVConfig(a.hidden_sizes, a.lambdas, a.folds, a.seed, score_outputs=score)
+    if a.target == "torque":
+        x, y = (q, tau) if np.ptp(p) == 0 else (np.concatenate([q, p[:, None]], axis=1), tau)
+    else:
+        x, y = np.concatenate([q, tau], axis=1), p
+    cb, close = _bar(f"cv {a.method}")
+    fn = core.cv_fast if a.method == "fast" else core.cv_reference
+    res = fn(x, y, cfg, progress=cb)
+    close()
+    out = res.to_json()
+    if a.out:
+        Path(a.out).write_text(json.dumps(out, indent=1))
+    print(json.dumps({"best": out["best"], "n_samples": out["n_samples"], "method": out["method"]}))
+    return 0
+
+
+def cmd_report(a) -> int:
+    from services.trainer import report
+    cfg = report.ReportConfig(table_ii_repeats=a.repeats, select=a.select,
+                              curve=core.CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials))
+    res = report.generate(a.data, a.out, cfg, progress=lambda s: print(s, file=sys.stderr))
+    print(json.dumps({k: res[k] for k in ("torque_goals_met", "payload_rmse_kg", "synthetic")}, default=str))
+    return 0
+
+
+def cmd_synth(a) -> int:
+    from services.trainer import report
+    report.make_synthetic_presets(a.out, a.noise_std_nm, a.seed)
+    print(f"SYNTHETIC presets written to {a.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m services.trainer", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train one model and write its artifact")
+    t.add_argument("--kind", choices=KINDS, default="fixed")
+    t.add_argument("--data", nargs="+", required=True, help="dataset dir(s); their train split is used")
+    t.add_argument("--out", required=True, help="artifact stem, e.g. models/fixed_0kg")
+    t.add_argument("--hidden", type=int, default=750, help="hidden units R")
+    t.add_argument("--ridge-lambda", type=float, default=1e-5)
+    t.add_argument("--generalist-hidden", type=int, default=20)
+    t.add_argument("--generalist-lambda", type=float, default=1e-9)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--max-samples", type=int, default=0, help="subsample the training rows (0: all)")
+    t.add_argument("--eval", help="dataset to compute metrics on")
+    t.add_argument("--eval-split", choices=("test", "all"), default="test")
+    t.set_defaults(fn=cmd_train)
+    c = sub.add_parser("cv", help="grid search with K-fold CV")
+    c.add_argument("--data", nargs="+", required=True)
+    c.add_argument("--target", choices=("torque", "payload"), default="torque")
+    c.add_argument("--samples", type=int, default=7500, help="random training rows used (0: all)")
+    c.add_argument("--hidden-sizes", type=_ints, default=core.HIDDEN_GRID)
+    c.add_argument("--lambdas", type=_floats, default=core.LAMBDA_GRID)
+    c.add_argument("--folds", type=int, default=5)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--method", choices=("fast", "reference"), default="fast")
+    c.add_argument("--out", help="write the full CV table as JSON")
+    c.set_defaults(fn=cmd_cv)
+    r = sub.add_parser("report", help="regenerate the learning section of docs/results.md")
+    r.add_argument("--data", default="data", help="root holding the six preset datasets")
+    r.add_argument("--out", default="docs/results.md")
+    r.add_argument("--repeats", type=int, default=10)
+    r.add_argument("--trials", type=int, default=10)
+    r.add_argument("--sizes", type=_ints, default=core.TRAIN_SIZES)
+    r.add_argument("--select", choices=("table3", "cv"), default="table3")
+    r.set_defaults(fn=cmd_report)
+    s = sub.add_parser("synth", help="write SYNTHETIC stand-ins of the six presets (tests, demos)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--noise-std-nm", type=float, default=0.01)
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(fn=cmd_synth)
+    return ap
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    return a.fn(a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
