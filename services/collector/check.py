@@ -75,7 +75,10 @@ def print_report(r: dict) -> None:
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(prog="ahl-collect check", description=__doc__.splitlines()[0])
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["check"]:  # `ahl-data check PATH`
+        argv = argv[1:]
+    p = argparse.ArgumentParser(prog="ahl-data check", description=__doc__.splitlines()[0])
     p.add_argument("datasets", nargs="+")
     p.add_argument("--json", action="store_true", help="print the reports as JSON")
     args = p.parse_args(argv)
