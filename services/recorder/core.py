@@ -1,0 +1,396 @@
+"""The recorder's core, pure: decoded messages in, batched column buffers out, flushed to a Sink.
+
+No Zenoh, no Rerun, no clock. The wiring (services/recorder/main.py) hands it raw payloads with the
+port they came from; the core validates them with the codec, appends each message as one row per
+arm to a numpy buffer per (sampler, signal), and on flush() writes every buffer as columns
+(one call per entity) to a Sink. 3D body poses are computed with MuJoCo forward kinematics of the
+sampler's K-arm model, decimated to pose_rate_hz of simulator time; scalars stay at full rate.
+
+Extension point: SIGNALS maps a key builder + codec kind to entity leaves. An interaction signal
+(predicted torque, error, threshold, update active) is one more Signal entry (see docs/observability.md).
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import mujoco
+import numpy as np
+
+from shared import codec, keys
+from shared.codec import STATUS_COG, STATUS_EPOCH, STATUS_PAYLOAD_KG, CodecError, Kind
+from shared.config import require
+from shared.rerun_log import (
+    GLOBAL_EVENTS, body_path, events_path, signal_path, stats_path, world_path, wrench_arrow_path,
+)
+from shared.ur5.mjcf import arm_prefix, build_mjcf
+
+SAMPLER_SPACING_M = 2.0   # samplers' 3D worlds are offset along x so that they do not overlap
+
+
+# --- configuration ------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class RecorderConfig:
+    SECTION = "recorder"
+    sampler_ids: tuple[str, ...] = field(default=(), metadata={
+        "help": "samplers to record, comma-separated ('' = every sampler whose sim announces itself)"})
+    flush_period_s: float = field(default=0.25, metadata={"help": "wall time between flushes to Rerun"})
+    max_rows_per_flush: int = field(default=2048, metadata={"help": "flush a buffer early at this many rows"})
+    pose_rate_hz: float = field(default=30.0, metadata={"help": "3D pose rate in simulator time (0 = no 3D)"})
+    pose_max_arms: int = field(default=64, metadata={"help": "3D poses for the first N arms of a sampler"})
+    arrow_scale_m_per_n: float = field(default=0.01, metadata={"help": "length of the wrench arrow per newton"})
+    target_event_tol_rad: float = field(default=1e-3, metadata={"help": "a target change above this is an event"})
+    blueprint_sampler_id: str = field(default="s0", metadata={"help": "sampler of the blueprint's joint grid"})
+    blueprint_arm: int = field(default=0, metadata={"help": "arm of the blueprint's joint grid"})
+    drain_quiet_s: float = field(default=0.2, metadata={"help": "at stop, drain until quiet this long (max 2 s)"})
+
+    def __post_init__(self):
+        for sid in self.sampler_ids:
+            keys.check_id(sid)
+        require(self.flush_period_s > 0, f"flush_period_s must be > 0, got {self.flush_period_s}")
+        require(self.max_rows_per_flush >= 1, "max_rows_per_flush must be >= 1")
+        require(self.pose_rate_hz >= 0, f"pose_rate_hz must be >= 0, got {self.pose_rate_hz}")
+        require(self.pose_max_arms >= 0, "pose_max_arms must be >= 0")
+        require(self.arrow_scale_m_per_n >= 0, "arrow_scale_m_per_n must be >= 0")
+        require(self.blueprint_arm >= 0, "blueprint_arm must be >= 0")
+        require(self.drain_quiet_s >= 0, "drain_quiet_s must be >= 0")
+
+
+# --- what is recorded ---------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Signal:
+    """One subscribed port: key builder, codec kind, and which fields go to which entity leaves.
+
+    clock: "message" uses the message's own sim time and seq (per-tick signals); "sampler" stamps
+    the row with the sampler's newest STATE time (commands carry sim time 0) and no seq.
+    events: optional hook (recorder, sampler, message) -> None that logs events.
+    """
+    port: str
+    key_fn: Callable[[str], str]
+    kind: Kind
+    leaves: tuple[tuple[str, str], ...]   # (codec field, entity leaf)
+    clock: str = "message"
+    events: Callable | None = None
+
+
+def _state_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) -> None:
+    status = msg["status"]
+    if s.last_status is not None:
+        epoch_changed = np.flatnonzero(status[:, STATUS_EPOCH] != s.last_status[:, STATUS_EPOCH])
+        for k in epoch_changed:
+            rec.event(s, msg.sim_time_s, f"arm {k}: teleported (epoch {int(status[k, STATUS_EPOCH])})")
+        pay = slice(STATUS_PAYLOAD_KG, STATUS_COG.stop)
+        for k in np.flatnonzero(np.any(status[:, pay] != s.last_status[:, pay], axis=1)):
+            cog = status[k, STATUS_COG]
+            rec.event(s, msg.sim_time_s, f"arm {k}: payload now {status[k, STATUS_PAYLOAD_KG]:.3f} kg, "
+                                         f"CoG ({cog[0]:.3f}, {cog[1]:.3f}, {cog[2]:.3f}) m")
+    s.last_status = status.copy()
+
+
+def _target_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) -> None:
+    q = msg["q"]
+    prev = s.last_target if s.last_target is not None else np.full_like(q, np.nan)
+    held = np.isnan(q).all(axis=1)
+    moved = ~held & ~(np.abs(np.nan_to_num(q - prev, nan=np.inf)) <= rec.cfg.target_event_tol_rad).all(axis=1)
+    for k in np.flatnonzero(moved):
+        rec.event(s, s.last_time_s, f"arm {k}: posture target " + ", ".join(f"{v:.3f}" for v in q[k]) + " rad")
+    s.last_target = np.where(held[:, None], prev, q)
+
+
+def _payload_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) -> None:
+    for k in np.flatnonzero(~np.isnan(msg["payload"]).all(axis=1)):
+        m, *cog = msg["payload"][k]
+        rec.event(s, s.last_time_s, f"arm {k}: payload command {m:.3f} kg at ({cog[0]:.3f}, {cog[1]:.3f}, {cog[2]:.3f}) m")
+
+
+SIGNALS: tuple[Signal, ...] = (
+    Signal("state", keys.sim_state, Kind.STATE,
+           (("q", "q"), ("qd", "qd"), ("tau", "tau_meas"), ("status", "status")), "message", _state_events),
+    Signal("torque", keys.pid_torque, Kind.TORQUE, (("tau", "tau_cmd"),)),
+    Signal("target", keys.pid_target, Kind.TARGET, (("q", "target"),), "sampler", _target_events),
+    Signal("wrench", keys.sim_wrench, Kind.WRENCH, (("wrench", "wrench"),), "sampler"),
+    Signal("payload", keys.sim_payload, Kind.PAYLOAD, (("payload", "payload_cmd"),), "sampler", _payload_events),
+)
+# JSON stats ports: (port, key builder, service name).
+STATS = (("sim_stats", keys.sim_stats, "sim"), ("pid_stats", keys.pid_stats, "pid"))
+# Counters of the stats whose growth is a fault worth an event (warn).
+FAULT_COUNTERS = ("brake_events", "missed_deadlines", "late_commands", "stale_events", "stale_torque",
+                  "rejected_total")
+
+
+class Sink(Protocol):
+    def scalars(self, path: str, times_s, seqs, values) -> None: ...
+    def transforms(self, path: str, times_s, translations, quats_xyzw) -> None: ...
+    def arrows(self, path: str, times_s, origins, vectors) -> None: ...
+    def event(self, path: str, time_s: float, text: str, level: str = "info") -> None: ...
+    def static_transform(self, path: str, translation, quat_xyzw) -> None: ...
+    def geometry(self, path: str, geom) -> None: ...
+
+
+# --- buffers ------------------------------------------------------------------------------------
+class RowBuffer:
+    """Rows of (time, seq, K x W block), in a growing preallocated numpy array."""
+
+    def __init__(self, arms: int, width: int, capacity: int = 256):
+        self.arms, self.width = arms, width
+        self.t = np.empty(capacity)
+        self.seq = np.empty(capacity, dtype=np.int64)
+        self.data = np.empty((capacity, arms, width))
+        self.n = 0
+        self.widths = [width]
+
+    def append(self, t: float, seq: int, block: np.ndarray) -> None:
+        if self.n == len(self.t):
+            cap = 2 * len(self.t)
+            self.t = np.resize(self.t, cap)
+            self.seq = np.resize(self.seq, cap)
+            data = np.empty((cap, self.arms, self.width))
+            data[:self.n] = self.data[:self.n]
+            self.data = data
+        self.t[self.n], self.seq[self.n] = t, seq
+        self.data[self.n] = block
+        self.n += 1
+
+    def take(self):
+        n, self.n = self.n, 0
+        return self.t[:n].copy(), self.seq[:n].copy(), self.data[:n].copy()
+
+
+@dataclass(frozen=True)
+class GeomSpec:
+    shape: str          # capsule | cylinder | sphere | box
+    size: tuple         # MuJoCo geom_size: radius, half-length, ...
+    pos: tuple          # in the body frame [m]
+    quat_xyzw: tuple
+    rgba: tuple
+
+
+def _xyzw(wxyz) -> np.ndarray:
+    w = np.asarray(wxyz)
+    return np.concatenate([w[..., 1:], w[..., :1]], axis=-1)
+
+
+_SHAPES = {int(mujoco.mjtGeom.mjGEOM_CAPSULE): "capsule", int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cylinder",
+           int(mujoco.mjtGeom.mjGEOM_SPHERE): "sphere", int(mujoco.mjtGeom.mjGEOM_BOX): "box"}
+
+
+class PoseModel:
+    """Forward kinematics of a sampler's K-arm model (our MJCF): body poses from q."""
+
+    def __init__(self, arms: int, max_arms: int):
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(arms))
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        shown = min(arms, max_arms)
+        self.qadr = np.array([[m.jnt_qposadr[m.joint(f"{arm_prefix(k)}joint{i}").id] for i in range(1, 7)]
+                              for k in range(arms)])
+        self.flange = np.array([m.body(f"{arm_prefix(k)}payload").id for k in range(shown)])
+        # Bodies with geometry, of the shown arms: static (the bases) and moving (links, payload).
+        self.geoms: dict[str, list[GeomSpec]] = {}
+        for g in range(m.ngeom):
+            b = m.geom_bodyid[g]
+            name = m.body(b).name
+            if b == 0 or _SHAPES.get(int(m.geom_type[g])) is None or not self._shown(name, shown):
+                continue
+            self.geoms.setdefault(name, []).append(GeomSpec(
+                _SHAPES[int(m.geom_type[g])], tuple(m.geom_size[g]), tuple(m.geom_pos[g]),
+                tuple(_xyzw(m.geom_quat[g])), tuple(m.geom_rgba[g])))
+        names = list(self.geoms)
+        self.body_names = names
+        self.body_ids = np.array([m.body(n).id for n in names], dtype=int)
+        self.moving = np.array([m.body_jntnum[i] > 0 or m.body_parentid[i] != 0 for i in self.body_ids])
+        mujoco.mj_kinematics(m, self.data)
+
+    @staticmethod
+    def _shown(body: str, shown: int) -> bool:
+        return body.startswith("a") and body[1:].split("_", 1)[0].isdigit() and int(body[1:].split("_", 1)[0]) < shown
+
+    def poses(self, q: np.ndarray):
+        """(B, 3) positions, (B, 4) xyzw quaternions of body_ids, (A, 3) flange positions."""
+        self.data.qpos[self.qadr.ravel()] = np.ravel(q)
+        mujoco.mj_kinematics(self.model, self.data)
+        return (self.data.xpos[self.body_ids].copy(), _xyzw(self.data.xquat[self.body_ids]),
+                self.data.xpos[self.flange].copy())
+
+
+@dataclass
+class SamplerLog:
+    sid: str
+    index: int
+    arms: int | None = None
+    buffers: dict = field(default_factory=dict)   # port -> RowBuffer
+    rows: dict = field(default_factory=dict)      # port -> rows flushed so far
+    last_time_s: float = 0.0
+    last_status: np.ndarray | None = None
+    last_target: np.ndarray | None = None
+    wrench: np.ndarray | None = None              # (K, 6), newest commanded
+    pose_model: PoseModel | None = None
+    next_pose_t: float = -math.inf
+    pose_t: list = field(default_factory=list)
+    pose_xyz: list = field(default_factory=list)
+    pose_quat: list = field(default_factory=list)
+    arrow_origin: list = field(default_factory=list)
+    arrow_vec: list = field(default_factory=list)
+    stats_prev: dict = field(default_factory=dict)   # service -> previous stats
+
+
+class RecorderCore:
+    """Turns raw payloads into batched rows; flush() writes them to the sink."""
+
+    def __init__(self, cfg: RecorderConfig, sink: Sink, rejections, signals=SIGNALS):
+        self.cfg, self.sink, self.rejections = cfg, sink, rejections
+        self.signals = {s.port: s for s in signals}
+        self.samplers: dict[str, SamplerLog] = {}
+        self.received = 0
+
+    # --- input ----------------------------------------------------------------------------------
+    def sampler(self, sid: str) -> SamplerLog:
+        s = self.samplers.get(sid)
+        if s is None:
+            s = self.samplers[sid] = SamplerLog(sid, len(self.samplers))
+        return s
+
+    def handle(self, sid: str, port: str, raw: bytes) -> bool:
+        """One raw payload from a port of a sampler; False (and counted) when rejected."""
+        self.received += 1
+        if port in self.signals:
+            return self._handle_signal(self.sampler(sid), self.signals[port], raw)
+        for stats_port, _fn, service in STATS:
+            if port == stats_port:
+                return self._handle_stats(self.sampler(sid), service, port, raw)
+        raise KeyError(f"unknown port {port!r}")
+
+    def _handle_signal(self, s: SamplerLog, sig: Signal, raw: bytes) -> bool:
+        try:
+            msg = codec.decode(raw, sig.kind, s.arms)
+        except CodecError as e:
+            self.rejections.reject(f"{s.sid}/{sig.port}", e)
+            return False
+        if s.arms is None:
+            s.arms = msg.arms
+        buf = s.buffers.get(sig.port)
+        if buf is None:
+            widths = [msg[f].shape[1] for f, _ in sig.leaves]
+            buf = s.buffers[sig.port] = RowBuffer(msg.arms, sum(widths))
+            buf.widths = widths
+        block = msg[sig.leaves[0][0]] if len(sig.leaves) == 1 else np.concatenate([msg[f] for f, _ in sig.leaves], axis=1)
+        if sig.clock == "message":
+            t, seq = msg.sim_time_s, msg.seq
+            s.last_time_s = max(s.last_time_s, t)
+        else:
+            t, seq = s.last_time_s, msg.seq
+        buf.append(t, seq, block)
+        if sig.events is not None:
+            sig.events(self, s, msg)
+        if sig.port == "wrench":
+            s.wrench = msg["wrench"].copy()
+        if sig.kind == Kind.STATE:
+            self._maybe_pose(s, msg)
+        if buf.n >= self.cfg.max_rows_per_flush:
+            self._flush_buffer(s, sig, buf)
+        return True
+
+    def _maybe_pose(self, s: SamplerLog, msg: codec.Message) -> None:
+        if self.cfg.pose_rate_hz <= 0 or self.cfg.pose_max_arms == 0 or msg.sim_time_s < s.next_pose_t:
+            return
+        s.next_pose_t = msg.sim_time_s + 1.0 / self.cfg.pose_rate_hz
+        if s.pose_model is None:
+            s.pose_model = PoseModel(msg.arms, self.cfg.pose_max_arms)
+            self._log_geometry(s)
+        xyz, quat, flange = s.pose_model.poses(msg["q"])
+        s.pose_t.append(msg.sim_time_s)
+        s.pose_xyz.append(xyz)
+        s.pose_quat.append(quat)
+        shown = len(flange)
+        force = np.zeros((shown, 3)) if s.wrench is None else s.wrench[:shown, :3]
+        s.arrow_origin.append(flange)
+        s.arrow_vec.append(force * self.cfg.arrow_scale_m_per_n)
+
+    def _log_geometry(self, s: SamplerLog) -> None:
+        pm = s.pose_model
+        self.sink.static_transform(world_path(s.sid), (-SAMPLER_SPACING_M * s.index, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+        xyz, quat, _ = pm.poses(np.zeros((s.arms, 6)))
+        for b, name in enumerate(pm.body_names):
+            if not pm.moving[b]:
+                self.sink.static_transform(body_path(s.sid, name), xyz[b], quat[b])
+            for j, g in enumerate(pm.geoms[name]):
+                self.sink.geometry(f"{body_path(s.sid, name)}/g{j}", g)
+
+    def _handle_stats(self, s: SamplerLog, service: str, port: str, raw: bytes) -> bool:
+        try:
+            stats = json.loads(bytes(raw).decode())
+            if not isinstance(stats, dict):
+                raise ValueError("stats JSON is not an object")
+        except (ValueError, UnicodeDecodeError) as e:
+            self.rejections.reject(f"{s.sid}/{port}", e)
+            return False
+        t = s.last_time_s
+        for name, v in sorted(stats.items()):
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
+                self.sink.scalars(stats_path(s.sid, service, name), [t], None, [[float(v)]])
+        prev = s.stats_prev.get(service, {})
+        for name in FAULT_COUNTERS:
+            new, old = stats.get(name), prev.get(name, 0)
+            if isinstance(new, (int, float)) and isinstance(old, (int, float)) and new > old:
+                self.event(s, t, f"{service}: {name} {old} -> {new}", "warn")
+        if stats.get("braked") and not prev.get("braked"):
+            self.event(s, t, f"{service}: brakes hold the arms (no torque command)", "error")
+        if stats.get("stale") and not prev.get("stale"):
+            self.event(s, t, f"{service}: state stream stale", "warn")
+        s.stats_prev[service] = stats
+        return True
+
+    def liveliness(self, key: str, alive: bool) -> str | None:
+        """A liveliness PUT/DELETE of a service token; returns the sampler id (None if not ours)."""
+        try:
+            sid = keys.sampler_of(key)
+        except ValueError:
+            return None
+        service = str(key).rsplit("/", 1)[-1]
+        s = self.samplers.get(sid)
+        t = s.last_time_s if s else 0.0
+        level = "info" if alive else "warn"
+        text = f"{sid}: {service} {'joined' if alive else 'lost'}"
+        self.sink.event(GLOBAL_EVENTS, t, text, level)
+        if s is not None:
+            self.event(s, t, text, level)
+        return sid
+
+    def event(self, s: SamplerLog, time_s: float, text: str, level: str = "info") -> None:
+        self.sink.event(events_path(s.sid), time_s, text, level)
+
+    # --- output ---------------------------------------------------------------------------------
+    def _flush_buffer(self, s: SamplerLog, sig: Signal, buf: RowBuffer) -> None:
+        if buf.n == 0:
+            return
+        t, seq, data = buf.take()
+        seqs = seq if sig.clock == "message" else None
+        for k in range(buf.arms):
+            c0 = 0
+            for (_f, leaf), w in zip(sig.leaves, buf.widths):
+                self.sink.scalars(signal_path(s.sid, k, leaf), t, seqs, data[:, k, c0:c0 + w])
+                c0 += w
+        s.rows[sig.port] = s.rows.get(sig.port, 0) + len(t)
+
+    def flush(self) -> None:
+        for s in self.samplers.values():
+            for port, buf in s.buffers.items():
+                self._flush_buffer(s, self.signals[port], buf)
+            if s.pose_t:
+                t = np.array(s.pose_t)
+                xyz, quat = np.stack(s.pose_xyz), np.stack(s.pose_quat)
+                pm = s.pose_model
+                for b in np.flatnonzero(pm.moving):
+                    self.sink.transforms(body_path(s.sid, pm.body_names[b]), t, xyz[:, b], quat[:, b])
+                self.sink.arrows(wrench_arrow_path(s.sid), t, np.stack(s.arrow_origin), np.stack(s.arrow_vec))
+                s.rows["pose"] = s.rows.get("pose", 0) + len(t)
+                s.pose_t, s.pose_xyz, s.pose_quat, s.arrow_origin, s.arrow_vec = [], [], [], [], []
+
+    def pending_rows(self) -> int:
+        return sum(b.n for s in self.samplers.values() for b in s.buffers.values())
+
+    def stats(self) -> dict:
+        return dict(received=self.received, rejected=dict(self.rejections.counts), rejected_total=self.rejections.total,
+                    samplers={sid: dict(arms=s.arms, rows=dict(s.rows)) for sid, s in self.samplers.items()})
