@@ -551,7 +551,7 @@ def cv_model_space(q, payload, tau, specialist: ELMConfig, hidden_sizes=GENERALI
             g, c = gram(hg_tr), matmul(hg_tr.T, torch.as_tensor(targets, device=hg_tr.device))
             for li, w in enumerate(solve_gram_eigh(g, c, lambdas)):
                 wg = w.cpu().numpy().T.reshape(6, specialist.n_hidden, r)        # (O, R_S, R_G)
-                z = np.einsum("nj,ojg->nog", h_val, wg)
+                z = (h_val @ wg.transpose(1, 0, 2).reshape(specialist.n_hidden, -1)).reshape(-1, 6, r)
                 pred = np.einsum("nog,ng->no", z, hg_val)
                 mse[ri, li, fi], euclid[ri, li, fi] = _errors(pred, tau[f], list(JOINTS_2_5))
         done += 1
