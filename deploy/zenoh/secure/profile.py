@@ -1,0 +1,164 @@
+"""Generate the secured profile: the router's Zenoh config (TLS, user/password, access control), a
+password dictionary and one client config per user.
+
+    python deploy/zenoh/secure/profile.py --certs deploy/zenoh/secure/certs --out deploy/zenoh/secure/certs \
+        --samplers s0,s1 [--users-file passwords.txt]
+
+Roles (docs/security.md), every key from shared/keys.py's namespace ahl/<sampler_id>/...:
+  sampler    user sim-<sid>: publishes its own state and stats, holds its own liveliness token,
+             answers its own static-torque queries; receives its own torque, teleport, payload, wrench
+  controller user pid-<sid>: publishes its own torque and stats, its own liveliness token; receives
+             its own state and targets
+  collector  users collector, operator: publishes targets, teleports, payloads and wrenches of any
+             sampler, its progress and liveliness; queries static torque; reads everything
+  observer   user observer: reads everything (subscribe, liveliness), publishes and queries nothing
+Default permission: deny. Ingress (client -> router) and egress (router -> client) rules are split,
+so that being allowed to receive a key never allows publishing it. A publisher also needs the egress
+`declare_subscriber` of the keys it publishes: a declared Zenoh publisher sends only once the router
+has told it of a matching subscriber (without it, measured: only the first put got through).
+"""
+import argparse
+import json
+import secrets
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
+from shared import keys  # noqa: E402
+
+DECLARES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
+
+
+def _rule(rid, flow, messages, key_exprs):
+    return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
+
+
+def sampler_rules(sid: str) -> list[dict]:
+    inputs = [keys.sim_teleport(sid), keys.sim_payload(sid), keys.sim_wrench(sid), keys.pid_torque(sid)]
+    static = keys.sim_static_torque(sid)
+    return [
+        _rule(f"sim-{sid}-out", "ingress", ["put"], [keys.sim_state(sid), keys.sim_stats(sid)]),
+        _rule(f"sim-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "sim")]),
+        _rule(f"sim-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
+        _rule(f"sim-{sid}-serve", "ingress", ["declare_queryable", "reply"], [static]),
+        _rule(f"sim-{sid}-in", "egress", ["put"], inputs),
+        _rule(f"sim-{sid}-queries", "egress", ["query"], [static]),
+        # A declared publisher sends only where the router has told it of a matching subscriber.
+        _rule(f"sim-{sid}-readers", "egress", ["declare_subscriber"], [keys.sim_state(sid), keys.sim_stats(sid)]),
+    ]
+
+
+def controller_rules(sid: str) -> list[dict]:
+    inputs = [keys.sim_state(sid), keys.pid_target(sid)]
+    return [
+        _rule(f"pid-{sid}-out", "ingress", ["put"], [keys.pid_torque(sid), keys.pid_stats(sid)]),
+        _rule(f"pid-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "pid")]),
+        _rule(f"pid-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
+        _rule(f"pid-{sid}-in", "egress", ["put"], inputs),
+        _rule(f"pid-{sid}-readers", "egress", ["declare_subscriber"], [keys.pid_torque(sid), keys.pid_stats(sid)]),
+    ]
+
+
+def collector_rules() -> list[dict]:
+    every = f"{keys.ROOT}/*"
+    commands = [f"{every}/sim/teleport", f"{every}/sim/payload", f"{every}/sim/wrench", f"{every}/pid/target"]
+    return [
+        _rule("collector-commands", "ingress", ["put"], commands + [keys.collector_progress()]),
+        _rule("collector-token", "ingress", ["liveliness_token"], [keys.collector_alive()]),
+        _rule("collector-read", "ingress", DECLARES, [f"{keys.ROOT}/**"]),
+        _rule("collector-query", "ingress", ["query"], [f"{every}/sim/static_torque"]),
+        _rule("collector-recv", "egress", ["put", "liveliness_token", "reply"], [f"{keys.ROOT}/**"]),
+        _rule("collector-readers", "egress", ["declare_subscriber"], commands + [keys.collector_progress()]),
+        _rule("collector-servers", "egress", ["declare_queryable"], [f"{every}/sim/static_torque"]),
+    ]
+
+
+def observer_rules() -> list[dict]:
+    return [
+        _rule("observer-read", "ingress", DECLARES, [f"{keys.ROOT}/**"]),
+        _rule("observer-recv", "egress", ["put", "liveliness_token"], [f"{keys.ROOT}/**"]),
+    ]
+
+
+def users_for(samplers) -> dict[str, str]:
+    """user -> role policy id."""
+    u = {"collector": "collector", "operator": "collector", "observer": "observer"}
+    for sid in samplers:
+        u[f"sim-{sid}"] = f"sampler-{sid}"
+        u[f"pid-{sid}"] = f"controller-{sid}"
+    return u
+
+
+def access_control(samplers) -> dict:
+    groups = {"collector": collector_rules(), "observer": observer_rules()}
+    for sid in samplers:
+        groups[f"sampler-{sid}"] = sampler_rules(sid)
+        groups[f"controller-{sid}"] = controller_rules(sid)
+    users = users_for(samplers)
+    rules, subjects, policies = [], [], []
+    for role, role_rules in groups.items():
+        rules += role_rules
+        subjects.append({"id": f"who-{role}", "usernames": sorted(u for u, r in users.items() if r == role)})
+        policies.append({"rules": [r["id"] for r in role_rules], "subjects": [f"who-{role}"]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects, "policies": policies}
+
+
+def router_config(certs: Path, passwords: Path, samplers, lease_ms: int = 3000) -> dict:
+    return {
+        "mode": "router",
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {
+            "shared_memory": {"enabled": False},
+            "link": {"tx": {"lease": lease_ms, "keep_alive": 4},
+                     "tls": {"listen_certificate": str(certs / "router.pem"),
+                             "listen_private_key": str(certs / "router.key")}},
+            "auth": {"usrpwd": {"dictionary_file": str(passwords)}},
+        },
+        "access_control": access_control(samplers),
+    }
+
+
+def client_config(certs: Path, user: str | None, password: str | None, lease_ms: int = 3000) -> dict:
+    tx = {"lease": lease_ms, "keep_alive": 4}
+    link = {"tx": tx, "tls": {"root_ca_certificate": str(certs / "ca.pem")}}
+    transport = {"shared_memory": {"enabled": False}, "link": link}
+    if user is not None:
+        transport["auth"] = {"usrpwd": {"user": user, "password": password}}
+    return {"mode": "client",
+            "connect": {"endpoints": ["tls/localhost:7447"], "timeout_ms": -1, "exit_on_failure": False,
+                        "retry": {"period_init_ms": 250, "period_max_ms": 2000, "period_increase_factor": 2}},
+            "scouting": {"multicast": {"enabled": False}}, "transport": transport}
+
+
+def write_profile(certs, out, samplers, passwords: dict | None = None) -> dict[str, str]:
+    """Write router.json5, passwords.txt and client-<user>.json5 into out; returns user -> password."""
+    certs, out = Path(certs).resolve(), Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    users = users_for(samplers)
+    pw = {u: (passwords or {}).get(u) or secrets.token_urlsafe(18) for u in users}
+    dictionary = out / "passwords.txt"
+    dictionary.write_text("".join(f"{u}:{p}\n" for u, p in pw.items()))
+    dictionary.chmod(0o600)
+    (out / "router.json5").write_text(json.dumps(router_config(certs, dictionary, samplers), indent=2))
+    for u, p in pw.items():
+        f = out / f"client-{u}.json5"
+        f.write_text(json.dumps(client_config(certs, u, p), indent=2))
+        f.chmod(0o600)
+    return pw
+
+
+def main(argv=None) -> None:
+    here = Path(__file__).resolve().parent
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--certs", type=Path, default=here / "certs", help="directory made by make_certs.sh")
+    ap.add_argument("--out", type=Path, default=here / "certs", help="where the configs go (keep it private)")
+    ap.add_argument("--samplers", default="s0,s1", help="comma-separated sampler ids")
+    args = ap.parse_args(argv)
+    sids = [keys.check_id(s) for s in args.samplers.split(",") if s]
+    pw = write_profile(args.certs, args.out, sids)
+    print(f"wrote {args.out}/router.json5, passwords.txt and client configs for {', '.join(pw)}")
+
+
+if __name__ == "__main__":
+    main()
