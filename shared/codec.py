@@ -38,6 +38,10 @@ class Kind(enum.IntEnum):
     WRENCH = 6         # virtual human -> sim: force xyz [N], torque xyz [Nm], world frame, at flange
     STATIC_REQUEST = 7  # query to sim: postures + payloads
     STATIC_REPLY = 8    # reply: static torque
+    # --- adaptive handling (issue 5), appended ---
+    PREDICT_REQUEST = 9   # query to the model server: postures + parameter row
+    PREDICT_REPLY = 10    # reply: predicted torque
+    INTERACTION = 11      # interaction service -> recorder/tests: per-tick status of every arm
 
 
 # Per kind: (field names, width of one arm's row). STATE.status is
@@ -51,9 +55,20 @@ FIELDS = {
     Kind.WRENCH: (("wrench",), 6),
     Kind.STATIC_REQUEST: (("q", "payload"), 6),  # payload row: mass, cog xyz, 0, 0
     Kind.STATIC_REPLY: (("tau",), 6),
+    # PREDICT_REQUEST.param row: payload mass [kg], payload given (1) or not (0), 0, 0, 0, 0.
+    Kind.PREDICT_REQUEST: (("q", "param"), 6),
+    Kind.PREDICT_REPLY: (("tau",), 6),
+    # INTERACTION: tau_hat [Nm], error = tau_hat - tau_measured [Nm], threshold [Nm], active (0/1),
+    # target [rad] after this tick, info (INFO_* below).
+    Kind.INTERACTION: (("tau_hat", "error", "threshold", "active", "target", "info"), 6),
 }
 NAN_ROWS_ALLOWED = frozenset({Kind.TARGET, Kind.TELEPORT, Kind.PAYLOAD})
 STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5), 5
+# PREDICT_REQUEST.param columns; INTERACTION.info columns: payload used by the model [kg], holding
+# (1: posture frozen, e.g. model server gone or state stale), model version (a counter), payload
+# estimate of the last inference [kg] (NaN-free: -1 when none), ticks since the last target update, 0.
+PARAM_PAYLOAD_KG, PARAM_HAS_PAYLOAD = 0, 1
+INFO_PAYLOAD_KG, INFO_HOLDING, INFO_MODEL_VERSION, INFO_PAYLOAD_ESTIMATE, INFO_IDLE_TICKS = 0, 1, 2, 3, 4
 
 
 class CodecError(ValueError):

@@ -96,3 +96,47 @@ def sampler_of(key: str) -> str:
     if len(parts) < 3 or parts[0] != ROOT:
         raise ValueError(f"not an {ROOT} key: {key!r}")
     return parts[1]
+
+
+# --- adaptive handling (issue 5): model server and interaction service -----------------------------
+# Appended section; owned by the handling work (services/model_server, services/interaction,
+# services/virtual_human). docs/protocol.md, section "Adaptive handling", lists them.
+def model_predict() -> str:
+    """Queryable of the model server: PREDICT_REQUEST -> PREDICT_REPLY (selector ``?model=NAME``)."""
+    return f"{ROOT}/model/predict"
+
+
+def model_meta() -> str:
+    """JSON metadata of every artifact the model server holds (published on change and once a
+    period; also a queryable on the same key for late joiners)."""
+    return f"{ROOT}/model/meta"
+
+
+def model_weights() -> str:
+    """Queryable: the artifact's weights (.npz bytes) and metadata (JSON attachment), ``?model=NAME``."""
+    return f"{ROOT}/model/weights"
+
+
+def model_stats() -> str:
+    """JSON counters of the model server, once a period."""
+    return f"{ROOT}/model/stats"
+
+
+def model_alive() -> str:
+    """Liveliness token of the model server."""
+    return f"{ROOT}/model/alive"
+
+
+def interaction_status(sampler_id: str) -> str:
+    """INTERACTION messages: predicted torque, error, threshold, active flags, target, info per arm."""
+    return _k(sampler_id, "interaction", "status")
+
+
+def interaction_stats(sampler_id: str) -> str:
+    """JSON counters and state of the interaction service, once a period."""
+    return _k(sampler_id, "interaction", "stats")
+
+
+def interaction_alive(sampler_id: str) -> str:
+    """Liveliness token of the interaction service of one sampler stack."""
+    return alive(sampler_id, "interaction")

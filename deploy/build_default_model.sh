@@ -1,0 +1,35 @@
+#!/usr/bin/env bash
+# Build the default models of the hand-guiding demo into models/default/ (~2-3 min on 2 cores):
+#   fixed_0kg          fixed-payload ELM, trained on a 4^6 = 4096-posture grid collected at 0 kg
+#   param              parameterised ELM, model space with a readout affine in the payload
+#                      (model_space_linear: W(p) = A + p B; the static torque is linear in the payload
+#                      mass), trained on 4^6 grids at 0 kg and at 3 kg
+#   payload            (only with AHL_WITH_PREDICTOR=1) payload predictor (q, tau) -> kg, Method I,
+#                      on 3000 uniform postures with payloads uniform in 0..5 kg
+# Re-running reuses collected data (the collector resumes); set AHL_REBUILD=1 to start over.
+#   deploy/build_default_model.sh [OUT_DIR=models/default]
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
+OUT="${1:-$ROOT/models/default}"
+DATA="$OUT/data"
+[ "${AHL_REBUILD:-0}" = 1 ] && rm -rf "$OUT"
+mkdir -p "$OUT"
+export AHL_DATA_DIR="$DATA" AHL_HUB_PORT="${AHL_HUB_PORT:-7461}"
+t0=$SECONDS
+echo "== collect fixed_0kg (4096 grid postures)"
+AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixed_0kg 1 64 --values-per-joint 4
+echo "== collect fixed_3kg (4096 grid postures at 3 kg)"
+AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg 1 64 --values-per-joint 4
+echo "== train"
+"$PY" -m services.trainer train --kind fixed --data "$DATA/fixed_0kg" --out "$OUT/fixed_0kg" \
+  --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_0kg"
+"$PY" -m services.trainer train --kind model_space_linear --data "$DATA/fixed_0kg" "$DATA/fixed_3kg" --out "$OUT/param" \
+  --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_3kg"
+if [ "${AHL_WITH_PREDICTOR:-0}" = 1 ]; then
+  AHL_RUN_DIR="$ROOT/runs/build-default-random" bash "$ROOT/deploy/collect.sh" random_0_5kg 1 64 --generator uniform --count 3000
+  "$PY" -m services.trainer train --kind payload_predictor --data "$DATA/random_0_5kg" --out "$OUT/payload" \
+    --hidden 500 --ridge-lambda 1e-6 --eval "$DATA/random_0_5kg"
+fi
+echo "== models in $OUT ($((SECONDS - t0)) s):"
+ls "$OUT"/*.json

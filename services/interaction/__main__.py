@@ -1,0 +1,3 @@
+from services.interaction.main import main
+
+main()

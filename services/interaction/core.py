@@ -1,0 +1,203 @@
+"""Equilibrium-based hand guiding (paper Sec. III-B, Fig. 3), pure: no Zenoh, no clock.
+
+Each tick, for K arms at once (arrays (K, 6)):
+
+    tau_hat  = model(q_p)            q_p = measured q (default) or the current target q* (the paper)
+    error    = tau_hat - tau_meas    [Nm]; at equilibrium tau_meas = g(q) - tau_ext, so
+                                     error = tau_ext, the joint torque of the external force
+    active_i = |error_i| > T_i
+    dq_i     = beta_i * error_i * dt       where active, else 0    (beta in rad / (Nm s))
+    dq_i     = clip(dq_i, -rate_i dt, +rate_i dt)                  (target rate limit)
+    q*       = clamp(q* + dq)  to  q +- max_lead, the Table I workspace and the joint limits
+
+Sign: the simulator's joint dynamics are M qdd + g(q) = tau_motor + J^T F, and the PID's torque at
+rest is tau_meas = g(q) - J^T F: the motor resists the push. error = tau_hat - tau_meas is therefore
++J^T F, the push in joint space, and a positive beta moves the target *with* the push (the paper's
+Delta q_i = beta_i (tau_hat_i - tau_i) with beta > 0). Verified against the simulator
+(tests/test_handling_integration.py: the flange moves along the push).
+
+beta is a rate (rad/(Nm s)), not the paper's per-tick factor, so the behaviour does not depend on the
+rate at which states arrive; the paper's per-tick beta at 500 Hz is beta * 0.002 s.
+
+Payload inference (beyond the paper): when the error exceeds a threshold while the arm is quiet (no
+target update for ``quiet_s``, joint speeds below ``rest_velocity_radps``), the payload is estimated
+from (q, tau) and, if the model at that payload explains the measured torque within the thresholds
+on every joint, the estimate is adopted and the target does not move: an unannounced payload change is
+absorbed. Otherwise the error is a push and the target follows it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from shared.config import require
+from shared.ur5.params import JOINT_LIMIT_RAD, N_JOINTS
+from shared.workspace import clamp_to_workspace, in_workspace
+
+PAYLOAD_MODES = ("fixed", "declared", "inferred")
+PREDICT_AT = ("measured", "target")
+
+# Defaults (docs/handling.md justifies each, by experiment).
+DEFAULT_THRESHOLDS_NM = (1.0, 1.0, 0.6, 0.3, 0.2, 0.2)
+DEFAULT_GAIN = (0.02, 0.02, 0.04, 0.2, 0.2, 0.2)        # rad / (Nm s)
+DEFAULT_RATE_RADPS = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
+
+
+@dataclass(frozen=True)
+class InteractionConfig:
+    SECTION = "interaction"
+    sampler_id: str = field(default="s0", metadata={"help": "sampler stack id"})
+    torque_model: str = field(default="fixed_0kg", metadata={"help": "artifact name (model server) of the torque model"})
+    payload_model: str = field(default="", metadata={"help": "artifact name of a payload predictor ('' = fit in the torque model's space)"})
+    payload_mode: str = field(default="fixed", metadata={"help": "fixed | declared | inferred"})
+    declared_payload_kg: float = field(default=0.0, metadata={"help": "payload given to a parameterised model (declared/initial for inferred)"})
+    payload_range_kg: tuple[float, ...] = field(default=(0.0, 5.0), metadata={"help": "inferred payloads are clipped to this range"})
+    thresholds_nm: tuple[float, ...] = field(default=DEFAULT_THRESHOLDS_NM, metadata={"help": "per-joint thresholds T_i [Nm]"})
+    thresholds_file: str = field(default="", metadata={"help": "JSON thresholds file (thresholds command); overrides thresholds_nm"})
+    threshold_scale: float = field(default=1.0, metadata={"help": "factor applied to the thresholds"})
+    gain_rad_per_nm_s: tuple[float, ...] = field(default=DEFAULT_GAIN, metadata={"help": "beta_i: target rate per Nm of error"})
+    max_rate_radps: tuple[float, ...] = field(default=DEFAULT_RATE_RADPS, metadata={"help": "target rate limit per joint"})
+    max_lead_rad: float = field(default=0.05, metadata={"help": "target stays within this of the measured posture"})
+    predict_at: str = field(default="measured", metadata={"help": "measured | target: posture the model is evaluated at"})
+    rest_velocity_radps: float = field(default=0.3, metadata={"help": "payload inference only below this joint speed"})
+    quiet_s: float = field(default=0.3, metadata={"help": "payload inference only this long after the last target update"})
+    payload_smoothing: float = field(default=1.0, metadata={"help": "weight of a new payload estimate (1 = adopt at once)"})
+    max_dt_s: float = field(default=0.01, metadata={"help": "longer gaps between states are counted as this"})
+    state_timeout_s: float = field(default=0.05, metadata={"help": "no state for this long -> hold"})
+    model_timeout_s: float = field(default=2.0, metadata={"help": "model server: wait this long at start before holding"})
+    status_every: int = field(default=1, metadata={"help": "publish INTERACTION every n-th tick"})
+    stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+
+    def __post_init__(self):
+        require(self.payload_mode in PAYLOAD_MODES, f"payload_mode must be one of {PAYLOAD_MODES}, got {self.payload_mode!r}")
+        require(self.predict_at in PREDICT_AT, f"predict_at must be one of {PREDICT_AT}, got {self.predict_at!r}")
+        for name in ("thresholds_nm", "gain_rad_per_nm_s", "max_rate_radps"):
+            v = getattr(self, name)
+            require(len(v) == N_JOINTS, f"{name} needs {N_JOINTS} values, got {len(v)}")
+            require(all(np.isfinite(x) and x >= 0 for x in v), f"{name} must be finite and >= 0, got {v}")
+        require(len(self.payload_range_kg) == 2 and 0 <= self.payload_range_kg[0] <= self.payload_range_kg[1],
+                f"payload_range_kg must be (min, max) with 0 <= min <= max, got {self.payload_range_kg}")
+        require(self.threshold_scale > 0, "threshold_scale must be > 0")
+        require(self.max_lead_rad > 0, "max_lead_rad must be > 0")
+        require(0 < self.payload_smoothing <= 1, "payload_smoothing must be in (0, 1]")
+        require(self.max_dt_s > 0 and self.state_timeout_s > 0 and self.model_timeout_s > 0, "timeouts must be > 0")
+        require(self.status_every >= 1 and self.stats_period_s > 0, "status_every >= 1, stats_period_s > 0")
+        require(self.declared_payload_kg >= 0, "declared_payload_kg must be >= 0")
+
+
+@dataclass
+class TickResult:
+    target: np.ndarray      # (K, 6) target after this tick [rad]
+    tau_hat: np.ndarray     # (K, 6) [Nm]
+    error: np.ndarray       # (K, 6) tau_hat - tau_meas [Nm]
+    active: np.ndarray      # (K, 6) bool: joint's error above threshold and its target moved
+    changed: bool           # any target changed this tick
+    absorbed: np.ndarray    # (K,) bool: a payload change was absorbed this tick
+
+
+def clamp_target(target, q, max_lead_rad):
+    """Target within q +- max_lead, inside the Table I workspace and the joint limits."""
+    t = np.clip(target, q - max_lead_rad, q + max_lead_rad)
+    t = clamp_to_workspace(t)
+    return np.clip(t, -JOINT_LIMIT_RAD, JOINT_LIMIT_RAD)
+
+
+def fit_payload_grid(predict, q, tau, lo_kg, hi_kg, weights, n_grid=41):
+    """Payload p in [lo, hi] minimising sum_i w_i (predict(q, p)_i - tau_i)^2, one posture (6,).
+
+    A grid of n_grid payloads (one batched predict call), refined by a parabola through the best
+    grid point and its neighbours. predict(q (N,6), p (N,)) -> (N,6)."""
+    if hi_kg <= lo_kg:
+        return float(lo_kg)
+    grid = np.linspace(lo_kg, hi_kg, n_grid)
+    pred = predict(np.repeat(np.asarray(q, float).reshape(1, 6), n_grid, axis=0), grid)
+    cost = ((pred - np.asarray(tau, float).reshape(1, 6)) ** 2 * weights).sum(axis=1)
+    i = int(np.argmin(cost))
+    if 0 < i < n_grid - 1:
+        c0, c1, c2 = cost[i - 1], cost[i], cost[i + 1]
+        den = c0 - 2 * c1 + c2
+        if den > 0:
+            step = grid[1] - grid[0]
+            return float(np.clip(grid[i] + 0.5 * step * (c0 - c2) / den, lo_kg, hi_kg))
+    return float(grid[i])
+
+
+class InteractionCore:
+    """Target postures of K arms under hand guiding. reset(q) first, then tick(...) per state."""
+
+    def __init__(self, cfg: InteractionConfig, arms: int, thresholds_nm=None):
+        self.cfg = cfg
+        self.arms = arms
+        t = np.asarray(cfg.thresholds_nm if thresholds_nm is None else thresholds_nm, float).reshape(-1, N_JOINTS)
+        self.threshold = np.broadcast_to(t * cfg.threshold_scale, (arms, N_JOINTS)).copy()
+        self.gain = np.asarray(cfg.gain_rad_per_nm_s, float)
+        self.rate = np.asarray(cfg.max_rate_radps, float)
+        self.target = None
+        self.payload_kg = np.full(arms, cfg.declared_payload_kg if cfg.payload_mode != "fixed" else 0.0)
+        self.payload_estimate = np.full(arms, -1.0)
+        self.idle_s = np.full(arms, np.inf)   # time since this arm's target last moved
+        self.idle_ticks = np.zeros(arms, dtype=np.int64)
+        self.workspace_ok = np.ones(arms, bool)
+
+    def reset(self, q) -> np.ndarray:
+        """Latch the measured posture as the target (no motion). Arms outside the workspace are
+        frozen (never moved: a clamp would yank them) until reset inside it."""
+        q = np.asarray(q, float).reshape(self.arms, N_JOINTS)
+        self.target = q.copy()
+        self.workspace_ok = in_workspace(q, tol_rad=1e-6)
+        self.idle_s[:] = np.inf
+        self.idle_ticks[:] = 0
+        return self.target.copy()
+
+    def prediction_posture(self, q) -> np.ndarray:
+        """The posture the model is evaluated at this tick (cfg.predict_at)."""
+        return np.asarray(q, float) if self.cfg.predict_at == "measured" or self.target is None else self.target
+
+    def tick(self, q, qd, tau_meas, tau_hat, dt_s, predict=None, estimate=None) -> TickResult:
+        """One control tick. tau_hat = model(prediction_posture(q)) at the current payload_kg.
+
+        Inferred payload mode needs predict(q_p (N,6), p (N,)) -> tau (N,6) and estimate(q_p (6,),
+        tau (6,)) -> payload kg (or None to fit in the model space with fit_payload_grid)."""
+        q = np.asarray(q, float).reshape(self.arms, N_JOINTS)
+        qd = np.asarray(qd, float).reshape(self.arms, N_JOINTS)
+        tau_meas = np.asarray(tau_meas, float).reshape(self.arms, N_JOINTS)
+        tau_hat = np.array(tau_hat, float).reshape(self.arms, N_JOINTS)
+        if self.target is None:
+            self.reset(q)
+        dt = float(np.clip(dt_s, 0.0, self.cfg.max_dt_s))
+        error = tau_hat - tau_meas
+        over = np.abs(error) > self.threshold
+        absorbed = np.zeros(self.arms, bool)
+        if self.cfg.payload_mode == "inferred" and predict is not None:
+            quiet = (self.idle_s >= self.cfg.quiet_s) & (np.abs(qd).max(axis=1) < self.cfg.rest_velocity_radps)
+            for k in np.flatnonzero(over.any(axis=1) & quiet):
+                qp = self.prediction_posture(q)[k]
+                p = estimate(qp, tau_meas[k]) if estimate is not None else None
+                if p is None:
+                    p = fit_payload_grid(predict, qp, tau_meas[k], *self.cfg.payload_range_kg,
+                                         weights=1.0 / np.maximum(self.threshold[k], 1e-6) ** 2)
+                p = float(np.clip(p, *self.cfg.payload_range_kg))
+                self.payload_estimate[k] = p
+                tau_p = predict(qp[None], np.array([p]))[0]
+                if np.all(np.abs(tau_p - tau_meas[k]) <= self.threshold[k]):
+                    a = self.cfg.payload_smoothing
+                    self.payload_kg[k] = (1 - a) * self.payload_kg[k] + a * p
+                    tau_hat[k] = tau_p if a == 1.0 else predict(qp[None], self.payload_kg[k:k + 1])[0]
+                    error[k] = tau_hat[k] - tau_meas[k]
+                    over[k] = False   # explained by the payload: not a push
+                    absorbed[k] = True
+        over &= self.workspace_ok[:, None]
+        step = np.where(over, self.gain * error * dt, 0.0)
+        step = np.clip(step, -self.rate * dt, self.rate * dt)
+        new = self.target + step
+        moved_arms = over.any(axis=1)
+        if moved_arms.any():
+            new[moved_arms] = clamp_target(new[moved_arms], q[moved_arms], self.cfg.max_lead_rad)
+        active = over & (np.abs(new - self.target) > 0)
+        changed = bool(moved_arms.any() and np.any(new != self.target))
+        self.target = new
+        moved = active.any(axis=1)
+        self.idle_s = np.where(moved, 0.0, self.idle_s + dt)
+        self.idle_ticks = np.where(moved, 0, self.idle_ticks + 1)
+        return TickResult(self.target.copy(), tau_hat, error, active, changed, absorbed)

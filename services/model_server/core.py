@@ -1,0 +1,151 @@
+"""Model server logic, pure: a directory of artifacts, versions, and predictions from request bytes.
+
+A model directory holds artifacts written by ``shared.elm.save_artifact``: ``<name>.json`` +
+``<name>.npz`` (or a sub-directory ``<name>/model.json``). The artifact's name is its file stem.
+``ModelStore.scan()`` (called periodically by the service) loads new artifacts and reloads changed ones
+(the weights' sha256 in the JSON changed); a broken artifact is reported and the previous version kept.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from shared import codec, elm
+from shared.codec import PARAM_HAS_PAYLOAD, PARAM_PAYLOAD_KG, CodecError, Kind
+from shared.config import require
+
+MAX_BATCH = codec.MAX_ARMS   # postures per query (the codec's K limit)
+
+
+@dataclass(frozen=True)
+class ModelServerConfig:
+    SECTION = "model_server"
+    model_dir: str = field(default="models/default", metadata={"help": "directory of model artifacts"})
+    default_model: str = field(default="", metadata={"help": "artifact answering a query without ?model= ('' = first by name)"})
+    scan_period_s: float = field(default=1.0, metadata={"help": "how often the directory is checked for new versions"})
+    meta_period_s: float = field(default=1.0, metadata={"help": "period of the metadata publication"})
+    stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+
+    def __post_init__(self):
+        require(self.scan_period_s > 0 and self.meta_period_s > 0 and self.stats_period_s > 0, "periods must be > 0")
+
+
+class RequestError(ValueError):
+    """A query the server answers with an error reply."""
+
+
+@dataclass
+class Entry:
+    name: str
+    json_path: Path
+    npz_path: Path
+    sha256: str
+    version: int          # counts loads of this name (1 = first)
+    model: object
+    metadata: dict
+
+    def describe(self) -> dict:
+        m = self.metadata
+        return {"name": self.name, "kind": m.get("kind"), "version": self.version, "sha256": self.sha256,
+                "payload_kg": m.get("model", {}).get("payload_kg"), "metrics": m.get("metrics"),
+                "inputs": m.get("inputs"), "outputs": m.get("outputs"), "train": m.get("train"),
+                "payload_range_kg": m.get("payload_range_kg") or m.get("dataset_payload_range_kg")}
+
+
+def _artifact_files(model_dir: Path) -> dict[str, Path]:
+    out = {}
+    for j in sorted(model_dir.glob("*.json")):
+        if j.with_suffix(".npz").exists():
+            out[j.stem] = j
+    for j in sorted(model_dir.glob("*/model.json")):
+        if j.with_name("model.npz").exists():
+            out.setdefault(j.parent.name, j)
+    return out
+
+
+class ModelStore:
+    def __init__(self, model_dir, log=None):
+        self.model_dir = Path(model_dir)
+        self.entries: dict[str, Entry] = {}
+        self.generation = 0       # counts changes of the whole store (meta republished on change)
+        self.log = log
+        self.errors: dict[str, str] = {}
+
+    def scan(self) -> list[str]:
+        """Load new / changed artifacts; returns the names (re)loaded."""
+        changed = []
+        if not self.model_dir.is_dir():
+            return changed
+        for name, json_path in _artifact_files(self.model_dir).items():
+            try:
+                meta = json.loads(json_path.read_text())
+                sha = meta.get("weights_sha256", "")
+            except (OSError, ValueError) as e:
+                self._error(name, f"unreadable metadata: {e}")
+                continue
+            old = self.entries.get(name)
+            if old is not None and old.sha256 == sha:
+                continue
+            try:
+                model = elm.load_artifact(json_path)
+            except Exception as e:  # noqa: BLE001 - any broken artifact: keep the old version, say so
+                self._error(name, f"cannot load: {e}")
+                continue
+            npz_path = elm.artifact_paths(json_path)[0]
+            self.entries[name] = Entry(name, json_path, npz_path, sha, (old.version + 1) if old else 1,
+                                       model, model.metadata)
+            self.errors.pop(name, None)
+            changed.append(name)
+        if changed:
+            self.generation += 1
+        return changed
+
+    def _error(self, name, msg):
+        if self.errors.get(name) != msg and self.log is not None:
+            self.log.warning("artifact %s: %s", name, msg)
+        self.errors[name] = msg
+
+    def get(self, name: str, default: str = "") -> Entry:
+        if not name:
+            name = default or (sorted(self.entries)[0] if self.entries else "")
+        if name not in self.entries:
+            raise RequestError(f"no model {name!r}; have {sorted(self.entries)}")
+        return self.entries[name]
+
+    def meta(self) -> dict:
+        return {"generation": self.generation, "model_dir": str(self.model_dir),
+                "models": {n: e.describe() for n, e in sorted(self.entries.items())},
+                "errors": dict(self.errors)}
+
+    def weights(self, name: str, default: str = "") -> tuple[bytes, bytes]:
+        """(npz bytes, JSON metadata bytes) of one artifact, as stored on disk."""
+        e = self.get(name, default)
+        return e.npz_path.read_bytes(), e.json_path.read_bytes()
+
+
+def predict_from_model(model, q, param) -> np.ndarray:
+    """tau (N, 6) for q (N, 6) and param rows (N, 6): a payload is passed where PARAM_HAS_PAYLOAD."""
+    has = param[:, PARAM_HAS_PAYLOAD] != 0
+    if has.any() and not has.all():
+        raise RequestError("either every row or no row of a request gives a payload")
+    payload = param[:, PARAM_PAYLOAD_KG] if has.all() else None
+    if payload is not None and np.any(payload < 0):
+        raise RequestError("payload must be >= 0 kg")
+    try:
+        return np.asarray(model.predict_torque(q, payload), dtype=float)
+    except (ValueError, NotImplementedError) as e:
+        raise RequestError(str(e)) from None
+
+
+def answer_predict(store: ModelStore, raw: bytes, name: str, default: str = "") -> bytes:
+    """PREDICT_REQUEST bytes -> PREDICT_REPLY bytes (same seq); RequestError/CodecError on bad input."""
+    msg = codec.decode(raw, Kind.PREDICT_REQUEST)
+    entry = store.get(name, default)
+    tau = predict_from_model(entry.model, msg["q"], msg["param"])
+    return codec.encode(Kind.PREDICT_REPLY, msg.seq, msg.sim_time_s, tau)
+
+
+__all__ = ["ModelServerConfig", "ModelStore", "RequestError", "CodecError", "answer_predict", "predict_from_model"]

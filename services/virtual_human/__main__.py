@@ -1,0 +1,3 @@
+from services.virtual_human.main import main
+
+main()

@@ -1,0 +1,93 @@
+"""Virtual human: push on a flange with a force profile and report how far the arm followed.
+
+Publishes WRENCH on ahl/<sid>/sim/wrench at rate_hz (the simulator holds the last one), watches
+STATE, and prints one JSON report: flange displacement at release and at the end (world frame, [m]),
+its component along the push, the largest joint speed after release and whether the arm stopped
+(flange moved < stop_tol_m over the last half of after_s). Exit code 0 when the arm followed
+(component along the push >= min_follow_m) and stopped; 1 otherwise (with --check).
+"""
+import argparse
+import json
+import sys
+import time
+
+import numpy as np
+import zenoh
+
+from services.virtual_human.core import PushConfig, wrench
+from shared.config import add_config_args, as_dict, config_from_args
+from shared.stack_client import StackClient
+from shared.ur5 import dh
+from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+
+
+def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3) -> dict:
+    client = StackClient(session, cfg.sampler_id)
+    try:
+        first = client.wait_state(timeout_s=10)
+        arms = first.arms
+        if cfg.arm >= arms:
+            raise ValueError(f"arm {cfg.arm} does not exist (K = {arms})")
+        period = 1.0 / cfg.rate_hz
+        track = []   # (wall t since push start, sim time, flange xyz, max |qd|, pushing)
+
+        def sample(t, pushing):
+            m = client.newest()
+            track.append((t, m.sim_time_s, *dh.flange_position(m["q"][cfg.arm]), float(np.abs(m["qd"][cfg.arm]).max()), pushing))
+
+        t0 = time.monotonic() + cfg.delay_s
+        while time.monotonic() < t0:
+            sample(time.monotonic() - t0, 0.0)
+            time.sleep(period)
+        start_pos = np.array(track[-1][2:5]) if track else dh.flange_position(client.newest()["q"][cfg.arm])
+        end = cfg.duration_s
+        while (t := time.monotonic() - t0) < end:
+            client.wrench(wrench(cfg, t, arms))
+            sample(t, 1.0)
+            time.sleep(period)
+        client.wrench(np.zeros((arms, 6)))
+        release_pos = np.array(track[-1][2:5])
+        while (t := time.monotonic() - t0) < end + cfg.after_s:
+            sample(t, 0.0)
+            time.sleep(period)
+        tr = np.array(track)
+        d = np.asarray(cfg.direction, float)
+        d /= np.linalg.norm(d)
+        final = tr[-1, 2:5]
+        # Stopped: the flange moved less than stop_tol_m between half-way through after_s and the end.
+        mid = int(np.searchsorted(tr[:, 0], end + cfg.after_s / 2))
+        mid = min(mid, len(tr) - 1)
+        moved_late = float(np.linalg.norm(final - tr[mid, 2:5]))
+        after = tr[tr[:, 0] >= end]
+        return dict(sampler_id=cfg.sampler_id, arm=cfg.arm, profile=cfg.profile, force_n=cfg.force_n,
+                    direction=d.tolist(), push_s=end,
+                    displacement_at_release_m=(release_pos - start_pos).tolist(),
+                    displacement_final_m=(final - start_pos).tolist(),
+                    along_push_at_release_m=float((release_pos - start_pos) @ d),
+                    along_push_final_m=float((final - start_pos) @ d),
+                    after_release_m=float(np.linalg.norm(final - release_pos)),
+                    moved_in_last_half_m=moved_late, max_qd_after_release_radps=float(after[:, 5].max()),
+                    final_qd_radps=float(tr[-1, 5]), stopped=bool(moved_late < stop_tol_m))
+    finally:
+        client.close()
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="ahl-push", description=__doc__.splitlines()[0])
+    add_zenoh_args(parser)
+    add_config_args(parser, PushConfig)
+    parser.add_argument("--min-follow-m", type=float, default=0.01, help="--check: least displacement along the push")
+    parser.add_argument("--stop-tol-m", type=float, default=1e-3, help="stopped: moved less than this late after release")
+    parser.add_argument("--check", action="store_true", help="exit 1 unless the arm followed and stopped")
+    args = parser.parse_args(argv)
+    cfg = config_from_args(PushConfig, args)
+    with zenoh.open(zenoh_config_from_args(args)) as session:
+        report = push(session, cfg, args.stop_tol_m)
+    report["config"] = as_dict(cfg)
+    print(json.dumps(report, indent=2))
+    ok = report["along_push_final_m"] >= args.min_follow_m and report["stopped"]
+    return 0 if (ok or not args.check) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
