@@ -1,0 +1,56 @@
+#!/usr/bin/env bash
+# Hand-guiding demo: real-time sim + PID + model server + interaction (+ the Rerun recorder when it
+# exists), a scripted 30 N push along +x for 1 s, and a report of how far the flange followed and
+# whether it stopped after release. Exit code 0 when it followed (>= 2 cm along the push) and stopped.
+#   deploy/demo_handling.sh            (builds models/default first if it is missing)
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
+export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/demo-handling}" AHL_HUB_PORT="${AHL_HUB_PORT:-7463}"
+export AHL_SETTINGS="$ROOT/deploy/config/handling.toml"
+HUB="tcp/127.0.0.1:$AHL_HUB_PORT"
+SID=demo
+MODELS="${AHL_MODEL_DIR:-$ROOT/models/default}"
+[ -f "$MODELS/fixed_0kg.json" ] || bash "$ROOT/deploy/build_default_model.sh" "$MODELS"
+AHL="$ROOT/deploy/ahl"
+trap '"$AHL" stop-all >/dev/null' EXIT
+"$AHL" hub start >/dev/null
+"$AHL" stack start "$SID" >/dev/null
+"$AHL" start model_server services.model_server --settings "$AHL_SETTINGS" --model-dir "$MODELS" >/dev/null
+"$AHL" start "interaction-$SID" services.interaction --settings "$AHL_SETTINGS" --sampler-id "$SID" >/dev/null
+if [ -f "$ROOT/services/recorder/__main__.py" ] && [ "${AHL_RECORD:-1}" = 1 ]; then
+  "$AHL" start "recorder-$SID" services.recorder --sampler-ids "$SID" --save "$AHL_RUN_DIR/handling.rrd" >/dev/null 2>&1 || true
+fi
+# Bring the arm into the Table I workspace (teleport), wait for guiding to be active, then push.
+"$PY" - "$HUB" "$SID" <<'PY'
+import sys, numpy as np, zenoh
+from shared import keys
+from shared.stack_client import StackClient, wait_alive
+from shared.stats_watch import StatsWatch
+from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
+hub, sid = sys.argv[1:3]
+with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
+    for k in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.model_alive(), keys.interaction_alive(sid)):
+        wait_alive(s, k, 60)
+    c = StackClient(s, sid)
+    c.wait_state(timeout_s=20)
+    c.teleport(np.array([[1.0, -1.2, 1.9, -1.5, 0.3, 0.2]]))
+    st = StatsWatch(s, keys.interaction_stats(sid)).wait(lambda x: x["teleport_resets"] >= 1 and not x["holding"], 60)
+    print(f"interaction active: model {st['model']} ({st['model_kind']}), thresholds {st['thresholds_nm']} Nm")
+PY
+set +e
+"$PY" -m services.virtual_human --connect "$HUB" --settings "$AHL_SETTINGS" --sampler-id "$SID" --check \
+  --min-follow-m 0.02 > "$AHL_RUN_DIR/push.json"
+rc=$?
+set -e
+"$PY" - "$AHL_RUN_DIR/push.json" <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))
+print(f"push: {r['force_n']:.0f} N along {r['direction']} for {r['push_s']:.1f} s")
+print(f"flange followed {100 * r['along_push_final_m']:.1f} cm along the push "
+      f"(at release {100 * r['along_push_at_release_m']:.1f} cm, {100 * r['after_release_m']:.1f} cm after release)")
+print(f"after release: {'STOPPED' if r['stopped'] else 'STILL MOVING'} "
+      f"(moved {1000 * r['moved_in_last_half_m']:.2f} mm in the last {r['config']['after_s'] / 2:.1f} s, "
+      f"final joint speed {r['final_qd_radps']:.1e} rad/s)")
+PY
+exit $rc
