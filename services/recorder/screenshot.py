@@ -51,7 +51,7 @@ def image_stats(png: bytes) -> tuple[float, np.ndarray]:
     return float(arr.std()), thumb
 
 
-async def _cdp_screenshots(ws_url: str, url: str, timeout_s: float, min_std: float, log):
+async def _cdp_screenshots(ws_url: str, url: str, timeout_s: float, min_std: float, log, out_png=None):
     import websockets
 
     async with websockets.connect(ws_url, max_size=64 * 2 ** 20) as ws:
@@ -81,6 +81,9 @@ async def _cdp_screenshots(ws_url: str, url: str, timeout_s: float, min_std: flo
                 log(f"screenshot: std {std:.1f}, change {change}")
             if best is None or std >= best[0]:
                 best = (std, png)
+            if out_png:  # the newest one, so a run cut short still leaves an image
+                with open(out_png, "wb") as fh:
+                    fh.write(png)
             if std >= min_std and change is not None and change < 2.0:
                 stable += 1
                 if stable >= 2:
@@ -112,7 +115,7 @@ def screenshot_url(url: str, out_png: str, timeout_s: float = 90.0, width: int =
                 time.sleep(0.2)
             if not pages:
                 raise RuntimeError("chromium opened no page")
-            png, std = asyncio.run(_cdp_screenshots(pages[0]["webSocketDebuggerUrl"], url, timeout_s, min_std, log))
+            png, std = asyncio.run(_cdp_screenshots(pages[0]["webSocketDebuggerUrl"], url, timeout_s, min_std, log, out_png))
         finally:
             proc.terminate()
             try:
@@ -125,18 +128,38 @@ def screenshot_url(url: str, out_png: str, timeout_s: float = 90.0, width: int =
 
 
 class ServedFile:
-    """`rerun --serve-web FILE.rrd` on 127.0.0.1 free ports; .url is the web viewer showing it."""
+    """Our web viewer showing FILE.rrd: `rerun --serve-web` (127.0.0.1) hosts the viewer, and a small
+    CORS-enabled HTTP server (127.0.0.1) serves the file, which the viewer loads by URL; .url opens it."""
 
     def __init__(self, rrd: str):
+        import functools
+        import http.server
+        import threading
+        from pathlib import Path
+
+        rrd = Path(rrd).resolve()
+
+        class Handler(http.server.SimpleHTTPRequestHandler):
+            def end_headers(self):
+                self.send_header("Access-Control-Allow-Origin", "*")
+                super().end_headers()
+
+            def log_message(self, *args):
+                pass
+
+        self.http = http.server.ThreadingHTTPServer(("127.0.0.1", 0), functools.partial(Handler, directory=str(rrd.parent)))
+        threading.Thread(target=self.http.serve_forever, daemon=True).start()
+        file_port = self.http.server_address[1]
         self.grpc_port, self.web_port = free_port(), free_port()
         self.proc = subprocess.Popen(rerun_cli() + ["--serve-web", "--bind", "127.0.0.1", "--port", str(self.grpc_port),
-                                                    "--web-viewer-port", str(self.web_port), str(rrd)],
+                                                    "--web-viewer-port", str(self.web_port)],
                                      stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         wait_port("127.0.0.1", self.web_port, 30.0)
-        wait_port("127.0.0.1", self.grpc_port, 30.0)
-        self.url = (f"http://localhost:{self.web_port}/?url=rerun%2Bhttp%3A%2F%2Flocalhost%3A{self.grpc_port}%2Fproxy")
+        from urllib.parse import quote
+        self.url = f"http://localhost:{self.web_port}/?url=" + quote(f"http://localhost:{file_port}/{rrd.name}", safe="")
 
     def close(self) -> None:
+        self.http.shutdown()
         self.proc.terminate()
         try:
             self.proc.wait(10)
