@@ -7,8 +7,10 @@ Stack: hub + simulator (realtime, 500 Hz, deploy/config/realtime.toml) + PID, an
 process that sends the PID a new target posture every --target-period-s (the arm keeps moving,
 as under hand guiding). Every second the simulator's stats give the deadline counters; every
 --sample-s this process reads each service's resident memory (VmRSS). Memory growth is measured
-from the end of a warm-up (imports, JIT-free numpy caches, Zenoh buffers: the first
---warmup-fraction of the run) to the end; the goal is <= 5 %. A burst is a run of consecutive
+from the end of a warm-up (--warmup-s, at most half the run: measured, the simulator's and the
+PID's RSS rise by 10-17 % in the first ~2 minutes, allocator and Zenoh buffers filling, and are
+flat after) to the end; the goal is <= 5 %. The slope after the warm-up (KiB/min, least squares)
+tells a leak from a plateau. A burst is a run of consecutive
 stats seconds with at least one missed deadline (the counters come once a second, so bursts are
 resolved to a second).
 """
@@ -51,7 +53,7 @@ def bursts(per_second: list[int]) -> dict:
                 longest_burst_s=max(runs, default=0), worst_second=max(per_second, default=0))
 
 
-def soak(minutes: float, target_period_s: float, sample_s: float, warmup_fraction: float, log_dir: Path) -> dict:
+def soak(minutes: float, target_period_s: float, sample_s: float, warmup_s: float, log_dir: Path) -> dict:
     port = free_port()
     hub = f"tcp/127.0.0.1:{port}"
     settings = str(DEPLOY_DIR / "config" / "realtime.toml")
@@ -83,7 +85,7 @@ def soak(minutes: float, target_period_s: float, sample_s: float, warmup_fractio
             home = np.array([0.0, -1.2, 1.2, -1.5, -1.5, 0.0])
             t0 = time.monotonic()
             end = t0 + minutes * 60
-            warm_at = t0 + warmup_fraction * minutes * 60
+            warm_at = t0 + min(warmup_s, minutes * 30)
             rss, warm = [], None
             next_target = next_sample = t0
             while (now := time.monotonic()) < end:
@@ -104,10 +106,13 @@ def soak(minutes: float, target_period_s: float, sample_s: float, warmup_fractio
             sub.undeclare()
         end_rss = rss[-1][1]
         growth = {n: 100.0 * (end_rss[n] - warm[n]) / warm[n] for n in warm}
+        after = [(t, row) for t, row in rss if t >= min(warmup_s, minutes * 30)]
+        slope = {n: float(np.polyfit([t for t, _ in after], [row[n] for _, row in after], 1)[0] * 60)
+                 if len(after) > 2 else 0.0 for n in warm}
         missed = [m for m, _, _ in per_second]
         late = [x for _, x, _ in per_second]
         return dict(minutes=minutes, ticks=final.get("tick"), wall_s=final.get("wall_s"),
-                    rss_kib_warm=warm, rss_kib_end=end_rss, rss_growth_pct=growth,
+                    rss_kib_warm=warm, rss_kib_end=end_rss, rss_growth_pct=growth, rss_slope_kib_per_min=slope,
                     memory_goal_met=all(g <= 5.0 for g in growth.values()),
                     missed_deadlines=final.get("missed_deadlines"), late_commands=final.get("late_commands"),
                     brake_events=final.get("brake_events"), latency_p50_us=final.get("latency_p50_us"),
@@ -123,17 +128,17 @@ def main():
     ap.add_argument("--minutes", type=float, default=30.0)
     ap.add_argument("--target-period-s", type=float, default=2.0)
     ap.add_argument("--sample-s", type=float, default=5.0)
-    ap.add_argument("--warmup-fraction", type=float, default=0.1)
+    ap.add_argument("--warmup-s", type=float, default=120.0, help="memory growth is measured from here (at most half the run)")
     ap.add_argument("--log-dir", type=Path, default=Path("/tmp"))
     ap.add_argument("--json", type=Path, default=None, help="write the full result (with the RSS series) here")
     args = ap.parse_args()
-    r = soak(args.minutes, args.target_period_s, args.sample_s, args.warmup_fraction, args.log_dir)
+    r = soak(args.minutes, args.target_period_s, args.sample_s, args.warmup_s, args.log_dir)
     if args.json:
         args.json.write_text(json.dumps(r, indent=2))
     print(f"soak {r['minutes']:.1f} min: {r['ticks']} ticks in {r['wall_s']:.0f} s")
     for n in r["rss_kib_warm"]:
         print(f"  {n:7s} RSS {r['rss_kib_warm'][n] / 1024:7.1f} -> {r['rss_kib_end'][n] / 1024:7.1f} MiB "
-              f"({r['rss_growth_pct'][n]:+.2f} %)")
+              f"({r['rss_growth_pct'][n]:+.2f} %, {r['rss_slope_kib_per_min'][n]:+.1f} KiB/min after warm-up)")
     print(f"  memory goal (<= 5 %) met: {r['memory_goal_met']}")
     print(f"  missed deadlines {r['missed_deadlines']}, bursts {r['missed_bursts']}")
     print(f"  late commands {r['late_commands']}, bursts {r['late_bursts']}; brake events {r['brake_events']}")
