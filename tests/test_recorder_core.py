@@ -16,7 +16,7 @@ class FakeSink:
 
     def __init__(self):
         self.rows, self.times, self.seqs, self.values = {}, {}, {}, {}
-        self.poses, self.arrows, self.events, self.geoms, self.statics = {}, [], [], [], []
+        self.poses, self.arrow_rows, self.events, self.geoms, self.statics = {}, [], [], [], []
         self.calls = 0
 
     def scalars(self, path, times_s, seqs, values):
@@ -32,7 +32,7 @@ class FakeSink:
         self.poses.setdefault(path, []).extend(np.asarray(times_s).tolist())
 
     def arrows(self, path, times_s, origins, vectors):
-        self.arrows.append((path, np.asarray(origins).shape, np.asarray(vectors)))
+        self.arrow_rows.append((path, np.asarray(origins).shape, np.asarray(vectors)))
 
     def event(self, path, time_s, text, level="info"):
         self.events.append((path, time_s, text, level))
@@ -146,7 +146,7 @@ def test_poses_are_decimated_to_pose_rate_in_sim_time():
     assert "/s0/world/a0_base" not in sink.poses, "the base does not move: logged once, statically"
     assert "/s0/world/a0_base" in sink.statics
     assert ("/s0/world/a1_link2/g1", "capsule") in sink.geoms
-    path, shape, vec = sink.arrows[0]
+    path, shape, vec = sink.arrow_rows[0]
     assert path == "/s0/world/wrench" and shape == (50, 2, 3)
     assert sink.rows["/s0/arm0/q"] == 500, "scalars stay at full rate"
 
