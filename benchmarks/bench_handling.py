@@ -131,7 +131,8 @@ def main(argv=None) -> int:
             c.wait_state(timeout_s=20)
             c.teleport(np.array([[1.0, -1.2, 1.9, -1.5, 0.3, 0.2]]))
             stats = StatsWatch(s, keys.interaction_stats(sid))
-            stats.wait(lambda x: x["teleport_resets"] >= 1 and not x["holding"], 60)
+            q0 = [1.0, -1.2, 1.9, -1.5, 0.3, 0.2]
+            stats.wait(lambda x: not x["holding"] and x["target"] and np.allclose(x["target"][0], q0, atol=1e-3), 60)
             seen = {"state_wall": {}, "first_target": None}
             onset = {"t": None}
 

@@ -35,7 +35,7 @@ with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
     c = StackClient(s, sid)
     c.wait_state(timeout_s=20)
     c.teleport(np.array([[1.0, -1.2, 1.9, -1.5, 0.3, 0.2]]))
-    st = StatsWatch(s, keys.interaction_stats(sid)).wait(lambda x: x["teleport_resets"] >= 1 and not x["holding"], 60)
+    st = StatsWatch(s, keys.interaction_stats(sid)).wait(lambda x: not x["holding"] and x["target"] and np.allclose(x["target"][0], [1.0, -1.2, 1.9, -1.5, 0.3, 0.2], atol=1e-3), 60)
     print(f"interaction active: model {st['model']} ({st['model_kind']}), thresholds {st['thresholds_nm']} Nm")
 PY
 set +e

@@ -42,7 +42,7 @@ def _stack(services, session, sid, model_dir, *interaction_args):
     client.teleport(Q0[None])
     stats = StatsWatch(session, keys.interaction_stats(sid))
     # Guiding once the teleport has settled (the service holds for its settle time after a teleport).
-    stats.wait(lambda s: s["teleport_resets"] >= 1 and not s["holding"], timeout_s=30)
+    stats.wait(lambda s: not s["holding"] and s["target"] and np.allclose(s["target"][0], Q0, atol=1e-3), timeout_s=30)
     return client, stats, server, inter
 
 
