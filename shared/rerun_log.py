@@ -113,7 +113,7 @@ def blueprint(sampler_id: str = "s0", arm: int = 0) -> rrb.Blueprint:
     grid = rrb.Grid(*[joint_view(j, title, leaves) for title, leaves in rows for j in range(6)],
                     grid_columns=6, name=f"{sampler_id}/arm{arm} per joint")
     left = rrb.Vertical(
-        rrb.Spatial3DView(name="arms", origin="/", contents=["/*/world/**"]),
+        rrb.Spatial3DView(name="arms", origin="/", contents=["/**"]),  # 3D views skip the scalars
         rrb.TextLogView(name="events", origin="/", contents=["/events", "/*/events"]),
         row_shares=[3, 1])
     return rrb.Blueprint(rrb.Horizontal(left, grid, column_shares=[1, 2]),

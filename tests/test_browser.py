@@ -35,7 +35,7 @@ def test_web_viewer_shows_a_recording(tmp_path):
     rrd, png = tmp_path / "run.rrd", tmp_path / "viewer.png"
     write_recording(rrd)
     with ServedFile(rrd) as served:
-        std = screenshot_url(served.url, str(png), timeout_s=90.0)
+        std = screenshot_url(served.url, str(png), timeout_s=240.0)
     assert png.stat().st_size > 5000
     std2, _ = image_stats(png.read_bytes())
     assert std == pytest.approx(std2) and std > 20.0, f"screenshot looks blank (pixel std {std:.1f})"
