@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator, brake
@@ -101,3 +102,31 @@ def test_prepared_step_is_bit_identical_to_a_plain_step():
         b.step(tau)
     np.testing.assert_array_equal(a.q, b.q)
     np.testing.assert_array_equal(a.qd, b.qd)
+
+
+def test_attachment_hook_adds_mass_and_joint_forces(monkeypatch):
+    from shared import attachments
+    from shared.ur5.mjcf import Attachment
+
+    class Weight(Attachment):
+        """1 kg at the elbow frame's origin and a constant 2 Nm on joint 5."""
+        name = "test_weight"
+
+        def frame_xml(self, prefix):
+            return {3: f'<body name="{prefix}weight"><inertial pos="0 0 0" mass="1" diaginertia="1e-4 1e-4 1e-4"/></body>'}
+
+        def joint_forces(self, model, data, prefix):
+            return np.array([0, 0, 0, 0, 2.0, 0])
+
+    monkeypatch.setitem(attachments.SCENARIOS, "test_weight", Weight)
+    plain, loaded = Simulator(SimConfig()), Simulator(SimConfig(scenario="test_weight"))
+    q = Q_A[None]
+    extra = loaded.static_torque(q, [[0, 0, 0, 0.05]]) - plain.static_torque(q, [[0, 0, 0, 0.05]])
+    # 1 kg at DH frame 3 (the wrist-1 joint centre) loads joints 2 and 3 like a point mass there;
+    # the external 2 Nm on joint 5 means the motor needs 2 Nm less.
+    frames = dh.forward_frames(Q_A)
+    lever = lambda j: np.cross(frames[j, :3, 2], frames[3, :3, 3] - frames[j, :3, 3])[2] * 9.81
+    np.testing.assert_allclose(extra[0, 1:3], [lever(1), lever(2)], atol=1e-9)
+    np.testing.assert_allclose(extra[0, 4], -2.0, atol=1e-9)
+    with pytest.raises(ValueError, match="scenario"):
+        SimConfig(scenario="nope")

@@ -9,9 +9,10 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from shared.attachments import SCENARIOS, attachment_for
 from shared.config import require
 from shared.ur5.dh import DEFAULT_PAYLOAD_COG_M
-from shared.ur5.mjcf import JointSettings, arm_prefix, build_mjcf
+from shared.ur5.mjcf import Attachment, JointSettings, arm_prefix, build_mjcf
 from shared.ur5.params import N_JOINTS, Q_UPRIGHT, TORQUE_LIMIT_NM
 
 CLOCK_MODES = ("lockstep", "realtime")
@@ -37,6 +38,7 @@ class SimConfig:
     lockstep_timeout_s: float = field(default=1.0, metadata={"help": "lockstep: republish state if no torque by then"})
     command_timeout_s: float = field(default=0.1, metadata={"help": "realtime: no torque for this long -> hold alarm"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+    scenario: str = field(default="", metadata={"help": f"unmodelled attachment on every arm: {', '.join(SCENARIOS) or 'none yet'}"})
 
     def __post_init__(self):
         require(1 <= self.arms <= 4096, f"arms must be in 1..4096, got {self.arms}")
@@ -50,6 +52,8 @@ class SimConfig:
             require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         require(len(self.payload_cog_m) == 3, f"payload_cog_m needs 3 values, got {self.payload_cog_m}")
         require(len(self.initial_q_rad) == N_JOINTS, f"initial_q_rad needs 6 values, got {self.initial_q_rad}")
+        require(self.scenario == "" or self.scenario in SCENARIOS,
+                f"scenario must be one of {sorted(SCENARIOS)} (or empty), got {self.scenario!r}")
         require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
                 "timeouts and stats_period_s must be > 0")
 
@@ -63,7 +67,8 @@ class SimConfig:
 
 
 def build_model(cfg: SimConfig, arms: int | None = None) -> mujoco.MjModel:
-    xml = build_mjcf(arms or cfg.arms, cfg.physics_step_s, cfg.joints, cfg.payload_kg, cfg.payload_cog_m)
+    xml = build_mjcf(arms or cfg.arms, cfg.physics_step_s, cfg.joints, cfg.payload_kg, cfg.payload_cog_m,
+                     attachment_for(cfg.scenario))
     return mujoco.MjModel.from_xml_string(xml)
 
 
@@ -72,6 +77,8 @@ class Simulator:
 
     def __init__(self, cfg: SimConfig):
         self.cfg = cfg
+        self.attachment = attachment_for(cfg.scenario)
+        self._has_forces = type(self.attachment).joint_forces is not Attachment.joint_forces
         self.model = build_model(cfg)
         self.data = mujoco.MjData(self.model)
         k = cfg.arms
@@ -148,18 +155,27 @@ class Simulator:
             if not self._prepared:
                 mujoco.mj_step1(self.model, self.data)
             self._prepared = False
-            if pushed.size:
-                self._apply_wrenches(pushed)
+            if pushed.size or self._has_forces:
+                self.data.qfrc_applied[:] = 0.0
+                if pushed.size:
+                    self._apply_wrenches(pushed)
+                if self._has_forces:
+                    self._apply_attachment_forces(self.model, self.data, self.arms, self.data.qfrc_applied, 1.0)
             mujoco.mj_step2(self.model, self.data)
         self.tick += 1
 
     def _apply_wrenches(self, arms_idx) -> None:
         # The wrench acts at the flange origin (not the payload CoM): mj_applyFT maps it to joint space.
-        self.data.qfrc_applied[:] = 0.0
         for i in arms_idx:
             point = self.data.xpos[self._flange_body[i]]
             mujoco.mj_applyFT(self.model, self.data, self.wrench[i, :3], self.wrench[i, 3:], point,
                               int(self._flange_body[i]), self.data.qfrc_applied)
+
+    def _apply_attachment_forces(self, model, data, arms, out, sign) -> None:
+        for k in range(arms):
+            f = self.attachment.joint_forces(model, data, arm_prefix(k))
+            if f is not None:
+                out[k * N_JOINTS:(k + 1) * N_JOINTS] += sign * np.asarray(f, dtype=float)
 
     def teleport(self, q: np.ndarray) -> np.ndarray:
         """Set postures of the arms whose row is finite (qvel = 0); returns the mask of arms moved."""
@@ -212,6 +228,8 @@ class Simulator:
             d.qacc[:] = 0.0
             mujoco.mj_inverse(m, d)
             out[n] = d.qfrc_inverse
+            if self._has_forces:  # applied forces are not part of mj_inverse: the motors need less
+                self._apply_attachment_forces(m, d, 1, out[n], -1.0)
         return out
 
 

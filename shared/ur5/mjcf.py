@@ -22,6 +22,35 @@ LINK_RADIUS_M = (0.06, 0.054, 0.04, 0.035, 0.035, 0.03)
 PAYLOAD_RADIUS_M = 0.04
 
 
+class Attachment:
+    """Something mounted on the arm that nobody modelled (a hose package, a shield, a cable).
+
+    Scenarios live in shared/attachments.py; the defaults add nothing. ``prefix`` is the arm's name
+    prefix (``a{k}_``): every name an attachment creates must start with it."""
+    name = "none"
+
+    def frame_xml(self, prefix: str) -> dict:
+        """MJCF inside DH frame i's body (rigid with link i), keyed by i = 1..6."""
+        return {}
+
+    def world_xml(self, prefix: str, base_pos) -> str:
+        """MJCF in the worldbody (fixed anchors); base_pos is the arm's base position (x, y, z)."""
+        return ""
+
+    def model_xml(self, prefix: str) -> str:
+        """Top-level MJCF sections (e.g. <tendon>, <equality>) for this arm."""
+        return ""
+
+    def joint_forces(self, model, data, prefix: str):
+        """Extra joint torques (6,) at the current kinematics (e.g. a nonlinear spring), or None.
+
+        Called after the positions are computed, each physics step; added to qfrc_applied."""
+        return None
+
+
+NO_ATTACHMENT = Attachment()
+
+
 @dataclass(frozen=True)
 class JointSettings:
     """Joint mechanics. Armature models the geared rotor's reflected inertia (see ur5.md)."""
@@ -47,8 +76,13 @@ def _rx(alpha):
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
 
 
-def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m) -> tuple[str, str]:
+def base_position(k: int) -> tuple:
+    return (0.0, k * ARM_SPACING_M, 0.0)
+
+
+def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, attachment: Attachment) -> tuple[str, str]:
     p = arm_prefix(k)
+    extras = attachment.frame_xml(p)
     body = [f'<body name="{p}base" pos="0 {k * ARM_SPACING_M:.6g} 0">',
             f'<inertial pos="0 0 0.03" mass="{BASE_MASS_KG}" diaginertia="0.0072 0.0072 0.0072"/>',
             '<geom type="cylinder" size="0.075 0.045" pos="0 0 0.045" rgba="0.3 0.3 0.35 1"/>']
@@ -70,6 +104,8 @@ def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m) ->
         if np.linalg.norm(child) > 1e-9:
             body.append(f'<geom type="capsule" fromto="0 0 0 {_fmt(child)}" size="{0.8 * r:.3g}" rgba="0.75 0.78 0.82 1"/>')
         body.append(f'<body name="{p}frame{i + 1}" pos="{_fmt(child)}" quat="{_fmt(_quat_rx(ALPHA_RAD[i]))}">')
+        if extras.get(i + 1):
+            body.append(extras[i + 1])
         closing = ["</body>", "</body>"] + closing
     cog = np.asarray(payload_cog_m, dtype=float)
     body.append(f'<site name="{p}flange" size="0.01"/>')
@@ -84,12 +120,13 @@ def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m) ->
 
 
 def build_mjcf(arms: int = 1, timestep_s: float = 0.002, joints: JointSettings = JointSettings(),
-               payload_kg: float = 0.0, payload_cog_m=(0.0, 0.0, 0.05), extra_worldbody: str = "",
-               extra_model: str = "") -> str:
-    """MJCF text of K UR5 arms. extra_* let scenarios add attachments (hoses, shields)."""
+               payload_kg: float = 0.0, payload_cog_m=(0.0, 0.0, 0.05), attachment: Attachment = NO_ATTACHMENT) -> str:
+    """MJCF text of K UR5 arms, each carrying the same attachment (none by default)."""
     if arms < 1:
         raise ValueError(f"arms must be >= 1, got {arms}")
-    bodies, acts = zip(*(_arm_xml(k, joints, payload_kg, payload_cog_m) for k in range(arms)))
+    bodies, acts = zip(*(_arm_xml(k, joints, payload_kg, payload_cog_m, attachment) for k in range(arms)))
+    extra_worldbody = "\n".join(attachment.world_xml(arm_prefix(k), base_position(k)) for k in range(arms))
+    extra_model = "\n".join(attachment.model_xml(arm_prefix(k)) for k in range(arms))
     return f"""<mujoco model="ur5_x{arms}">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
   <option timestep="{timestep_s:.10g}" gravity="0 0 {-GRAVITY_MPS2}" integrator="implicitfast">
