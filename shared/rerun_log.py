@@ -14,6 +14,8 @@ Entity tree (one subtree per sampler stack ``<sid>``)::
     /<sid>/world/<body>        Transform3D body pose in the world             (decimated, pose_rate_hz)
     /<sid>/world/<body>/g<j>   Capsules3D / Cylinders3D / Ellipsoids3D        (static, once)
     /<sid>/world/wrench        Arrows3D, one per arm, at the flange           (decimated)
+    /<sid>/arm<k>/tau_pred, error, threshold, threshold_lo (= -threshold), update_active,
+                   interaction_target, interaction_info   Scalars x6  INTERACTION (every tick)
     /<sid>/events              TextLog: teleports, targets, payloads, faults, joins and losses
     /<sid>/stats/<service>/<n> Scalars x1  numeric fields of the services' stats JSON (1 Hz)
     /events                    TextLog: sampler joins and losses of the whole system
@@ -87,10 +89,10 @@ def stats_path(sid: str, service: str, name: str) -> str:
 # Per signal leaf: series names and, per joint-grid row, which plot it belongs to.
 SERIES_NAMES = {"status": STATUS_NAMES, "wrench": WRENCH_NAMES, "payload_cmd": PAYLOAD_NAMES}
 # Joint-grid rows: (row title, leaves plotted, one series per joint). Interaction signals
-# (tau_pred, error, threshold_hi/lo, update_active) are listed already: they show once logged.
+# (tau_pred, error, threshold and its mirror threshold_lo, update_active) from keys.interaction_status.
 POSITION_LEAVES = ("q", "target")
 TORQUE_LEAVES = ("tau_meas", "tau_cmd", "tau_pred")
-ERROR_LEAVES = ("error", "threshold_hi", "threshold_lo", "update_active")
+ERROR_LEAVES = ("error", "threshold", "threshold_lo", "update_active")
 
 
 def series_style(leaf: str, width: int) -> rr.SeriesLines:

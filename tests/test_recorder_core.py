@@ -207,3 +207,18 @@ def test_config_validates():
         RecorderConfig(flush_period_s=0)
     with pytest.raises(ValueError):
         RecorderConfig(sampler_ids=("bad/id",))
+
+
+def test_interaction_signal_with_threshold_band_and_events():
+    core, sink = make(pose_rate_hz=0)
+    core.handle("s0", "state", state(0, 0.0, arms=1))
+    z = np.zeros((1, 6))
+    info = np.array([[0.0, 0, 1, -1, 0, 0]])
+    for i, active in enumerate((0.0, 1.0, 1.0)):
+        thr = np.full((1, 6), 2.0)
+        raw = codec.encode(Kind.INTERACTION, i, 0.002 * i, z + 1, z + 0.5, thr, z + active, z, info)
+        assert core.handle("s0", "interaction", raw)
+    core.flush()
+    assert sink.rows["/s0/arm0/tau_pred"] == 3 and sink.values["/s0/arm0/threshold_lo"][0] == [-2.0] * 6
+    assert sink.rows["/s0/arm0/update_active"] == 3
+    assert [e[2] for e in sink.events if "posture update" in e[2]] == ["arm 0: posture update active"]

@@ -73,6 +73,7 @@ class Signal:
     leaves: tuple[tuple[str, str], ...]   # (codec field, entity leaf)
     clock: str = "message"
     events: Callable | None = None
+    mirror: tuple[str, ...] = ()          # leaves also logged negated as <leaf>_lo (a +- band)
 
 
 def _state_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) -> None:
@@ -105,6 +106,18 @@ def _payload_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) ->
         rec.event(s, s.last_time_s, f"arm {k}: payload command {m:.3f} kg at ({cog[0]:.3f}, {cog[1]:.3f}, {cog[2]:.3f}) m")
 
 
+def _interaction_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) -> None:
+    active = msg["active"].any(axis=1)
+    est = msg["info"][:, codec.INFO_PAYLOAD_ESTIMATE]
+    prev = s.extra.get("interaction")
+    if prev is not None:
+        for k in np.flatnonzero(active != prev[0]):
+            rec.event(s, msg.sim_time_s, f"arm {k}: posture update {'active' if active[k] else 'ended'}")
+        for k in np.flatnonzero((est != prev[1]) & (est >= 0)):
+            rec.event(s, msg.sim_time_s, f"arm {k}: payload estimate {est[k]:.3f} kg")
+    s.extra["interaction"] = (active.copy(), est.copy())
+
+
 SIGNALS: tuple[Signal, ...] = (
     Signal("state", keys.sim_state, Kind.STATE,
            (("q", "q"), ("qd", "qd"), ("tau", "tau_meas"), ("status", "status")), "message", _state_events),
@@ -112,9 +125,14 @@ SIGNALS: tuple[Signal, ...] = (
     Signal("target", keys.pid_target, Kind.TARGET, (("q", "target"),), "sampler", _target_events),
     Signal("wrench", keys.sim_wrench, Kind.WRENCH, (("wrench", "wrench"),), "sampler"),
     Signal("payload", keys.sim_payload, Kind.PAYLOAD, (("payload", "payload_cmd"),), "sampler", _payload_events),
+    Signal("interaction", keys.interaction_status, Kind.INTERACTION,
+           (("tau_hat", "tau_pred"), ("error", "error"), ("threshold", "threshold"), ("active", "update_active"),
+            ("target", "interaction_target"), ("info", "interaction_info")), "message", _interaction_events,
+           mirror=("threshold",)),
 )
 # JSON stats ports: (port, key builder, service name).
-STATS = (("sim_stats", keys.sim_stats, "sim"), ("pid_stats", keys.pid_stats, "pid"))
+STATS = (("sim_stats", keys.sim_stats, "sim"), ("pid_stats", keys.pid_stats, "pid"),
+         ("interaction_stats", keys.interaction_stats, "interaction"))
 # Counters of the stats whose growth is a fault worth an event (warn).
 FAULT_COUNTERS = ("brake_events", "missed_deadlines", "late_commands", "stale_events", "stale_torque",
                   "rejected_total")
@@ -234,6 +252,7 @@ class SamplerLog:
     arrow_origin: list = field(default_factory=list)
     arrow_vec: list = field(default_factory=list)
     stats_prev: dict = field(default_factory=dict)   # service -> previous stats
+    extra: dict = field(default_factory=dict)        # state of Signal.events hooks
 
 
 class RecorderCore:
@@ -371,6 +390,8 @@ class RecorderCore:
             c0 = 0
             for (_f, leaf), w in zip(sig.leaves, buf.widths):
                 self.sink.scalars(signal_path(s.sid, k, leaf), t, seqs, data[:, k, c0:c0 + w])
+                if leaf in sig.mirror:
+                    self.sink.scalars(signal_path(s.sid, k, leaf + "_lo"), t, seqs, -data[:, k, c0:c0 + w])
                 c0 += w
         s.rows[sig.port] = s.rows.get(sig.port, 0) + len(t)
 
