@@ -1,6 +1,12 @@
 #!/usr/bin/env bash
-# The main job on built-in defaults: the stages that exist, end to end.
+# The main job on built-in defaults, end to end: a real-time stack reaches a commanded posture;
+# a dataset is sampled through the services and a default model trained (models/default);
+# the full hand-guiding stack follows a scripted push and stops after release.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 echo "== 1. real-time stack: command a posture, compare torques"
 bash "$ROOT/deploy/demo_posture.sh"
+echo "== 2. sample datasets and train the default models (models/default)"
+[ -f "$ROOT/models/default/fixed_0kg.json" ] || bash "$ROOT/deploy/build_default_model.sh"
+echo "== 3. hand guiding: real-time stack, model server, interaction, scripted push"
+bash "$ROOT/deploy/demo_handling.sh"
