@@ -2,9 +2,10 @@
 
 Every STATE message is answered by one TORQUE message with the same seq. A teleport (the state's
 teleport epoch changed) resets that arm's integrator and makes the teleported posture its target.
-Stale state (no STATE for watchdog_timeout_s of wall time: the PID says so and, having no state,
-sends nothing; a jump of more than watchdog_timeout_s in simulator time between two states) -> the
-integrators reset and every arm holds the posture it is found in.
+Stale state: no STATE for watchdog_timeout_s of wall time -> the PID says so and, having no state,
+sends nothing. A gap of more than watchdog_timeout_s in simulator time between two states (this
+process was starved) -> that step is not integrated. Simulator time going back (a new simulator)
+-> the integrators reset and every arm holds the posture it is found in.
 """
 import argparse
 import logging
@@ -100,10 +101,17 @@ class PidService:
             return
         # Simulator time is the truth (in lockstep the wall clock says nothing about the arm).
         dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
-        if self._last_sim_time is not None and not 0 < dt <= self.cfg.watchdog_timeout_s:
+        if self._last_sim_time is not None and dt <= 0:
+            # Time went back: a new simulator. Nothing of the old loop state applies.
             self.counters["stale_events"] += 1
-            self.log.warning("state stream broke (sim dt %.4f s): integrators reset, holding postures", dt)
+            self.log.warning("simulator time went back (dt %.4f s): integrators reset, holding postures", dt)
             self.core.reset(q=q)
+            dt = 0.0
+        elif dt > self.cfg.watchdog_timeout_s:
+            # States were missed (this process was starved): the integral is still right, but one
+            # step of length dt would kick it; integrate nothing this step.
+            self.counters["stale_events"] += 1
+            self.log.warning("state gap of %.0f ms in simulator time: not integrated", dt * 1e3)
             dt = 0.0
         moved = epochs != self._epochs
         if moved.any():
