@@ -125,3 +125,33 @@ def test_router_restart_is_survived_and_nothing_lost(net, lan, watcher, tmp_path
           f"losses {after['losses']}, re-queued {after['requeued']}")
     data = _complete(col, out)
     assert sorted(data["posture_id"].tolist()) == list(range(300))
+
+
+def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp_path):
+    """A pulled cable closes no socket: the router notices at the lease (3 s, client.json5), the
+    collector re-queues; plugged back, the host's clients reconnect and it gets work again.
+    Measured: ~3 s when the link was idle, ~13 s with traffic queued towards the cut-off host (the
+    router's teardown of a link with unsent data takes ~10 s more); sampler a keeps working."""
+    for host, sid in (("h1", "a"), ("h2", "b")):
+        lan["stack"](host, sid)
+    for sid in "ab":
+        wait_alive(watcher, keys.alive(sid, "sim"))
+    progress = StatsWatch(watcher, keys.collector_progress())
+    out = tmp_path / "ds"
+    col = _collector(lan, out, "--preset", "fixed_0kg")
+    progress.wait(lambda p: p["per_sampler"].get("b", 0) > 10, timeout_s=120)
+    a_at_cut = progress.latest["per_sampler"].get("a", 0)
+    net.link("h2", False)
+    t_cut = time.monotonic()
+    try:
+        lost = progress.wait(lambda p: p["losses"] >= 1, timeout_s=15)
+        noticed = time.monotonic() - t_cut
+    finally:
+        net.link("h2", True)
+    print(f"host cut off: dropped after {noticed:.1f} s (lease 3 s), {lost['requeued']} postures re-queued; "
+          f"sampler a meanwhile {a_at_cut} -> {lost['per_sampler'].get('a', 0)}")
+    assert 1.5 < noticed < 20 and "b" not in lost["per_sampler"]
+    back = progress.wait(lambda p: p["joins"] >= 3, timeout_s=30)  # a, b, and b again
+    assert back["losses"] == 1
+    data = _complete(col, out)
+    assert sorted(data["posture_id"].tolist()) == list(range(300))
