@@ -2,7 +2,7 @@
 # Collect one dataset preset with N sampler stacks of K arms on this machine.
 #   deploy/collect.sh PRESET [SAMPLERS=1] [ARMS=64] [extra collector flags...]
 # e.g. deploy/collect.sh fixed_0kg 1 64    -> data/fixed_0kg (15625 postures)
-# Resumes when data/PRESET already holds part of the dataset.
+# Resumes when data/PRESET already holds part of the dataset. AHL_RECORD=FILE.rrd records sampler s0.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
@@ -14,6 +14,7 @@ DATA="${AHL_DATA_DIR:-$ROOT/data}"
 trap '"$ROOT/deploy/ahl" stop-all >/dev/null' EXIT
 "$ROOT/deploy/ahl" hub start >/dev/null
 for n in $(seq 0 $((samplers - 1))); do "$ROOT/deploy/ahl" stack start "s$n" --arms "$arms" >/dev/null; done
+if [ -n "${AHL_RECORD:-}" ]; then "$ROOT/deploy/ahl" record s0 "$AHL_RECORD" >/dev/null; fi
 "$PY" -m services.collector --connect "tcp/127.0.0.1:$AHL_HUB_PORT" --preset "$preset" \
   --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "$@"
 "$PY" -m services.collector check "$DATA/$preset"

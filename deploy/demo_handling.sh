@@ -18,9 +18,9 @@ trap '"$AHL" stop-all >/dev/null' EXIT
 "$AHL" stack start "$SID" >/dev/null
 "$AHL" start model_server services.model_server --settings "$AHL_SETTINGS" --model-dir "$MODELS" >/dev/null
 "$AHL" start "interaction-$SID" services.interaction --settings "$AHL_SETTINGS" --sampler-id "$SID" >/dev/null
-if [ -f "$ROOT/services/recorder/__main__.py" ] && [ "${AHL_RECORD:-1}" = 1 ]; then
-  "$AHL" start "recorder-$SID" services.recorder --sampler-ids "$SID" --save "$AHL_RUN_DIR/handling.rrd" >/dev/null 2>&1 || true
-fi
+# Recorded by default (AHL_RECORD=FILE.rrd to choose the file, AHL_RECORD=0 for none).
+RECORD="${AHL_RECORD:-$AHL_RUN_DIR/handling.rrd}"
+if [ "$RECORD" != 0 ]; then "$AHL" record "$SID" "$RECORD" >/dev/null; echo "recording to $RECORD"; fi
 # Bring the arm into the Table I workspace (teleport), wait for guiding to be active, then push.
 "$PY" - "$HUB" "$SID" <<'PY'
 import sys, numpy as np, zenoh
