@@ -123,15 +123,19 @@ def test_router_killed_peers_keep_working_and_a_new_router_is_joined(tmp_path):
             procs.append(col)
             before = progress.wait(lambda p: p["done"] > 24, timeout_s=120)
             procs[0].kill9()
+            t_kill = time.monotonic()
             after = progress.wait(lambda p: p["done"] > before["done"] + 24, timeout_s=60)
+            print(f"router killed: +24 samples {time.monotonic() - t_kill:.1f} s later")
             assert after["losses"] == 0  # nobody noticed
         assert col.proc.wait(120) == 0, col.output()[-2000:]
         assert check(out)["ok"] and check(out)["rows"] == 120
+        print(f"collection complete {time.monotonic() - t_kill:.1f} s after the kill")
         procs.append(ServiceProcess("services.router", "--listen", hub, log_dir=tmp_path, name="router2"))
         wait_port(port)
         with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
             wait_alive(s, keys.alive("frr", "sim"), timeout_s=30)
             StackClient(s, "frr").wait_state(timeout_s=20)
+            print(f"found again through the new router {time.monotonic() - t_kill:.1f} s after the kill")
     finally:
         for p in reversed(procs):
             p.stop()
