@@ -24,6 +24,12 @@ at zero: W^T = V diag(1 / (s + lambda)) V^T H^T T, directions with s + lambda at
 
 Computation is torch float64 on ``default_device()`` (CUDA when present, else CPU); ``predict`` accepts
 numpy or torch input and returns the same kind, processing the batch in chunks (no per-sample loop).
+On CPU, prediction is the fused kernel ``_cpu_forward``: [x, 1] @ [A; c] (scaling and bias folded into
+one (I+1, R) matrix), in-place ``torch.sigmoid_``, @ W_out^T, in L2-sized chunks split over
+``PREDICT_THREADS`` threads. Prediction precision is float64 by default; ``precision="float32"``
+(``ELM.predict``, ``load_artifact``, ``model.set_precision``) runs the hidden layer and readout in
+float32 (about 2x faster on CPU): on the simulated UR5 its error is < 1 % of the noise floor's MSE on
+every joint (docs/learning.md). Training and CV are always float64.
 
 Artifacts: ``save_artifact(path, model, metadata)`` writes ``<name>.npz`` (weights, plain arrays, no
 pickle) and ``<name>.json`` (metadata); ``load_artifact(path)`` returns a model object with the uniform
@@ -57,7 +63,15 @@ ARTIFACT_KINDS = ("fixed", "input_extension", "payload_predictor", "model_space"
 UNITS_PER_SEED_BLOCK = 64
 DEFAULT_WEIGHT_SCALE = 1.0
 DEFAULT_BIAS_SCALE = 1.0
-DEFAULT_CHUNK_ROWS = 4096
+DEFAULT_CHUNK_ROWS = 4096   # rows per chunk on CUDA; on CPU see _cpu_chunk_rows
+# CPU prediction: chunks of about this many hidden activations (rows x R), so that one chunk's hidden
+# states stay in the per-core L2 cache and torch's sigmoid runs inline (its grain size is 32768).
+CPU_CHUNK_ELEMS = 32768
+# Batches of at least this many rows are split over PREDICT_THREADS Python threads (numpy's BLAS and
+# torch release the GIL; each chunk's ops are below the libraries' own threading thresholds).
+PREDICT_PARALLEL_MIN_ROWS = 2048
+PREDICT_THREADS = max(1, min(os.cpu_count() or 1, 8))
+PRECISIONS = ("float64", "float32")
 # Tolerance for "same payload" when a fixed-payload model is asked about a payload.
 FIXED_PAYLOAD_TOL_KG = 1e-6
 
@@ -188,6 +202,75 @@ def ridge_readout(h, t, ridge_lambda: float) -> torch.Tensor:
 
 
 # ----------------------------------------------------------------------------------------------------
+# CPU prediction kernel
+# ----------------------------------------------------------------------------------------------------
+_POOL = None
+
+
+def _check_precision(precision: str) -> str:
+    if precision not in PRECISIONS:
+        raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+    return precision
+
+
+def _cpu_chunk_rows(n_hidden: int) -> int:
+    """Rows per CPU chunk: about CPU_CHUNK_ELEMS hidden activations, 8..1024 rows, a multiple of 8."""
+    return int(min(1024, max(8, (CPU_CHUNK_ELEMS // max(1, n_hidden)) // 8 * 8)))
+
+
+def _pool():
+    global _POOL
+    if _POOL is None:
+        from concurrent.futures import ThreadPoolExecutor
+        _POOL = ThreadPoolExecutor(PREDICT_THREADS, thread_name_prefix="elm-predict")
+    return _POOL
+
+
+def _cpu_forward(x: np.ndarray, a_aug: np.ndarray, w: np.ndarray, chunk_rows: int, post=None,
+                 n_out: int | None = None) -> np.ndarray:
+    """sigmoid([x, 1] @ a_aug) @ w for x (N, I) float64, a_aug (I+1, R), w (R, K) of one dtype.
+
+    Chunks of chunk_rows rows reuse one hidden-state buffer per worker; rows are split into contiguous
+    blocks over PREDICT_THREADS threads when N >= PREDICT_PARALLEL_MIN_ROWS. Returns float64 (N, K) or,
+    with ``post``, (N, n_out) from post(z_chunk, row_slice).
+    """
+    n, i_in = x.shape
+    dt = a_aug.dtype
+    xa = np.empty((n, i_in + 1), dtype=dt)
+    xa[:, :i_in] = x
+    xa[:, i_in] = 1.0
+    r = a_aug.shape[1]
+    out = np.empty((n, w.shape[1] if post is None else int(n_out)), dtype=np.float64)
+
+    def block(b0: int, b1: int) -> None:
+        h = np.empty((min(chunk_rows, max(1, b1 - b0)), r), dtype=dt)
+        ht = torch.from_numpy(h)
+        z = np.empty((h.shape[0], w.shape[1]), dtype=dt)
+        for i in range(b0, b1, chunk_rows):
+            m = min(chunk_rows, b1 - i)
+            if m != h.shape[0]:
+                h, z = h[:m], z[:m]
+                ht = torch.from_numpy(h)
+            np.matmul(xa[i:i + m], a_aug, out=h)
+            torch.sigmoid_(ht)
+            np.matmul(h, w, out=z)
+            if post is None:
+                out[i:i + m] = z
+            else:
+                out[i:i + m] = post(z, slice(i, i + m))
+
+    n_thr = PREDICT_THREADS if n >= PREDICT_PARALLEL_MIN_ROWS else 1
+    if n_thr == 1:
+        block(0, n)
+    else:
+        edges = [n * k // n_thr // chunk_rows * chunk_rows for k in range(n_thr)] + [n]
+        futs = [_pool().submit(block, edges[k], edges[k + 1]) for k in range(n_thr) if edges[k] < edges[k + 1]]
+        for f in futs:
+            f.result()
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------
 # The ELM
 # ----------------------------------------------------------------------------------------------------
 class ELM:
@@ -212,8 +295,12 @@ class ELM:
         a = self.w_inp / scaling.half_range[None, :]
         self._a_t = torch.as_tensor(a.T.copy(), device=self.device)            # (I, R)
         self._c = torch.as_tensor(self.bias - a @ scaling.center, device=self.device)  # (R,)
+        self._a_aug = {"float64": np.ascontiguousarray(np.vstack([a.T, (self.bias - a @ scaling.center)[None]]))}
+        self._a_aug["float32"] = self._a_aug["float64"].astype(np.float32)   # (I+1, R): [A^T; c]
+        self.precision = "float64"
         self.w_out = None
         self._w_out_t = None
+        self._w_cpu = {}
         if w_out is not None:
             self.set_readout(w_out)
 
@@ -245,6 +332,12 @@ class ELM:
             raise ValueError(f"W_out {w.shape} does not match R = {self.n_hidden}")
         self.w_out = np.ascontiguousarray(w, dtype=np.float64)
         self._w_out_t = torch.as_tensor(self.w_out.T.copy(), device=self.device)  # (R, O)
+        wt = np.ascontiguousarray(self.w_out.T)
+        self._w_cpu = {"float64": wt, "float32": wt.astype(np.float32)}
+
+    def set_precision(self, precision: str) -> None:
+        """Prediction precision ("float64", default, or "float32"); training is always float64."""
+        self.precision = _check_precision(precision)
 
     def hidden(self, x) -> torch.Tensor:
         """Hidden states H (N, R) for inputs x (N, I), torch float64 on self.device."""
@@ -261,19 +354,58 @@ class ELM:
         self.set_readout(ridge_readout(self.hidden(x), y, ridge_lambda))
         return self
 
-    def predict(self, x, chunk_rows: int = DEFAULT_CHUNK_ROWS):
-        """Outputs (N, O) for inputs x (N, I); numpy in -> numpy out, torch in -> torch out."""
+    def predict(self, x, chunk_rows: int | None = None, precision: str | None = None):
+        """Outputs (N, O) for inputs x (N, I); numpy in -> numpy out, torch in -> torch out (float64).
+
+        ``precision``: None (this ELM's ``precision``, float64 unless set), "float64" or "float32".
+        ``chunk_rows``: rows per chunk (default: DEFAULT_CHUNK_ROWS on CUDA, _cpu_chunk_rows(R) on CPU).
+        """
         if self._w_out_t is None:
             raise ValueError("ELM readout not fitted")
+        return self.predict_with(x, None, chunk_rows, precision)
+
+    def predict_with(self, x, w_t=None, chunk_rows: int | None = None, precision: str | None = None,
+                     post=None, n_out: int | None = None):
+        """Hidden layer of this ELM with readout ``w_t`` (R, K) (default W_out^T): f(x) @ w_t.
+
+        ``post(z, rows) -> (n, n_out)`` (optional, with ``n_out``) maps a chunk's z = h @ w_t (n, K) and
+        its row slice to the output chunk (used by the model-space models).
+        """
+        prec = _check_precision(precision or self.precision)
         is_torch = isinstance(x, torch.Tensor)
+        if self.device.type != "cpu":
+            return self._predict_torch(x, w_t, chunk_rows, prec, post, n_out, is_torch)
+        xn = x.detach().cpu().numpy() if is_torch else x
+        xn = np.asarray(xn, dtype=np.float64)
+        if xn.ndim != 2 or xn.shape[1] != self.n_inputs:
+            raise ValueError(f"expected inputs (N, {self.n_inputs}), got {tuple(xn.shape)}")
+        if w_t is None:
+            w = self._w_cpu[prec]
+        else:
+            w = np.ascontiguousarray(w_t.detach().cpu().numpy() if isinstance(w_t, torch.Tensor) else w_t,
+                                     dtype=np.float64 if prec == "float64" else np.float32)
+        out = _cpu_forward(xn, self._a_aug[prec], w, chunk_rows or _cpu_chunk_rows(self.n_hidden), post, n_out)
+        return torch.from_numpy(out) if is_torch else out
+
+    def _predict_torch(self, x, w_t, chunk_rows, prec, post, n_out, is_torch):
+        dt = torch.float64 if prec == "float64" else torch.float32
         xt = _as_tensor(x, self.device)
         if xt.ndim != 2 or xt.shape[1] != self.n_inputs:
             raise ValueError(f"expected inputs (N, {self.n_inputs}), got {tuple(xt.shape)}")
-        out = torch.empty((xt.shape[0], self._w_out_t.shape[1]), dtype=DTYPE, device=self.device)
+        w = self._w_out_t if w_t is None else _as_tensor(w_t, self.device)
+        a, c, w = self._a_t.to(dt), self._c.to(dt), w.to(dt)
+        chunk_rows = chunk_rows or DEFAULT_CHUNK_ROWS
+        parts = []
         with torch.no_grad():
             for i in range(0, xt.shape[0], chunk_rows):
-                h = torch.sigmoid_(torch.addmm(self._c, xt[i:i + chunk_rows], self._a_t))
-                torch.mm(h, self._w_out_t, out=out[i:i + chunk_rows])
+                h = torch.sigmoid_(torch.addmm(c, xt[i:i + chunk_rows].to(dt), a))
+                z = (h @ w).to(DTYPE)
+                if post is not None:
+                    z = torch.as_tensor(np.asarray(post(z.cpu().numpy(), slice(i, i + h.shape[0])),
+                                                   dtype=np.float64), device=self.device)
+                parts.append(z)
+        o = w.shape[1] if post is None else int(n_out)
+        out = torch.cat(parts) if parts else torch.empty((0, o), dtype=DTYPE, device=self.device)
         return out if is_torch else out.cpu().numpy()
 
     def hidden_arrays(self, prefix: str) -> dict[str, np.ndarray]:
@@ -329,6 +461,19 @@ class _Model:
 
     def predict_payload(self, q, tau) -> np.ndarray:
         raise NotImplementedError(f"a {self.kind!r} model does not predict payload")
+
+    def elms(self) -> list["ELM"]:
+        return [self.elm]
+
+    def set_precision(self, precision: str) -> "_Model":
+        """Prediction precision of all this model's ELMs ("float64", default, or "float32"); returns self."""
+        for e in self.elms():
+            e.set_precision(precision)
+        return self
+
+    @property
+    def precision(self) -> str:
+        return self.elms()[0].precision
 
     def arrays(self) -> dict[str, np.ndarray]:
         raise NotImplementedError
@@ -443,32 +588,35 @@ class ModelSpaceModel(_Model):
         a, b = self.affine
         return a + float(payload_kg) * b
 
-    def predict_torque(self, q, payload_kg=None, chunk_rows: int = DEFAULT_CHUNK_ROWS) -> np.ndarray:
+    def elms(self):
+        return [self.specialist] + ([self.generalist] if self.generalist is not None else [])
+
+    def set_precision(self, precision: str) -> "ModelSpaceModel":
+        """As for the other kinds, except that Method II (generalist) always predicts in float64: its
+        generalist readout has large, cancelling weights and float32 hidden states gave errors of
+        ~0.04 Nm (measured), far above the noise floor."""
+        _check_precision(precision)
+        return super().set_precision("float64" if self.generalist is not None else precision)
+
+    def predict_torque(self, q, payload_kg=None, chunk_rows: int | None = None) -> np.ndarray:
         q = _q_array(q)
         if payload_kg is None:
             raise ValueError("a model-space model needs payload_kg")
         p = _payload_array(payload_kg, q.shape[0])
-        dev, o = self.specialist.device, self.n_outputs
+        o, spec = self.n_outputs, self.specialist
         if p.size and np.all(p == p[0]):   # one payload: a plain ELM with readout W_S(p)
-            w = torch.as_tensor(self.readout(p[0]).T.copy(), device=dev)
-            out = torch.empty((q.shape[0], o), dtype=DTYPE, device=dev)
-            qt = _as_tensor(q, dev)
-            for i in range(0, q.shape[0], chunk_rows):
-                torch.mm(self.specialist.hidden(qt[i:i + chunk_rows]), w, out=out[i:i + chunk_rows])
-            return out.cpu().numpy()
-        pt = _as_tensor(p, dev)
-        qt = _as_tensor(q, dev)
-        out = torch.empty((q.shape[0], o), dtype=DTYPE, device=dev)
-        for i in range(0, q.shape[0], chunk_rows):
-            h = self.specialist.hidden(qt[i:i + chunk_rows])
-            if self.generalist is not None:
-                hg = self.generalist.hidden(pt[i:i + chunk_rows, None])               # (n, R_G)
-                z = (h @ self._wg).reshape(h.shape[0], o, -1)                        # (n, O, R_G)
-                out[i:i + chunk_rows] = torch.einsum("nog,ng->no", z, hg)
-            else:
-                z = h @ self._wab                                                    # (n, 2*O)
-                out[i:i + chunk_rows] = z[:, :o] + pt[i:i + chunk_rows, None] * z[:, o:]
-        return out.cpu().numpy()
+            return spec.predict_with(q, self.readout(p[0]).T, chunk_rows)
+        if self.generalist is not None:
+            hg_all = self.generalist.predict_with(p[:, None], np.eye(self.generalist.n_hidden))  # (N, R_G)
+
+            def post(z, rows):     # z (n, O*R_G) = h_S @ wg; tau_o = sum_g z[o, g] h_G[g]
+                return np.einsum("nog,ng->no", z.reshape(z.shape[0], o, -1), hg_all[rows])
+            w = self._wg
+        else:
+            def post(z, rows):     # z (n, 2*O) = h_S @ [A^T B^T]
+                return z[:, :o] + p[rows, None] * z[:, o:]
+            w = self._wab
+        return spec.predict_with(q, w, chunk_rows, post=post, n_out=o)
 
     def arrays(self):
         arrays = self.specialist.hidden_arrays("spec.")
@@ -548,8 +696,10 @@ def read_artifact_metadata(path) -> dict:
     return json.loads(artifact_paths(path)[1].read_text())
 
 
-def load_artifact(path, device=None, verify: bool = True) -> _Model:
-    """Load a model written by save_artifact; checks version and (optionally) the weights' sha256."""
+def load_artifact(path, device=None, verify: bool = True, precision: str = "float64") -> _Model:
+    """Load a model written by save_artifact; checks version and (optionally) the weights' sha256.
+    ``precision``: prediction precision ("float64" or "float32", see the module docstring)."""
+    _check_precision(precision)
     npz_path, json_path = artifact_paths(path)
     meta = json.loads(json_path.read_text())
     if meta.get("version") != ARTIFACT_VERSION:
@@ -572,15 +722,17 @@ def load_artifact(path, device=None, verify: bool = True) -> _Model:
         return e
 
     if kind == "fixed":
-        return FixedPayloadModel(elm("elm.", "elm"), desc["payload_kg"], meta)
-    if kind == "input_extension":
-        return InputExtensionModel(elm("elm.", "elm"), meta)
-    if kind == "payload_predictor":
-        return PayloadPredictorModel(elm("elm.", "elm"), meta)
-    if kind == "model_space":
-        return ModelSpaceModel(elm("spec.", "specialist"), desc["n_outputs"],
-                               generalist=elm("gen.", "generalist"), metadata=meta)
-    if kind == "model_space_linear":
-        return ModelSpaceModel(elm("spec.", "specialist"), desc["n_outputs"],
-                               affine=(arrays["affine.a"], arrays["affine.b"]), metadata=meta)
-    raise ValueError(f"{json_path}: unknown artifact kind {kind!r}")
+        model = FixedPayloadModel(elm("elm.", "elm"), desc["payload_kg"], meta)
+    elif kind == "input_extension":
+        model = InputExtensionModel(elm("elm.", "elm"), meta)
+    elif kind == "payload_predictor":
+        model = PayloadPredictorModel(elm("elm.", "elm"), meta)
+    elif kind == "model_space":
+        model = ModelSpaceModel(elm("spec.", "specialist"), desc["n_outputs"],
+                                generalist=elm("gen.", "generalist"), metadata=meta)
+    elif kind == "model_space_linear":
+        model = ModelSpaceModel(elm("spec.", "specialist"), desc["n_outputs"],
+                                affine=(arrays["affine.a"], arrays["affine.b"]), metadata=meta)
+    else:
+        raise ValueError(f"{json_path}: unknown artifact kind {kind!r}")
+    return model.set_precision(precision)

@@ -131,3 +131,29 @@ def test_model_space_mixed_payloads_equal_per_payload_calls():
             np.testing.assert_allclose(mixed[m], model.predict_torque(q[m], v), rtol=1e-12, atol=1e-12)
             h = spec.hidden(q[m]).numpy()
             np.testing.assert_allclose(mixed[m], h @ model.readout(v).T, rtol=1e-12, atol=1e-12)
+
+
+def test_cpu_fast_path_threads_chunks_and_float32():
+    """The fused CPU kernel equals hidden() @ W_out^T for any chunking and the threaded split;
+    float32 prediction is close; Method II stays float64."""
+    rng = np.random.default_rng(4)
+    x = rng.uniform(-3, 3, (E.PREDICT_PARALLEL_MIN_ROWS + 777, 6))
+    m = E.ELM.create(6, 300, seed=1, scaling=E.InputScaling.from_data(x))
+    m.set_readout(rng.standard_normal((6, 300)))
+    ref = m.hidden(x).numpy() @ m.w_out.T
+    for cr in (None, 7, 64, 5000):
+        np.testing.assert_allclose(m.predict(x, chunk_rows=cr), ref, rtol=1e-12, atol=1e-11)
+    np.testing.assert_allclose(m.predict(x[:3]), ref[:3], rtol=1e-12, atol=1e-11)
+    assert m.predict(x[:0]).shape == (0, 6)
+    f32 = m.predict(x, precision="float32")
+    assert f32.dtype == np.float64 and np.abs(f32 - ref).max() < 1e-4 * np.abs(ref).max()
+    with pytest.raises(ValueError, match="precision"):
+        m.predict(x, precision="float16")
+    fixed = E.FixedPayloadModel(m, 0.0).set_precision("float32")
+    assert fixed.precision == "float32"
+    np.testing.assert_allclose(fixed.predict_torque(x), f32)
+    spec = E.ELM.create(6, 50, seed=2, scaling=E.InputScaling.from_data(x))
+    gen = E.ELM.create(1, 4, seed=3, scaling=E.InputScaling.from_data(np.array([[0.0], [5.0]])))
+    gen.set_readout(rng.standard_normal((6 * 50, 4)))
+    ms = E.ModelSpaceModel(spec, 6, generalist=gen).set_precision("float32")
+    assert ms.precision == "float64"
