@@ -11,7 +11,9 @@ Columns (``COLUMNS``; one row per posture):
     tau1..tau6            float64  controller torque at equilibrium [Nm] (the training target)
     payload_kg            float64  payload mass at the flange [kg]
     cog_x_m, cog_y_m, cog_z_m  float64  payload centre of gravity in the flange frame [m]
-    sampler               string   which posture generator produced the row ("grid", "uniform", ...)
+    sampler               string   id of the sampler stack (simulator + PID process) that recorded the row,
+                                   e.g. "s0" (docs/data.md; the posture generator is the manifest's
+                                   config["generator"]); make_synthetic_dataset writes "synthetic"
     settle_s              float64  simulated time waited before recording [s]
     settled               bool     whether the settle criterion was met
     split                 string   "train" or "test" (see assign_split)
@@ -20,7 +22,7 @@ Columns (``COLUMNS``; one row per posture):
 
 Writing (the collector's API)::
 
-    writer = ShardWriter(dataset_dir, sampler="grid")
+    writer = ShardWriter(dataset_dir, sampler="s0")
     writer.write({"posture_id": ids, "q1": ..., ...})       # one call = one shard, atomically visible
     write_manifest(dataset_dir, config={...}, seed=0, code_version="...")   # counts filled in from shards
 
@@ -110,7 +112,9 @@ def _validate_batch(batch: dict) -> int:
 
 
 class ShardWriter:
-    """Writes batches as parquet shards of one dataset, atomically (temp file + os.replace)."""
+    """Writes batches as parquet shards of one dataset, atomically (temp file + os.replace).
+
+    ``sampler``: id of the sampler stack that recorded the rows (the ``sampler`` column's default)."""
 
     def __init__(self, dataset_dir, sampler: str, split_seed: int | None = None):
         if not sampler or not all(ch.isalnum() or ch in "_-" for ch in sampler):
