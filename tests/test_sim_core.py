@@ -130,3 +130,26 @@ def test_attachment_hook_adds_mass_and_joint_forces(monkeypatch):
     np.testing.assert_allclose(extra[0, 4], -2.0, atol=1e-9)
     with pytest.raises(ValueError, match="scenario"):
         SimConfig(scenario="nope")
+
+
+def test_diverged_arm_is_recovered_at_its_last_posture():
+    sim = Simulator(SimConfig(arms=2))
+    sim.teleport(np.tile(Q_A, (2, 1)))
+    sim.step(np.zeros((2, 6)))
+    good = sim.q.copy()
+    sim.step(np.zeros((2, 6)))
+    sim.data.qvel[6] = np.nan  # arm 1 blows up
+    bad = sim.diverged()
+    assert bad.tolist() == [False, True]
+    sim.recover(bad)
+    assert np.isfinite(sim.q).all() and (sim.qd[1] == 0).all()
+    np.testing.assert_allclose(sim.q[1], good[1], atol=1e-3)
+
+
+def test_absurd_inputs_are_named():
+    from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
+    assert rows_in_joint_limits(np.array([[0.0] * 6, [np.nan] * 6, [7.0] + [0.0] * 5])).tolist() == [True, True, False]
+    assert payload_problem(np.array([[1e300, 0, 0, 0]])) and payload_problem(np.array([[1.0, 0, 0, 2.0]]))
+    assert payload_problem(np.array([[5.0, 0, 0, 0.05], [np.nan] * 4])) is None
+    assert wrench_problem(np.array([[1e5, 0, 0, 0, 0, 0]])) and wrench_problem(np.array([[0, 0, 0, 0, 0, 1e4]]))
+    assert wrench_problem(np.array([[30.0, 0, 0, 0, 0, 0]])) is None

@@ -68,8 +68,10 @@ class InteractionConfig:
     model_timeout_s: float = field(default=2.0, metadata={"help": "model server: wait this long at start before holding"})
     status_every: int = field(default=1, metadata={"help": "publish INTERACTION every n-th tick"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+    nice: int = field(default=-5, metadata={"help": "nice increment of the process (a 500 Hz loop; 0: leave)"})
 
     def __post_init__(self):
+        require(-20 <= self.nice <= 0, f"nice must be in -20..0, got {self.nice}")
         require(self.payload_mode in PAYLOAD_MODES, f"payload_mode must be one of {PAYLOAD_MODES}, got {self.payload_mode!r}")
         require(self.predict_at in PREDICT_AT, f"predict_at must be one of {PREDICT_AT}, got {self.predict_at!r}")
         for name in ("thresholds_nm", "gain_rad_per_nm_s", "max_rate_radps"):

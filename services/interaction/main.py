@@ -30,7 +30,7 @@ from shared import codec, keys
 from shared.codec import STATUS_EPOCH, CodecError, Kind
 from shared.config import add_config_args, as_dict, config_from_args
 from shared.model_client import MetaWatch, ModelServerError, fetch_model
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
+from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 SERVICE = "interaction"
@@ -284,6 +284,7 @@ class InteractionService:
 
 
 def run(conf: zenoh.Config, cfg: InteractionConfig, stop, log: logging.Logger) -> dict:
+    raise_priority(cfg.nice, log)  # before Zenoh starts its threads: they inherit it
     with zenoh.open(conf) as session:
         service = InteractionService(session, cfg, log)
         log.info("interaction up: %s", as_dict(cfg))

@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from shared.config import require
-from shared.ur5.params import JOINT_LIMIT_RAD, N_JOINTS, TORQUE_LIMIT_NM
+from shared.limits import rows_in_joint_limits
+from shared.ur5.params import N_JOINTS, TORQUE_LIMIT_NM
 
 # Triple pole at omega = 40 rad/s on nominal joint inertias I incl. armature 0.1 kg m^2
 # (Kp = 3 I w^2, Kd = 3 I w, Ki = I w^3): stable over 300 random postures at a 2 ms step
@@ -32,8 +33,10 @@ class PidConfig:
     torque_limit_nm: tuple[float, ...] = field(default=tuple(TORQUE_LIMIT_NM), metadata={"help": "saturation"})
     watchdog_timeout_s: float = field(default=0.05, metadata={"help": "state older than this in sim time or wall time is stale"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+    nice: int = field(default=-10, metadata={"help": "nice increment of the process: the loop must not starve (0: leave)"})
 
     def __post_init__(self):
+        require(-20 <= self.nice <= 0, f"nice must be in -20..0, got {self.nice}")
         for name in ("kp_nm_per_rad", "ki_nm_per_rad_s", "kd_nms_per_rad", "torque_limit_nm"):
             v = getattr(self, name)
             require(len(v) == N_JOINTS, f"{name} needs {N_JOINTS} values, got {len(v)}")
@@ -46,10 +49,7 @@ class PidConfig:
 
 def target_in_limits(target: np.ndarray) -> np.ndarray:
     """Per arm: True where the (finite) target lies inside the joint limits, or the row is all NaN."""
-    target = np.asarray(target, dtype=float)
-    nan_row = np.isnan(target).all(axis=-1)
-    inside = np.all(np.abs(target) <= JOINT_LIMIT_RAD, axis=-1)
-    return nan_row | inside
+    return rows_in_joint_limits(target)
 
 
 class PidCore:

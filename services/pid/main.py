@@ -19,7 +19,7 @@ from services.pid.core import PidConfig, PidCore
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, CodecError, Kind
 from shared.config import add_config_args, as_dict, config_from_args
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
+from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 SERVICE = "pid"
@@ -151,6 +151,7 @@ class PidService:
 
 
 def run(conf: zenoh.Config, cfg: PidConfig, stop, log: logging.Logger) -> dict:
+    raise_priority(cfg.nice, log)  # before Zenoh starts its threads: they inherit it
     with zenoh.open(conf) as session:
         service = PidService(session, cfg, log)
         log.info("PID up: %s", as_dict(cfg))

@@ -9,7 +9,7 @@ import zenoh
 
 from shared import keys
 from shared.runtime import install_shutdown, setup_logging
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, add_zenoh_args, zenoh_config_from_args
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
@@ -31,10 +31,13 @@ def main(argv=None) -> None:
     args = parser.parse_args(argv)
     if args.mode is None:
         args.mode = "router"
-    if args.listen is None:
-        args.listen = [DEFAULT_LISTEN]
-    if args.connect is None:
-        args.connect = []
+    if args.config == str(DEFAULT_ZENOH_CONFIG):
+        # The loopback peer file is written for the peers: the hub listens where they connect.
+        # A router config of its own (deploy/zenoh/multihost, secure) keeps its endpoints.
+        if args.listen is None:
+            args.listen = [DEFAULT_LISTEN]
+        if args.connect is None:
+            args.connect = []
     log = setup_logging("router", args.log_level)
     run(zenoh_config_from_args(args), install_shutdown(), log)
 

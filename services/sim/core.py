@@ -38,6 +38,7 @@ class SimConfig:
     lockstep_timeout_s: float = field(default=1.0, metadata={"help": "lockstep: republish state if no torque by then"})
     command_timeout_s: float = field(default=0.1, metadata={"help": "realtime: no torque for this long -> hold alarm"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+    realtime_nice: int = field(default=-10, metadata={"help": "realtime mode: nice increment of the process (0: leave)"})
     scenario: str = field(default="", metadata={"help": f"unmodelled attachment on every arm: {', '.join(SCENARIOS) or 'none yet'}"})
 
     def __post_init__(self):
@@ -52,6 +53,7 @@ class SimConfig:
             require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
         require(len(self.payload_cog_m) == 3, f"payload_cog_m needs 3 values, got {self.payload_cog_m}")
         require(len(self.initial_q_rad) == N_JOINTS, f"initial_q_rad needs 6 values, got {self.initial_q_rad}")
+        require(-20 <= self.realtime_nice <= 0, f"realtime_nice must be in -20..0, got {self.realtime_nice}")
         require(self.scenario == "" or self.scenario in SCENARIOS,
                 f"scenario must be one of {sorted(SCENARIOS)} (or empty), got {self.scenario!r}")
         require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
@@ -98,6 +100,8 @@ class Simulator:
         self._status = np.zeros((k, 6))
         self._refresh_status()
         self.data.qpos[:] = np.tile(cfg.initial_q_rad, k)
+        self._last_good_q = self.q.copy()
+        self._bad_qacc_seen = 0
         mujoco.mj_forward(self.model, self.data)
         # A single-arm model of the same settings answers static-torque queries for any posture.
         self._static_model = build_model(cfg, arms=1)
@@ -135,6 +139,23 @@ class Simulator:
     def _refresh_status(self) -> None:
         self._status = np.column_stack([self.teleport_epoch, self.payload, np.linalg.norm(self.wrench[:, :3], axis=1)])
 
+    def diverged(self) -> np.ndarray:
+        """Per arm: the state is no longer finite (or MuJoCo flagged the step unstable)."""
+        finite = np.isfinite(self.q).all(axis=1) & np.isfinite(self.qd).all(axis=1)
+        resets = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
+        if resets != self._bad_qacc_seen:  # MuJoCo reset the whole data after an unstable step
+            self._bad_qacc_seen = resets
+            return np.ones(self.arms, bool)
+        return ~finite
+
+    def recover(self, arms_mask) -> None:
+        """Put diverged arms back at their last finite posture, at rest."""
+        self.q[arms_mask] = self._last_good_q[arms_mask]
+        self.qd[arms_mask] = 0.0
+        self.data.qacc_warmstart[:] = 0.0
+        self._prepared = False
+        mujoco.mj_forward(self.model, self.data)
+
     def prepare(self) -> None:
         """Run the torque-independent first half of the next physics step (mj_step1) ahead of time.
 
@@ -147,6 +168,7 @@ class Simulator:
 
     def step(self, tau: np.ndarray) -> None:
         """One control tick under torque command tau (K, 6), saturated at the UR5 limits."""
+        self._last_good_q = self.q.copy()
         tau = np.clip(np.reshape(tau, (self.arms, N_JOINTS)), -TORQUE_LIMIT_NM, TORQUE_LIMIT_NM)
         self.applied_tau = tau
         self.data.ctrl[:] = tau.ravel()

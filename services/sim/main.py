@@ -17,7 +17,8 @@ from services.sim.core import SimConfig, Simulator, brake
 from shared import codec, keys
 from shared.codec import CodecError, Kind
 from shared.config import add_config_args, as_dict, config_from_args
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
+from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
+from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 SERVICE = "sim"
@@ -33,7 +34,8 @@ class SimService:
         self.sim = Simulator(cfg)
         self.rejections = Rejections(log)
         self.counters = dict(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
-                             teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0)
+                             teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0,
+                             diverged=0)
         self.braked = False
         self._latency_us = np.zeros(LATENCY_WINDOW)
         self._latency_n = 0
@@ -58,6 +60,14 @@ class SimService:
         self._started = time.monotonic()
 
     # --- ports ------------------------------------------------------------------------------
+    def guard(self) -> None:
+        """Never publish a non-finite state: an arm whose physics diverged is braked where it was."""
+        bad = self.sim.diverged()
+        if bad.any():
+            self.counters["diverged"] += int(bad.sum())
+            self.log.error("physics diverged on arms %s: reset to their last finite posture, braked", np.flatnonzero(bad).tolist())
+            self.sim.recover(bad)
+
     def publish_state(self) -> None:
         s = self.sim
         self.pub_state.put(codec.encode(Kind.STATE, self.seq, s.sim_time_s, s.q, s.qd, s.measured_tau(), s.status()))
@@ -76,15 +86,19 @@ class SimService:
             try:
                 if port == "teleport":
                     msg = codec.decode(item, Kind.TELEPORT, k)
+                    if not rows_in_joint_limits(msg["q"]).all():
+                        raise CodecError("teleport posture outside the joint limits")
                     self.counters["teleports"] += int(self.sim.teleport(msg["q"]).sum())
                 elif port == "payload":
                     msg = codec.decode(item, Kind.PAYLOAD, k)
-                    if np.any(msg["payload"][:, 0] < 0):
-                        raise CodecError("negative payload mass")
+                    if (problem := payload_problem(msg["payload"])) is not None:
+                        raise CodecError(problem)
                     self.sim.set_payload(msg["payload"])
                     self.counters["payload_changes"] += 1
                 elif port == "wrench":
                     msg = codec.decode(item, Kind.WRENCH, k)
+                    if (problem := wrench_problem(msg["wrench"])) is not None:
+                        raise CodecError(problem)
                     self.sim.set_wrench(msg["wrench"])
                     self.counters["wrench_changes"] += 1
             except CodecError as e:
@@ -95,8 +109,10 @@ class SimService:
             if query.payload is None:
                 raise CodecError("static_torque query carries no payload")
             msg = codec.decode(query.payload.to_bytes(), Kind.STATIC_REQUEST)
-            if np.any(msg["payload"][:, 0] < 0):
-                raise CodecError("negative payload mass")
+            if not rows_in_joint_limits(msg["q"]).all():
+                raise CodecError("posture outside the joint limits")
+            if (problem := payload_problem(msg["payload"][:, :4])) is not None:
+                raise CodecError(problem)
             tau = self.sim.static_torque(msg["q"], msg["payload"])
             query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, self.sim.sim_time_s, tau))
             self.counters["static_queries"] += 1
@@ -148,6 +164,7 @@ class SimService:
             else:
                 self._record_latency(got[0])
                 self.sim.step(got[1]["tau"])
+                self.guard()
                 self.seq += 1
                 self.apply_commands()
                 self.publish_state()
@@ -188,6 +205,7 @@ class SimService:
                     self.log.info("torque commands back: brakes released")
                 self.braked = False
                 self.sim.step(tau)
+                self.guard()
             self.seq += 1
             self.apply_commands()
             self.publish_state()
@@ -208,6 +226,8 @@ class SimService:
 
 
 def run(conf: zenoh.Config, cfg: SimConfig, stop, log: logging.Logger) -> dict:
+    if cfg.clock_mode == "realtime":
+        raise_priority(cfg.realtime_nice, log)  # before Zenoh starts its threads: they inherit it
     with zenoh.open(conf) as session:
         service = SimService(session, cfg, log)
         log.info("simulator up: %s", as_dict(cfg))
