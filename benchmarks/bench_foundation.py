@@ -10,6 +10,7 @@ B2: a real-time stack at 500 Hz: achieved rate, state-to-torque latency p50/p99 
 deadlines, beside a raw Zenoh ping-pong round trip of the same message size.
 """
 import argparse
+import os
 import time
 
 import numpy as np
@@ -22,6 +23,12 @@ from shared.procs import ServiceProcess, free_port, wait_port
 from shared.stack_client import wait_alive
 from shared.stats_watch import StatsWatch
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
+
+
+def cpu_s(pid: int) -> float:
+    """User + system CPU seconds of a process (all its threads), from /proc."""
+    fields = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def in_process_steps_per_s(arms: int, seconds: float) -> float:
@@ -66,25 +73,34 @@ class Stack:
             p.stop()
 
 
-def zenoh_steps_per_s(arms: int, seconds: float) -> float:
+def zenoh_steps_per_s(arms: int, seconds: float) -> tuple[float, float, float]:
+    """(robot-steps/s, sim CPU us per tick, PID CPU us per tick)."""
     stack = Stack("b1", "--arms", str(arms), "--stats-period-s", "0.25")
+    sim, pid = stack.procs[1].pid, stack.procs[2].pid
     try:
         a = stack.stats.wait(lambda s: s["tick"] > 200)
+        cpu_a = cpu_s(sim), cpu_s(pid)
         b = stack.stats.wait(lambda s: s["wall_s"] > a["wall_s"] + seconds, timeout_s=seconds + 30)
-        return arms * (b["tick"] - a["tick"]) / (b["wall_s"] - a["wall_s"])
+        cpu_b = cpu_s(sim), cpu_s(pid)
+        ticks = b["tick"] - a["tick"]
+        return (arms * ticks / (b["wall_s"] - a["wall_s"]), 1e6 * (cpu_b[0] - cpu_a[0]) / ticks,
+                1e6 * (cpu_b[1] - cpu_a[1]) / ticks)
     finally:
         stack.close()
 
 
 def b1(arm_counts, seconds):
-    print("B1 lockstep: robot-steps/s (K arms x ticks/s)")
-    print(f"{'K':>4} {'in-process':>12} {'over Zenoh':>12} {'ratio':>7}")
+    print(f"B1 lockstep: robot-steps/s (K arms x ticks/s); load average {os.getloadavg()[0]:.1f}")
+    print(f"{'K':>4} {'in-process':>12} {'over Zenoh':>12} {'ratio':>7}   CPU us/tick: {'in-proc':>8} {'sim':>7} {'PID':>7}")
     rows = []
     for k in arm_counts:
+        t0 = time.process_time()
         base = in_process_steps_per_s(k, seconds)
-        over = zenoh_steps_per_s(k, seconds)
+        base_cpu = 1e6 * (time.process_time() - t0) / (base / k * seconds)
+        over, sim_cpu, pid_cpu = zenoh_steps_per_s(k, seconds)
         rows.append((k, base, over, over / base))
-        print(f"{k:>4} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}", flush=True)
+        print(f"{k:>4} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}   {'':>12} {base_cpu:>8.0f} {sim_cpu:>7.0f} {pid_cpu:>7.0f}",
+              flush=True)
     return rows
 
 

@@ -1,6 +1,7 @@
 """What every service process shares: logging, shutdown on SIGINT/SIGTERM, counters, stats."""
 import json
 import logging
+import os
 import signal
 import threading
 import time
@@ -11,6 +12,21 @@ def setup_logging(name: str, level: str = "INFO") -> logging.Logger:
     logging.basicConfig(level=getattr(logging, level.upper(), logging.INFO),
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     return logging.getLogger(name)
+
+
+def raise_priority(nice_delta: int, log: logging.Logger) -> int:
+    """Lower this process's nice value (a real-time loop must not be starved by batch work).
+
+    Threads started afterwards (Zenoh's) inherit it. Without the privilege this only logs."""
+    if nice_delta == 0:
+        return os.nice(0)
+    try:
+        value = os.nice(nice_delta)
+        log.info("process priority raised: nice %d", value)
+        return value
+    except PermissionError:
+        log.info("no privilege to raise the process priority (nice %+d); running at nice %d", nice_delta, os.nice(0))
+        return os.nice(0)
 
 
 def install_shutdown() -> threading.Event:
