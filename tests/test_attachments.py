@@ -126,3 +126,40 @@ def test_pid_settles_to_the_exact_static_torque(name):
     np.testing.assert_allclose(sim.applied_tau, exact, atol=0.05)
     # The anchors of further arms sit ARM_SPACING_M apart: arm k feels the same as arm 0 would.
     assert ARM_SPACING_M > 1.0
+
+
+# --- the experiments' building blocks (services/interaction/nominal.py, experiments.py) -----------
+def test_nominal_model_is_the_analytic_static_torque():
+    from services.interaction.nominal import NominalModel
+    q = uniform_postures(20, seed=9)
+    for kg in (0.0, 1.5):
+        np.testing.assert_allclose(NominalModel(kg).predict_torque(q), dh.static_torque(q, kg), atol=1e-9)
+
+
+def test_offline_sensitivity_rule_matches_the_closed_loop():
+    """Sim + PID + interaction core in-process, 1 kg payload, exact (nominal) model: a slow downward
+    ramp at the flange starts the target at the force the offline rule predicts."""
+    from services.interaction.core import InteractionConfig, InteractionCore
+    from services.interaction.experiments import DEFAULT_T, sensitivity
+    from services.interaction.nominal import NominalModel
+    q0 = np.array([1.0, -1.2, 1.9, -1.5, 0.3, 0.2])
+    model = NominalModel(1.0)
+    predicted = sensitivity(model, q0, (0, 0, -1), DEFAULT_T, 1.0)[0]
+    sim = Simulator(SimConfig(payload_kg=1.0))
+    pid, core = PidCore(PidConfig(), 1), InteractionCore(InteractionConfig(), 1)
+    sim.teleport(q0[None])
+    dt = sim.cfg.control_period_s
+    for _ in range(600):
+        sim.step(pid.update(sim.q, sim.qd, dt))
+    core.reset(sim.q)
+    rate, force = 5.0, None
+    for n in range(int(3 * predicted / rate / dt)):
+        f = rate * n * dt
+        sim.set_wrench(np.array([[0, 0, -f, 0, 0, 0]]))
+        sim.step(pid.update(sim.q, sim.qd, dt))
+        r = core.tick(sim.q, sim.qd, sim.measured_tau(), model.predict_torque(sim.q), dt)
+        if r.active.any():
+            force = f
+            break
+    assert force is not None
+    assert force == pytest.approx(predicted, rel=0.03, abs=0.05)
