@@ -200,42 +200,33 @@ def _errors(pred: np.ndarray, target: np.ndarray, sel) -> tuple[np.ndarray, floa
 
 
 def nested_cholesky(a: np.ndarray, block: int = _CHOL_BLOCK) -> int:
-    """In-place blocked left-looking Cholesky of the lower triangle of a (n, n), float64, C order.
+    """In-place Cholesky of the lower triangle of a (n, n), float64 (LAPACK potrf through torch).
 
-    Returns how many leading columns are valid (n on success, k where the k-th pivot failed): the
+    Returns how many leading columns are valid (n on success, k where the (k+1)-th pivot failed): the
     leading k x k block of a then holds the Cholesky factor of the leading k x k block of the input.
+    ``block`` is kept for API compatibility (LAPACK blocks internally).
     """
-    n = a.shape[0]
-    for k0 in range(0, n, block):
-        k1 = min(n, k0 + block)
-        if k0:
-            a[k0:, k0:k1] -= a[k0:, :k0] @ a[k0:k1, :k0].T
-        d = torch.from_numpy(np.ascontiguousarray(a[k0:k1, k0:k1]))
-        ld, info = torch.linalg.cholesky_ex(d)
-        if int(info):
-            a[k0:k1, k0:k1] = ld.numpy()  # columns before the failing pivot are valid
-            return k0 + int(info) - 1
-        a[k0:k1, k0:k1] = ld.numpy()
-        if k1 < n:  # panel L21 = A21 L11^-T, as a gemm with the triangular inverse (OpenBLAS speed)
-            eye = torch.eye(k1 - k0, dtype=ld.dtype)
-            inv_t = torch.linalg.solve_triangular(ld, eye, upper=False).numpy().T
-            a[k1:, k0:k1] = a[k1:, k0:k1] @ inv_t
-    return n
+    l, k = _nested_cholesky_t(torch.from_numpy(np.ascontiguousarray(a)))
+    if k:
+        a[:k, :k] = l.numpy()
+    return k
 
 
-def _forward(l: np.ndarray, rhs: np.ndarray) -> np.ndarray:
-    return torch.linalg.solve_triangular(torch.from_numpy(np.ascontiguousarray(l)),
-                                         torch.from_numpy(rhs), upper=False).numpy()
-
-
-def _backward(l: np.ndarray, y: np.ndarray) -> np.ndarray:
-    lt = torch.from_numpy(l)
-    return torch.linalg.solve_triangular(lt.T, torch.from_numpy(np.ascontiguousarray(y)), upper=True).numpy()
+def _nested_cholesky_t(a: torch.Tensor) -> tuple[torch.Tensor | None, int]:
+    """(L of the largest leading block a[:k, :k] that potrf factors, k). One potrf when a is positive
+    definite; on a failed pivot at column k the leading k x k block is refactored (the factor of a leading
+    block is the leading block of the factor, so it serves every hidden size R <= k)."""
+    k = a.shape[0]
+    while k > 0:
+        l, info = torch.linalg.cholesky_ex(a[:k, :k])
+        if int(info) == 0:
+            return l, k
+        k = int(info) - 1
+    return None, 0
 
 
 class _TorchThreads:
-    """Run torch single-threaded inside a block: its OpenMP workers otherwise spin while numpy's
-    OpenBLAS threads work and both slow down several-fold on 2 cores (measured)."""
+    """Run torch with n threads inside a block (restored after)."""
 
     def __init__(self, n: int):
         self.n = n
@@ -248,9 +239,14 @@ class _TorchThreads:
         torch.set_num_threads(self.old)
 
 
-def cv_fast(x, y, cfg: CVConfig, progress: Callable[[int, int], None] | None = None) -> CVResult:
-    """Exact K-fold CV over cfg.hidden_sizes x cfg.lambdas (algorithm in the module docstring)."""
-    with _TorchThreads(1):
+def cv_fast(x, y, cfg: CVConfig, progress: Callable[[int, int], None] | None = None,
+            threads: int | None = None) -> CVResult:
+    """Exact K-fold CV over cfg.hidden_sizes x cfg.lambdas (algorithm in the module docstring).
+
+    All heavy linear algebra (Grams, potrf, triangular solves, eigh, validation products) runs in torch
+    (MKL) with ``threads`` threads (default: torch's setting); numpy's OpenBLAS is not mixed in, so the
+    two libraries' thread pools never compete (they did, several-fold, on 2 cores)."""
+    with _TorchThreads(threads or torch.get_num_threads()):
         return _cv_fast(x, y, cfg, progress)
 
 
@@ -262,43 +258,50 @@ def _cv_fast(x, y, cfg: CVConfig, progress) -> CVResult:
     sel = list(cfg.score_outputs) if cfg.score_outputs is not None else list(range(o))
     folds = fold_indices(len(x), k_f, cfg.seed)
     elm = make_elm(x, r_max, cfg.seed, cfg.weight_scale, cfg.bias_scale)
-    h = elm.hidden(torch.as_tensor(x, device=torch.device("cpu")) if elm.device.type == "cpu" else x)
-    h = h.cpu().numpy()
-    grams = [h[f].T @ h[f] for f in folds]
-    rhs = [h[f].T @ y[f] for f in folds]
-    g_all, c_all = sum(grams), sum(rhs)
-    mse = np.zeros((len(sizes), len(lams), k_f, o))
-    euclid = np.zeros((len(sizes), len(lams), k_f))
-    fallbacks = 0
-    total, done = k_f * len(lams), 0
-    for fi, f in enumerate(folds):
-        g_tr, c_tr = g_all - grams[fi] if k_f == 2 else sum(g for j, g in enumerate(grams) if j != fi), \
-            sum(c for j, c in enumerate(rhs) if j != fi)
-        h_val, y_val = h[f], y[f]
-        w = {r: np.empty((r, len(lams) * o)) for r in sizes}  # readouts W_R^T for all lambda side by side
-        eig_cache = {}
-        for li, lam in enumerate(lams):
-            a = g_tr.copy()
-            a[np.diag_indices_from(a)] += lam
-            n_ok = nested_cholesky(a)
-            y_fw = _forward(a[:n_ok, :n_ok], c_tr[:n_ok]) if n_ok else None
-            for r in sizes:
-                if r <= n_ok:
-                    w[r][:, li * o:(li + 1) * o] = _backward(a[:r, :r], y_fw[:r])
-                else:
-                    fallbacks += 1
-                    if r not in eig_cache:
-                        s, v = np.linalg.eigh(g_tr[:r, :r])
-                        eig_cache[r] = (torch.from_numpy(np.clip(s, 0.0, None)), v, v.T @ c_tr[:r])
-                    s, v, p = eig_cache[r]
-                    w[r][:, li * o:(li + 1) * o] = v @ (p * _inv_shifted(s, lam).numpy()[:, None])
-            done += 1
-            if progress:
-                progress(done, total)
-        for ri, r in enumerate(sizes):
-            pred = h_val[:, :r] @ w[r]
-            for li in range(len(lams)):
-                mse[ri, li, fi], euclid[ri, li, fi] = _errors(pred[:, li * o:(li + 1) * o], y_val, sel)
+    cpu = torch.device("cpu")
+    with torch.no_grad():
+        h = elm.hidden(torch.as_tensor(x, device=cpu) if elm.device.type == "cpu" else x).to(cpu)
+        yt = torch.as_tensor(y)
+        hf = [h[torch.as_tensor(f)] for f in folds]
+        grams = [torch.mm(hk.T, hk) for hk in hf]
+        rhs = [torch.mm(hk.T, yt[torch.as_tensor(f)]) for hk, f in zip(hf, folds)]
+        mse = np.zeros((len(sizes), len(lams), k_f, o))
+        euclid = np.zeros((len(sizes), len(lams), k_f))
+        fallbacks = 0
+        total, done = k_f * len(lams), 0
+        eye = torch.eye(r_max, dtype=h.dtype)
+        for fi, f in enumerate(folds):
+            others = [j for j in range(k_f) if j != fi]
+            g_tr, c_tr = grams[others[0]].clone(), rhs[others[0]].clone()
+            for j in others[1:]:
+                g_tr += grams[j]
+                c_tr += rhs[j]
+            h_val, y_val = hf[fi], y[f]
+            w = {r: torch.empty((r, len(lams) * o), dtype=h.dtype) for r in sizes}  # W_R^T, all lambda
+            eig_cache = {}
+            for li, lam in enumerate(lams):
+                l, n_ok = _nested_cholesky_t(torch.add(g_tr, eye, alpha=lam))
+                if n_ok:
+                    y_fw = torch.linalg.solve_triangular(l, c_tr[:n_ok], upper=False)
+                for r in sizes:
+                    cols = slice(li * o, (li + 1) * o)
+                    if r <= n_ok:   # L[:r,:r]^T w = y[:r]  <=>  w^T L[:r,:r] = y[:r]^T
+                        w[r][:, cols] = torch.linalg.solve_triangular(
+                            l[:r, :r], y_fw[:r].T, upper=False, left=False).T
+                    else:
+                        fallbacks += 1
+                        if r not in eig_cache:
+                            s, v = torch.linalg.eigh(g_tr[:r, :r])
+                            eig_cache[r] = (torch.clamp(s, min=0.0), v, v.T @ c_tr[:r])
+                        s, v, p = eig_cache[r]
+                        w[r][:, cols] = v @ (p * _inv_shifted(s, lam)[:, None])
+                done += 1
+                if progress:
+                    progress(done, total)
+            for ri, r in enumerate(sizes):
+                pred = torch.mm(h_val[:, :r], w[r]).numpy()
+                for li in range(len(lams)):
+                    mse[ri, li, fi], euclid[ri, li, fi] = _errors(pred[:, li * o:(li + 1) * o], y_val, sel)
     order = [sizes.index(r) for r in cfg.hidden_sizes]
     return CVResult(tuple(cfg.hidden_sizes), tuple(lams), mse.mean(axis=2)[order], mse[order],
                     euclid.mean(axis=2)[order], tuple(sel), len(x), "fast", fallbacks)
