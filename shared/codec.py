@@ -45,7 +45,8 @@ class Kind(enum.IntEnum):
 
 
 # Per kind: (field names, width of one arm's row). STATE.status is
-# (teleport_epoch, payload_kg, cog_x_m, cog_y_m, cog_z_m, wrench_norm_n).
+# (teleport_epoch, payload_kg, cog_x_m, cog_y_m, cog_z_m, wrench_norm_n); the last is -1 while the
+# simulator's brakes hold the arm (no torque command in real time): use braked() / wrench_norm().
 FIELDS = {
     Kind.STATE: (("q", "qd", "tau", "status"), 6),
     Kind.TORQUE: (("tau",), 6),
@@ -69,6 +70,16 @@ STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5)
 # estimate of the last inference [kg] (NaN-free: -1 when none), ticks since the last target update, 0.
 PARAM_PAYLOAD_KG, PARAM_HAS_PAYLOAD = 0, 1
 INFO_PAYLOAD_KG, INFO_HOLDING, INFO_MODEL_VERSION, INFO_PAYLOAD_ESTIMATE, INFO_IDLE_TICKS = 0, 1, 2, 3, 4
+
+
+def braked(status: np.ndarray) -> np.ndarray:
+    """Per arm of a STATE's status: the brakes hold the arm (its torque is not a measurement)."""
+    return np.asarray(status)[..., STATUS_WRENCH_N] < 0
+
+
+def wrench_norm(status: np.ndarray) -> np.ndarray:
+    """Per arm of a STATE's status: |F| of the applied external wrench [N]."""
+    return np.maximum(np.asarray(status)[..., STATUS_WRENCH_N], 0.0)
 
 
 class CodecError(ValueError):

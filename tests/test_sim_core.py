@@ -81,6 +81,10 @@ def test_brake_holds_posture_without_torque():
         brake(sim)
     np.testing.assert_array_equal(sim.q, q)
     assert (sim.qd == 0).all() and (sim.applied_tau == 0).all() and sim.tick == 51
+    from shared.codec import braked, wrench_norm
+    assert braked(sim.status()).all() and (wrench_norm(sim.status()) == 0).all()
+    sim.step(np.zeros(6))
+    assert not braked(sim.status()).any()
 
 
 def test_substeps_follow_control_period():

@@ -27,7 +27,7 @@ import zenoh
 
 from services.interaction.core import InteractionConfig, InteractionCore
 from shared import codec, keys
-from shared.codec import STATUS_EPOCH, CodecError, Kind
+from shared.codec import STATUS_EPOCH, CodecError, Kind, braked
 from shared.config import add_config_args, as_dict, config_from_args
 from shared.model_client import MetaWatch, ModelServerError, fetch_model
 from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
@@ -69,6 +69,7 @@ class InteractionService:
                              teleport_resets=0, stale_events=0)
         self.holding, self.hold_reason = True, "starting"
         self._settle_until = None
+        self._braked = False
         self._last_state_wall = None
         self._last_sim_time = None
         self._epochs = None
@@ -146,6 +147,8 @@ class InteractionService:
             return "no model (model server unreachable?)"
         if not self.watch.alive:
             return "model server gone"
+        if self._braked:
+            return "the simulator's brakes hold the arm"
         if self._settle_until is not None and now < self._settle_until:
             return "settling"
         return None
@@ -188,6 +191,11 @@ class InteractionService:
                 self.counters["teleport_resets"] += 1
             self.core.reset(q)          # the PID latched the new posture as its target too
             self._epochs = epochs.copy()
+            self._settle_until = now + SETTLE_S
+        self._braked = bool(braked(msg["status"]).any())
+        if self._braked:
+            # Zero motor torque under the brakes is no measurement; let the PID settle again after.
+            self.core.reset(q)
             self._settle_until = now + SETTLE_S
         dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
         self._last_sim_time, self._last_state_wall = msg.sim_time_s, now

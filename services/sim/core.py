@@ -96,6 +96,7 @@ class Simulator:
         self.wrench = np.zeros((k, 6))
         self.applied_tau = np.zeros((k, N_JOINTS))
         self._pushed = np.zeros(0, dtype=int)  # arms with a non-zero wrench
+        self.braked = False                     # the brakes hold every arm (see brake())
         self._prepared = False  # mj_step1 of the next step already done
         self._status = np.zeros((k, 6))
         self._refresh_status()
@@ -137,7 +138,8 @@ class Simulator:
         return self._status
 
     def _refresh_status(self) -> None:
-        self._status = np.column_stack([self.teleport_epoch, self.payload, np.linalg.norm(self.wrench[:, :3], axis=1)])
+        force = np.linalg.norm(self.wrench[:, :3], axis=1)
+        self._status = np.column_stack([self.teleport_epoch, self.payload, np.where(self.braked, -1.0, force)])
 
     def diverged(self) -> np.ndarray:
         """Per arm: the state is no longer finite (or MuJoCo flagged the step unstable)."""
@@ -169,6 +171,9 @@ class Simulator:
     def step(self, tau: np.ndarray) -> None:
         """One control tick under torque command tau (K, 6), saturated at the UR5 limits."""
         self._last_good_q = self.q.copy()
+        if self.braked:
+            self.braked = False
+            self._refresh_status()
         tau = np.clip(np.reshape(tau, (self.arms, N_JOINTS)), -TORQUE_LIMIT_NM, TORQUE_LIMIT_NM)
         self.applied_tau = tau
         self.data.ctrl[:] = tau.ravel()
@@ -264,3 +269,6 @@ def brake(sim: Simulator) -> None:
     sim.applied_tau = np.zeros_like(sim.applied_tau)
     sim.data.ctrl[:] = 0.0
     sim.tick += 1
+    if not sim.braked:
+        sim.braked = True  # published in every STATE's status until the next step
+        sim._refresh_status()
