@@ -1,19 +1,26 @@
 """Hand-guiding experiments against the real services (issue items 5-7): attachments, Fig. 5, drift.
 
-  python -m services.interaction.experiments attachments [--scenarios hose,shield,cable] [--collect]
-      For each scenario: (--collect: a 4^6 grid through a lockstep stack with --scenario NAME and the
-      collector, into data/attach_NAME), train a fixed ELM (services.trainer) into models/attach/NAME,
-      compare it with the nominal analytic model (shared/ur5/dh.static_torque) on the test split, then
-      on a real-time stack with that scenario (sim + PID + model server + interaction, one arm per
-      posture): drift at rest over --seconds, and the force of a ramp push at the first target update,
-      once with the learned model and once with the nominal one (services.interaction.nominal).
-      Writes docs/img/attach_*.png and runs/experiments/attachments.json.
+  python -m services.interaction.experiments models [--count 8000]
+      Uniform-posture datasets at 0 kg and 1 kg (lockstep stack + collector, data/uniform_{0,1}kg) and
+      fixed ELMs (R = 1500) in models/experiments/ for `drift` and `fig5`. (A model on the paper's 4^6
+      grid is accurate only at the grid values; docs/handling_results.md.)
+  python -m services.interaction.experiments attachments [--scenarios none,hose,shield,cable] [--count 8000]
+      For each scenario: a uniform dataset through a lockstep stack with --scenario NAME and the
+      collector (data/attach_NAME_uniform; collected when missing or partial), a fixed ELM
+      (services.trainer) in models/attach/NAME, its test-split torque error against the nominal
+      analytic model (shared/ur5/dh.static_torque), then on a real-time stack with that scenario (sim +
+      PID + model server + interaction, one arm per posture): drift at rest over --seconds and the force
+      of a ramp push at the first target update, with the learned model and with the nominal one
+      (services.interaction.nominal). Writes runs/experiments/attachments.json, docs/img/attach_*.png.
+  python -m services.interaction.experiments report
+      Markdown tables of attachments.json (docs/attachments_results.md).
   python -m services.interaction.experiments fig5 [--verify 4]
-      Sensitivity map (Fig. 5a/b) and directional forces at two redundant postures (Fig. 5c/d), offline
-      from the interaction core's rule; --verify N postures checked on the real-time stack.
-  python -m services.interaction.experiments drift --postures 20 --seconds 60
+      Sensitivity map (Fig. 5a/b) and directional forces at two postures with the same flange position
+      (Fig. 5c/d), offline from the interaction core's rule; --verify N map postures checked on the
+      real-time stack. Writes runs/experiments/fig5.json, docs/img/handling_fig5*.png.
+  python -m services.interaction.experiments drift --postures 20 --seconds 64
       Real-time stack with one arm per random Table I posture, model server + interaction, no force:
-      the largest posture change per posture.
+      the largest posture change per posture (goal < 1 mrad in 60 s). Exit 1 when a posture fails.
 
 Offline sensitivity rule (services/interaction/core.py): at rest the measured torque is
 tau = g(q) - J(q)^T F, so the error is e = r(q) + J^T F with r = tau_hat(q) - g(q) the model's residual;
@@ -187,7 +194,11 @@ def measure_start_force(stack: Stack, postures, direction, rate_n_per_s=5.0, max
     status, states = Tap(stack.session, keys.interaction_status(stack.sid)), Tap(stack.session, keys.sim_state(stack.sid))
     status.on = states.on = True
     time.sleep(pre_s)
-    push_seq = stack.client.newest().seq
+    at_push = stack.client.newest()
+    push_seq = at_push.seq
+    # Moved off the teleported posture before any force (the PID holds it to < 1e-5 rad at rest): it
+    # drifts, even if it has meanwhile come to rest against a workspace bound.
+    moved_before = np.abs(at_push["q"] - np.asarray(postures, float).reshape(k, 6)).max(axis=1) > 1e-3
     cfg = PushConfig(sampler_id=stack.sid, profile="ramp", direction=tuple(direction), force_n=max_n,
                      ramp_s=max_n / rate_n_per_s, hold_s=0.5)
     t0 = time.monotonic()
@@ -200,7 +211,7 @@ def measure_start_force(stack: Stack, postures, direction, rate_n_per_s=5.0, max
     time.sleep(0.2)
     status.on = states.on = False
     force_at = {m.seq: m["status"][:, STATUS_WRENCH_N].copy() for m in states.decoded(Kind.STATE)}
-    drifting = np.zeros(k, bool)
+    drifting = moved_before.copy()
     for m in status.decoded(Kind.INTERACTION):
         act = m["active"].astype(bool).any(axis=1)
         for a in np.flatnonzero(act):
@@ -362,6 +373,17 @@ def torque_errors(model_path, data_dir, thresholds=DEFAULT_T) -> dict:
     return out
 
 
+def predicted_start_forces(scenario: str, model, postures, directions=((1, 0, 0), (-1, 0, 0)), thresholds=DEFAULT_T):
+    """The offline rule with the model's residual against the simulator's exact static torque
+    (attachment included): force per direction and posture that starts an update (0: drifts)."""
+    from services.sim.core import SimConfig, Simulator
+    sim = Simulator(SimConfig(scenario="" if scenario == "none" else scenario))
+    q = np.asarray(postures, float)
+    r = model.predict_torque(q) - sim.static_torque(q, np.tile([0.0, 0.0, 0.0, 0.05], (len(q), 1)))
+    jac = flange_jacobian(q)
+    return [start_force(r, np.einsum("nki,k->ni", jac, np.asarray(d, float)), thresholds).tolist() for d in directions]
+
+
 def cmd_attachments(a) -> int:
     scenarios = [s for s in a.scenarios.split(",") if s]
     results = json.loads(a.out.read_text()) if a.out.exists() else {}   # merged: one scenario at a time is fine
@@ -376,12 +398,16 @@ def cmd_attachments(a) -> int:
         want = a.count if a.generator == "uniform" else a.values_per_joint ** 6
         if a.collect or _rows(data) < want:   # the collector resumes a partial dataset
             log(f"{sc}: collect ({a.generator})")
-            collect(data, sc, "fixed_0kg", a.generator, a.count, a.values_per_joint)
+            collect(data, "" if sc == "none" else sc, "fixed_0kg", a.generator, a.count, a.values_per_joint)
         log(f"{sc}: train")
         train_fixed(data, model_dir / sc, a.hidden)
         res = {"torque": torque_errors(model_dir / sc, data)}
+        from shared import elm
+        from services.interaction.nominal import NominalModel
+        res["offline_start_force_n"] = {"learned": predicted_start_forces(sc, elm.load_artifact(model_dir / sc), postures),
+                                        "nominal": predicted_start_forces(sc, NominalModel(), postures)}
         log(f"{sc}: torque errors {json.dumps(res['torque'])}")
-        stack = Stack(arms=len(postures), scenario=sc, model_dir=model_dir, sid=f"a{sc}")
+        stack = Stack(arms=len(postures), scenario="" if sc == "none" else sc, model_dir=model_dir, sid=f"a{sc}")
         try:
             for label, kw in (("learned", dict(model=sc)), ("nominal", dict(nominal=True))):
                 stack.start_interaction(**kw)
@@ -398,7 +424,7 @@ def cmd_attachments(a) -> int:
         a.out.write_text(json.dumps(results, indent=1))
     results["postures"] = postures.tolist()
     a.out.write_text(json.dumps(results, indent=1))
-    plot_attachments(results, [s for s in ("hose", "shield", "cable") if s in results])
+    plot_attachments(results, [s for s in ("none", "hose", "shield", "cable") if s in results])
     return 0
 
 
@@ -422,23 +448,64 @@ def plot_attachments(results, scenarios):
     fig.tight_layout()
     fig.savefig(IMG_DIR / "attach_torque_error.png", dpi=110)
     plt.close(fig)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
-    w = 0.35
-    for m, (label, off) in enumerate((("learned", -w / 2), ("nominal", w / 2))):
-        drift = [1e3 * max(results[sc][label]["drift"]["drift_rad"]) for sc in scenarios]
-        axes[0].bar(np.arange(len(scenarios)) + off, np.maximum(drift, 1e-4), w, label=label)
-        f = [np.nanmedian([x for p in results[sc][label]["push"] for x in p["force_n"]]) for sc in scenarios]
-        axes[1].bar(np.arange(len(scenarios)) + off, f, w, label=label)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4))
+    colors = {"learned": "tab:blue", "nominal": "tab:orange"}
+    for label, off in (("learned", -0.15), ("nominal", 0.15)):
+        for i, sc in enumerate(scenarios):
+            drift = 1e3 * np.asarray(results[sc][label]["drift"]["drift_rad"])
+            axes[0].scatter(np.full(drift.size, i + off), np.maximum(drift, 1e-3), color=colors[label],
+                            label=label if i == 0 else None)
+            for p, marker in zip(results[sc][label]["push"], ("o", "s")):
+                f = np.asarray(p["force_n"], float)
+                axes[1].scatter(np.full(f.size, i + off), f, color=colors[label], marker=marker, facecolors="none",
+                                label=f"{label}, push {'+x' if p['direction'][0] > 0 else '-x'}" if i == 0 else None)
     axes[0].set_yscale("log")
     axes[0].axhline(1.0, color="k", lw=0.8, ls="--")
-    axes[0].set_ylabel("max posture change at rest [mrad]")
-    axes[1].set_ylabel("median force at first update [N] (0 = drifts)")
+    axes[0].set_ylabel("max posture change at rest [mrad] (1e-3 = none)")
+    axes[0].set_title("drift at rest, one point per posture", fontsize=9)
+    axes[1].set_ylabel("force at the first target update [N]")
+    axes[1].set_title("ramp push 5 N/s along +-x (0 N: moving before the push)", fontsize=9)
     for ax in axes:
         ax.set_xticks(np.arange(len(scenarios)), scenarios)
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(IMG_DIR / "attach_behaviour.png", dpi=110)
     plt.close(fig)
+
+
+def cmd_report(a) -> int:
+    """Markdown tables of runs/experiments/attachments.json (pasted into docs/attachments_results.md)."""
+    from shared import elm
+    from services.interaction.nominal import NominalModel
+    r = json.loads(a.out.read_text())
+    post = np.asarray(r.get("postures", ATTACH_POSTURES.tolist()))
+    scen = [s for s in ("none", "hose", "shield", "cable") if s in r]
+    print("| scenario | model | RMSE J1..J5 [Nm] | max J1..J5 [Nm] | test postures with an error above T |")
+    print("| --- | --- | --- | --- | --- |")
+    for sc in scen:
+        t = r[sc]["torque"]
+        for m in ("learned", "nominal"):
+            print(f"| {sc} | {m} | {' / '.join(f'{x:.3f}' for x in t[m]['rmse_nm'][:5])} | "
+                  f"{' / '.join(f'{x:.2f}' for x in t[m]['max_nm'][:5])} | {100 * t[m]['over_threshold_frac']:.1f} % of {t['n_test']} |")
+    print()
+    print("| scenario | model | drift in 15 s per posture [mrad] | force at first update +x [N] | -x [N] | offline rule +x / -x [N] |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for sc in scen:
+        off = r[sc].get("offline_start_force_n")
+        if off is None:
+            off = {"learned": predicted_start_forces(sc, elm.load_artifact(REPO_ROOT / "models" / "attach" / sc), post),
+                   "nominal": predicted_start_forces(sc, NominalModel(), post)}
+        for m in ("learned", "nominal"):
+            d = r[sc][m]
+            drift = " / ".join(f"{1e3 * x:.3g}" for x in d["drift"]["drift_rad"])
+            # An arm that drifted in the drift test (same posture and model) drifts at rest: its push
+            # result (taken after re-teleporting, possibly once it had run into a workspace bound) is moot.
+            at_rest = np.asarray(d["drift"]["drift_rad"]) > 1e-3
+            fp, fm = (" / ".join("drifts" if dr or ar else f"{x:.1f}" for x, dr, ar in zip(p["force_n"], p["drifting"], at_rest))
+                      for p in d["push"])
+            o = " ; ".join(" / ".join(f"{x:.1f}" for x in v) for v in off[m])
+            print(f"| {sc} | {m} | {drift} | {fp} | {fm} | {o} |")
+    return 0
 
 
 # --- Fig. 5 ---------------------------------------------------------------------------------------
@@ -562,7 +629,6 @@ def cmd_drift(a) -> int:
     try:
         stack.start_interaction(model=a.model)
         r = measure_drift(stack, postures, a.seconds)
-        stats = stack.client.newest()
     finally:
         stack.close()
     d = np.asarray(r["drift_rad"])
@@ -575,7 +641,6 @@ def cmd_drift(a) -> int:
         print(f"posture {i:2d} {np.round(q, 2).tolist()}: max |dq| {1e3 * dd:.4f} mrad, flange {r['flange_mm'][i]:.4f} mm")
     print(f"max {1e3 * d.max():.4f} mrad over {len(d)} postures, {r['sim_s']:.1f} s sim / {r['wall_s']:.1f} s wall; "
           f"goal < 1 mrad: {'PASS' if out['all_below_1mrad'] else 'FAIL'}; load {load0} -> {load_avg()}")
-    del stats
     return 0 if out["all_below_1mrad"] else 1
 
 
@@ -617,10 +682,12 @@ def main(argv=None) -> int:
     dr.add_argument("--model", default="uniform_0kg")
     dr.add_argument("--scenario", default="")
     dr.add_argument("--out", type=Path, default=RUN_DIR / "drift.json")
+    rp = sub.add_parser("report", help="markdown tables of the attachments results")
+    rp.add_argument("--out", type=Path, default=RUN_DIR / "attachments.json")
     a = p.parse_args(argv)
     import signal
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # run the finally blocks: stop the stacks
-    return {"attachments": cmd_attachments, "fig5": cmd_fig5, "drift": cmd_drift, "models": cmd_models}[a.cmd](a)
+    return {"attachments": cmd_attachments, "fig5": cmd_fig5, "drift": cmd_drift, "models": cmd_models, "report": cmd_report}[a.cmd](a)
 
 
 if __name__ == "__main__":
