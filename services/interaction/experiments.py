@@ -14,6 +14,8 @@
       (services.interaction.nominal). Writes runs/experiments/attachments.json, docs/img/attach_*.png.
   python -m services.interaction.experiments report
       Markdown tables of attachments.json (docs/attachments_results.md).
+  python -m services.interaction.experiments stability [--postures 100]
+      In-process PID check (default gains) of every scenario at random Table I postures.
   python -m services.interaction.experiments fig5 [--verify 4]
       Sensitivity map (Fig. 5a/b) and directional forces at two postures with the same flange position
       (Fig. 5c/d), offline from the interaction core's rule; --verify N map postures checked on the
@@ -473,6 +475,33 @@ def plot_attachments(results, scenarios):
     plt.close(fig)
 
 
+def cmd_stability(a) -> int:
+    """In-process (sim core + PID core, default gains): every scenario at N random Table I postures at
+    once, 3 s from a teleport; the posture error, the speed over the last second and |PID torque -
+    exact static torque| at the end."""
+    from services.pid.core import PidConfig, PidCore
+    from services.sim.core import SimConfig, Simulator
+    from shared.attachments import SCENARIOS
+    q = uniform_postures(a.postures, seed=a.seed)
+    ok = True
+    for name in SCENARIOS:
+        sim, pid = Simulator(SimConfig(arms=len(q), scenario=name)), PidCore(PidConfig(), len(q))
+        sim.teleport(q)
+        late = 0.0
+        for n in range(1500):
+            sim.step(pid.update(sim.q, sim.qd, sim.cfg.control_period_s))
+            if n >= 1000:
+                late = max(late, float(np.abs(sim.qd).max()))
+        err = float(np.abs(sim.applied_tau - sim.static_torque(sim.q, sim.payload)).max())
+        dq = float(np.abs(sim.q - q).max())
+        good = late < 1e-6 and dq < 1e-6 and err < 0.05
+        ok &= good
+        print(f"{name}: {len(q)} postures, max |q - q0| {dq:.1e} rad, max |qd| in the last 1 s {late:.1e} rad/s, "
+              f"max |tau - static| {err:.1e} Nm, peak |tau| {np.abs(sim.applied_tau).max(axis=0).round(1).tolist()} Nm: "
+              f"{'stable' if good else 'NOT SETTLED'}")
+    return 0 if ok else 1
+
+
 def cmd_report(a) -> int:
     """Markdown tables of runs/experiments/attachments.json (pasted into docs/attachments_results.md)."""
     from shared import elm
@@ -682,12 +711,16 @@ def main(argv=None) -> int:
     dr.add_argument("--model", default="uniform_0kg")
     dr.add_argument("--scenario", default="")
     dr.add_argument("--out", type=Path, default=RUN_DIR / "drift.json")
+    st = sub.add_parser("stability", help="in-process PID check of every scenario at random postures")
+    st.add_argument("--postures", type=int, default=100)
+    st.add_argument("--seed", type=int, default=11)
     rp = sub.add_parser("report", help="markdown tables of the attachments results")
     rp.add_argument("--out", type=Path, default=RUN_DIR / "attachments.json")
     a = p.parse_args(argv)
     import signal
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # run the finally blocks: stop the stacks
-    return {"attachments": cmd_attachments, "fig5": cmd_fig5, "drift": cmd_drift, "models": cmd_models, "report": cmd_report}[a.cmd](a)
+    return {"attachments": cmd_attachments, "fig5": cmd_fig5, "drift": cmd_drift, "models": cmd_models, "report": cmd_report,
+            "stability": cmd_stability}[a.cmd](a)
 
 
 if __name__ == "__main__":
