@@ -158,3 +158,27 @@ def test_config_validation():
         InteractionConfig(thresholds_nm=(1, 2, 3))
     with pytest.raises(ValueError):
         InteractionConfig(gain_rad_per_nm_s=(-1, 0, 0, 0, 0, 0))
+
+
+def test_inferred_mode_decides_only_once_the_sag_has_settled():
+    # A new payload makes the arm sag first: while it moves, the service neither follows nor
+    # absorbs; once it is at rest and the payload explains the torque, it absorbs it.
+    c = _core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0,
+              rest_velocity_radps=0.02, confirm_max_s=0.5)
+    tau_2kg = _linear_model(Q0, [2.0])
+    sagging = np.full((1, 6), 0.1)
+    for _ in range(10):
+        r = c.tick(Q0, sagging, tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model)
+        assert not r.changed and not r.absorbed[0]
+    assert c.pending_s[0] == pytest.approx(0.02)   # 10 ticks of 2 ms waited
+    r = c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model)
+    assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=1e-6)
+
+
+def test_inferred_mode_follows_a_moving_push_after_the_confirm_time():
+    c = _core(payload_mode="inferred", quiet_s=0.0, confirm_max_s=0.01)
+    push = np.array([[-3.0, 0, 0, 0, 0, 0]])   # joint 1: no payload explains it
+    moving = np.full((1, 6), 0.1)
+    changed = [c.tick(Q0, moving, push, np.zeros((1, 6)), 0.002, predict=_linear_model).changed for _ in range(8)]
+    # 0.01 s of waiting = 5 ticks held, then followed.
+    assert changed == [False] * 5 + [True] * 3

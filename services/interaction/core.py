@@ -60,7 +60,8 @@ class InteractionConfig:
     max_rate_radps: tuple[float, ...] = field(default=DEFAULT_RATE_RADPS, metadata={"help": "target rate limit per joint"})
     max_lead_rad: float = field(default=0.05, metadata={"help": "target stays within this of the measured posture"})
     predict_at: str = field(default="measured", metadata={"help": "measured | target: posture the model is evaluated at"})
-    rest_velocity_radps: float = field(default=0.3, metadata={"help": "payload inference only below this joint speed"})
+    rest_velocity_radps: float = field(default=0.02, metadata={"help": "payload inference only below this joint speed"})
+    confirm_max_s: float = field(default=0.5, metadata={"help": "inferred mode: an error that appears at rest waits at most this long for the arm to come to rest before it is followed"})
     quiet_s: float = field(default=0.3, metadata={"help": "payload inference only this long after the last target update"})
     payload_smoothing: float = field(default=1.0, metadata={"help": "weight of a new payload estimate (1 = adopt at once)"})
     max_dt_s: float = field(default=0.01, metadata={"help": "longer gaps between states are counted as this"})
@@ -139,6 +140,7 @@ class InteractionCore:
         self.payload_kg = np.full(arms, cfg.declared_payload_kg if cfg.payload_mode != "fixed" else 0.0)
         self.payload_estimate = np.full(arms, -1.0)
         self.idle_s = np.full(arms, np.inf)   # time since this arm's target last moved
+        self.pending_s = np.zeros(arms)       # inferred mode: how long an unexplained error has waited
         self.idle_ticks = np.zeros(arms, dtype=np.int64)
         self.workspace_ok = np.ones(arms, bool)
 
@@ -172,8 +174,17 @@ class InteractionCore:
         over = np.abs(error) > self.threshold
         absorbed = np.zeros(self.arms, bool)
         if self.cfg.payload_mode == "inferred" and predict is not None:
-            quiet = (self.idle_s >= self.cfg.quiet_s) & (np.abs(qd).max(axis=1) < self.cfg.rest_velocity_radps)
-            for k in np.flatnonzero(over.any(axis=1) & quiet):
+            # An error that appears while the arm is not being guided is either a new payload (the arm
+            # sags, the PID recovers, then the torque is explained by some payload) or a push (no
+            # payload explains it). Decide only at rest; until then, at most confirm_max_s, hold.
+            at_rest = np.abs(qd).max(axis=1) < self.cfg.rest_velocity_radps
+            fresh = over.any(axis=1) & (self.idle_s >= self.cfg.quiet_s)
+            self.pending_s[~fresh] = 0.0
+            for k in np.flatnonzero(fresh & ~at_rest):
+                if self.pending_s[k] < self.cfg.confirm_max_s:
+                    self.pending_s[k] += dt
+                    over[k] = False          # not yet: neither absorbed nor followed
+            for k in np.flatnonzero(fresh & at_rest):
                 qp = self.prediction_posture(q)[k]
                 p = estimate(qp, tau_meas[k]) if estimate is not None else None
                 if p is None:
@@ -189,6 +200,7 @@ class InteractionCore:
                     error[k] = tau_hat[k] - tau_meas[k]
                     over[k] = False   # explained by the payload: not a push
                     absorbed[k] = True
+                    self.pending_s[k] = 0.0
         over &= self.workspace_ok[:, None]
         step = np.where(over, self.gain * error * dt, 0.0)
         step = np.clip(step, -self.rate * dt, self.rate * dt)
