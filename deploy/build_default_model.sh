@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Build the default models of the hand-guiding demo into models/default/ (~2-3 min on 2 cores):
-#   fixed_0kg          fixed-payload ELM, trained on a 4^6 = 4096-posture grid collected at 0 kg
+#   fixed_0kg          fixed-payload ELM, trained on 8000 uniform postures collected at 0 kg
 #   param              parameterised ELM, model space with a readout affine in the payload
 #                      (model_space_linear: W(p) = A + p B; the static torque is linear in the payload
-#                      mass), trained on 4^6 grids at 0 kg and at 3 kg
+#                      mass), trained on 8000 uniform postures at 0 kg and at 3 kg
+# Uniform, not the paper's grid: a grid has only n values per joint, and an ELM trained on it is
+# accurate at those values only (between them its error reached tens of Nm: docs/handling_results.md).
 #   payload            (only with AHL_WITH_PREDICTOR=1) payload predictor (q, tau) -> kg, Method I,
 #                      on 3000 uniform postures with payloads uniform in 0..5 kg
 # Re-running reuses collected data (the collector resumes); set AHL_REBUILD=1 to start over.
@@ -17,10 +19,10 @@ DATA="$OUT/data"
 mkdir -p "$OUT"
 export AHL_DATA_DIR="$DATA" AHL_HUB_PORT="${AHL_HUB_PORT:-7461}"
 t0=$SECONDS
-echo "== collect fixed_0kg (4096 grid postures)"
-AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixed_0kg 1 64 --values-per-joint 4
-echo "== collect fixed_3kg (4096 grid postures at 3 kg)"
-AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg 1 64 --values-per-joint 4
+echo "== collect fixed_0kg (8000 uniform postures)"
+AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixed_0kg 1 64 --generator uniform --count 8000
+echo "== collect fixed_3kg (8000 uniform postures at 3 kg)"
+AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg 1 64 --generator uniform --count 8000
 echo "== train"
 "$PY" -m services.trainer train --kind fixed --data "$DATA/fixed_0kg" --out "$OUT/fixed_0kg" \
   --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_0kg"
