@@ -16,7 +16,7 @@ def echo(session):
     pub = session.declare_publisher(PONG, congestion_control=zenoh.CongestionControl.BLOCK,
                                     priority=zenoh.Priority.REAL_TIME, express=True)
     sub = session.declare_subscriber(PING, zenoh.handlers.FifoChannel(64))
-    session.liveliness().declare_token("bench/echo")
+    token = session.liveliness().declare_token("bench/echo")  # noqa: F841 (kept alive)
     while True:
         pub.put(sub.recv().payload.to_bytes())
 
