@@ -44,6 +44,7 @@ def _load_train(paths, split="train"):
     qs, ts, ps, hashes = [], [], [], {}
     for p in paths:
         data = ds.read_dataset(p)
+        data = ds.select(data, data["settled"])  # a row flagged unsettled is no equilibrium
         d = ds.select(data, data["split"] == split) if split else data
         qs.append(ds.get_q(d)), ts.append(ds.get_tau(d)), ps.append(np.asarray(d["payload_kg"], float))
         hashes[str(p)] = ds.manifest_hash(p)
