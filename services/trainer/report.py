@@ -39,8 +39,14 @@ class ReportConfig:
 
 
 def load_split(path):
+    """Train/test/all arrays of the *settled* rows (q, tau, payload, tau_static); out["n_unsettled"]:
+    rows dropped because the settle criterion was not met (not an equilibrium: e.g. torque saturation
+    at heavy payloads), which no static model can predict."""
     data = ds.read_dataset(path)
-    out = {}
+    settled = np.asarray(data["settled"], bool)
+    n_unsettled = int((~settled).sum())
+    data = ds.select(data, settled)
+    out = {"n_unsettled": n_unsettled}
     for split in ds.SPLITS:
         d = ds.select(data, data["split"] == split)
         out[split] = (ds.get_q(d), ds.get_tau(d), np.asarray(d["payload_kg"], float), ds.get_tau_static(d))
@@ -88,12 +94,16 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
                   "These numbers test the pipeline; they are not results of the simulated UR5.", ""]
     if title_note:
         lines += [title_note, ""]
-    lines += ["Regenerate: `python -m services.trainer report --data data/ --out docs/results.md`.", "",
+    sel_cmd = " --select cv" if cfg.select == "cv" else ""
+    lines += ["See also docs/handling_results.md and docs/benchmarks.md (other sections, written separately).",
+              "", f"Regenerate: `python -m services.trainer report --data data/ --out docs/results.md{sel_cmd}`.", "",
               "Datasets (manifest hash, first 12 hex):", ""]
-    lines += ["| dataset | rows | train | test | hash |", "|---|---|---|---|---|"]
+    lines += ["| dataset | settled rows used | unsettled rows dropped | train | test | hash |",
+              "|---|---|---|---|---|---|"]
     for n in PRESETS:
-        lines.append(f"| {n} | {len(sets[n]['all'][0])} | {len(sets[n]['train'][0])} | "
+        lines.append(f"| {n} | {len(sets[n]['all'][0])} | {sets[n]['n_unsettled']} | {len(sets[n]['train'][0])} | "
                      f"{len(sets[n]['test'][0])} | `{hashes[n][:12]}` |")
+    results["unsettled_dropped"] = {n: sets[n]["n_unsettled"] for n in PRESETS}
 
     # ---- noise floor
     lines += ["", "## Noise floor of our data", "",
@@ -168,7 +178,27 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
             goals.append(ok)
             lines.append(f"| {p:g} kg | {j + 1} | {_fmt(ours, 3)} | {_fmt(tenth, 3)} | {_fmt(floor2, 3)} | "
                          f"{'yes' if ok else 'no'} |")
-    results["table_ii"] = {str(p): {"mean": t2[p].mean.tolist(), "var": t2[p].var.tolist()} for p in t2}
+    results["table_ii"] = {str(p): {"mean": t2[p].mean.tolist(), "var": t2[p].var.tolist(),
+                                    "R_lambda": list(core.PAPER_TABLE_III[p] if cfg.select == "table3"
+                                                     else cv_fixed[(p, n_max)].best)} for p in t2}
+    results["torque_goal_rows"] = []
+    for p, name in FIXED_PRESETS.items():
+        for j in core.JOINTS_2_5:
+            results["torque_goal_rows"].append({"payload": p, "joint": j + 1, "ours": float(t2[p].mean[j]),
+                                                "paper_tenth": core.PAPER_TABLE_II_MSE[p][j] / 10,
+                                                "floor": float(floors[name][j])})
+    if cfg.select == "cv":   # the paper's Table III settings on our data, for comparison
+        lines += ["", f"Same protocol with the paper's Table III settings (0/1 kg: R = 500, 3/5 kg: R = 750, "
+                  "lambda = 1e-5), joints 2-5 [Nm^2]:", "", "| | 0 kg | 1 kg | 3 kg | 5 kg |", "|---|---|---|---|---|"]
+        t2p = {}
+        for p, name in FIXED_PRESETS.items():
+            q, tau, _, _ = sets[name]["train"]
+            qt, taut, _, _ = sets[name]["test"]
+            t2p[p] = core.table_ii_repeats(q, tau, qt, taut, core.ELMConfig(*core.PAPER_TABLE_III[p]),
+                                           cfg.table_ii_train_samples, cfg.table_ii_repeats)
+        for j in core.JOINTS_2_5:
+            lines.append(f"| joint {j + 1} | " + " | ".join(_fmt(t2p[p].mean[j], 3) for p in FIXED_PRESETS) + " |")
+        results["table_ii_paper_settings"] = {str(p): t2p[p].mean.tolist() for p in t2p}
     results["torque_goals_met"] = f"{sum(goals)}/{len(goals)}"
 
     # ---- Fig 6 / Fig 7 CVs (parameterised learners)
@@ -292,10 +322,61 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
             v = curves.torque_mse[m][e.name][:, :, list(core.JOINTS_2_5)].mean(axis=2).mean(axis=1)
             lines.append(f"| {m} | {e.name} | " + " | ".join(_fmt(x, 3) for x in v) + " |")
     lines += ["", "![Fig 9](figures/fig9_parameterised_torque.png)", "",
-              f"_Generated in {time.monotonic() - t0:.0f} s._", ""]
+              ]
+    lines += discussion(results, cfg)
+    lines += ["", f"_Generated in {time.monotonic() - t0:.0f} s._", ""]
     out_md.write_text("\n".join(lines))
     (fig_dir / "learning_results.json").write_text(json.dumps(results, indent=1, default=float))
     return results
+
+
+def discussion(results: dict, cfg: ReportConfig) -> list[str]:
+    """The discussion section, from the numbers (so a regeneration keeps it consistent)."""
+    rows = results["torque_goal_rows"]
+    n_tenth = sum(r["ours"] <= r["paper_tenth"] for r in rows)
+    n_floor = sum(r["ours"] <= 2 * r["floor"] for r in rows)
+    ratio = [r["ours"] / r["floor"] for r in rows if r["floor"] > 0]
+    pr = results["payload_rmse_kg"]
+    fl = results["noise_floor"]
+    out = ["", "## Discussion: where and why we differ from the paper", "",
+           f"* **Torque vs the paper (Table II).** {n_tenth}/{len(rows)} (payload, joint) cells of joints 2-5 are "
+           "at or below one tenth of the paper's MSE. Our targets come from a simulator: the controller torque "
+           "at equilibrium differs from the exact static torque only by the settle tolerance, so our data are "
+           "orders of magnitude less noisy than the paper's real UR5 (friction, sensor noise, unmodelled "
+           "dynamics).",
+           f"* **Torque vs our noise floor.** {n_floor}/{len(rows)} cells are within 2x of the noise floor; the "
+           f"ratio MSE / floor ranges {min(ratio):.3g}..{max(ratio):.3g} (median {np.median(ratio):.3g}). The "
+           "floor is tiny (joints 2-3 at 0 kg: "
+           f"{fl['fixed_0kg'][1]:.2g}, {fl['fixed_0kg'][2]:.2g} Nm^2, i.e. an RMS of ~"
+           f"{np.sqrt(fl['fixed_0kg'][1]) * 1e3:.1f} mNm on torques of tens of Nm), so what remains is the "
+           f"ELM's approximation and estimation error with N = {cfg.table_ii_train_samples} samples, not "
+           "noise. Larger R with smaller lambda keeps lowering the error (the CV's choice sits at the edge "
+           "of our grid where it does); reaching 2x the floor would need a relative accuracy of ~1e-5 of "
+           "the torque range.",
+           f"* **Payload prediction (Fig 8).** ELM payload RMSE {pr['random_0_5kg']:.3g} kg on 0-5 kg (goal "
+           f"<= 0.1: {'met' if pr['random_0_5kg'] <= 0.1 else 'not met'}) and {pr['random_5_10kg']:.3g} kg "
+           f"on 5-10 kg (goal <= 0.5: {'met' if pr['random_5_10kg'] <= 0.5 else 'not met'}). 5-10 kg is "
+           "extrapolation: training payloads are 0, 1, 3, 5 kg only. LS identification (baseline c, the "
+           "right model class for static torques) scores " + ", ".join(
+               f"{np.sqrt(np.mean(results['curves']['payload_mse']['ls_identification'][k][-1])):.3g} kg on {k}"
+               for k in ("random_0_5kg", "random_5_10kg")) + ".",
+           "* **Grid training postures vs uniform test postures (Fig 8, 9).** The fixed-payload sets hold the "
+           "5^6 posture grid (5 values per joint); the random-payload sets hold uniformly drawn postures. "
+           "Every learner of Fig 8/9 is trained on the grid and tested between its lines, where an ELM "
+           "interpolates over a quarter of each joint's range: hence the large gap between the fixed-payload "
+           "test MSE (grid test postures) and the Method I/II MSE on random_0_5kg, and the ELM payload "
+           "predictor's error there; the 4-parameter-per-link LS identification is not hurt by this.",
+           f"* **Unsettled rows.** Rows whose settle criterion was not met are dropped (per dataset: "
+           + ", ".join(f"{k} {v}" for k, v in results.get("unsettled_dropped", {}).items() if v) + "); at "
+           "heavy payloads these are postures where joint torques saturate (joint 2 at 150 Nm) and the "
+           "arm is not in static equilibrium.",
+           "* **Grids.** The paper's figures give no axes in its text; our CV grids (R 50..2000, lambda "
+           "1e-9..1e-1) are ours, and so the Fig 4/6/7 equivalents are not numerically comparable point by "
+           "point; only the selected settings and the error levels are.",
+           "* **Postures.** The fixed-payload sets are the 5^6 grid of commanded postures (measured q at "
+           "equilibrium differs slightly); train/test is a random half split of that grid, so the test "
+           "postures lie on the same grid lines as the training ones, as in the paper's protocol."]
+    return out
 
 
 def PAPER3():
@@ -315,9 +396,9 @@ def make_synthetic_presets(root, noise_std_nm=0.01, seed=0, n_random=15625) -> N
     root = Path(root)
     grid = grid_postures(5, seed=seed)
     for i, (p, name) in enumerate(FIXED_PRESETS.items()):
-        ds.make_synthetic_dataset(root / name, grid, p, noise_std_nm, seed=seed + 1 + i, sampler="grid")
+        ds.make_synthetic_dataset(root / name, grid, p, noise_std_nm, seed=seed + 1 + i)
     rng = np.random.default_rng(seed + 100)
     for k, (name, lo, hi) in enumerate((("random_0_5kg", 0.0, 5.0), ("random_5_10kg", 5.0, 10.0))):
         q = uniform_postures(n_random, seed=seed + 200 + k)
         ds.make_synthetic_dataset(root / name, q, rng.uniform(lo, hi, n_random), noise_std_nm,
-                                  seed=seed + 300 + k, sampler="uniform")
+                                  seed=seed + 300 + k)
