@@ -13,7 +13,6 @@ import argparse
 import os
 import time
 
-import numpy as np
 import zenoh
 
 from services.pid.core import PidConfig, PidCore

@@ -15,7 +15,6 @@ cost a round trip per example for nothing; the codec itself, where those tools s
 property-tested in-process with hypothesis (tests/test_fuzz.py).
 """
 import argparse
-import json
 import threading
 import time
 

@@ -2,6 +2,7 @@
 import json
 import logging
 import os
+import queue
 import signal
 import threading
 import time
@@ -77,6 +78,31 @@ class Periodic:
             self._next = now + self.period_s
             return True
         return False
+
+
+def newest_valid(q: "queue.SimpleQueue", decode, rejections: "Rejections", port: str, timeout_s: float):
+    """Block up to timeout_s for a message, then drain the queue: every message is validated
+    (decode raises on a malformed one, which is rejected and counted), the newest valid is returned
+    with the number of older valid ones skipped: (message or None, skipped)."""
+    try:
+        raws = [q.get(timeout=timeout_s)]
+    except queue.Empty:
+        return None, 0
+    while True:
+        try:
+            raws.append(q.get_nowait())
+        except queue.Empty:
+            break
+    newest, skipped = None, 0
+    for raw in raws:
+        try:
+            msg = decode(raw)
+        except ValueError as e:
+            rejections.reject(port, e)
+            continue
+        skipped += newest is not None
+        newest = msg
+    return newest, skipped
 
 
 def encode_stats(stats: dict) -> bytes:

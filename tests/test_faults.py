@@ -1,6 +1,5 @@
 """Faults: kill -9 each kind of service during a run; the behaviour of docs/architecture.md
 ("Safety behaviour") holds."""
-import threading
 import time
 
 import numpy as np

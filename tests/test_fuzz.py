@@ -5,11 +5,9 @@ Default run: AHL_FUZZ_COUNT (1000) messages per key; the full 10,000 per key:
 The codec itself is property-tested in-process with hypothesis (cheap, and it shrinks failures).
 """
 import os
-import threading
 
 import numpy as np
 import pytest
-import zenoh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 

@@ -3,7 +3,6 @@ import time
 
 import numpy as np
 import pytest
-import zenoh
 
 from services.model_server.synthetic import fixed_model, param_model
 from services.virtual_human.core import PushConfig

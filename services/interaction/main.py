@@ -27,10 +27,11 @@ import zenoh
 
 from services.interaction.core import InteractionConfig, InteractionCore
 from shared import codec, keys
-from shared.codec import STATUS_EPOCH, CodecError, Kind, braked
+from shared.codec import STATUS_EPOCH, Kind, braked
 from shared.config import add_config_args, as_dict, config_from_args
 from shared.model_client import MetaWatch, ModelServerError, fetch_model
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
+from shared.runtime import (Periodic, Rejections, encode_stats, install_shutdown, newest_valid, raise_priority,
+                            setup_logging)
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 SERVICE = "interaction"
@@ -155,22 +156,10 @@ class InteractionService:
 
     # --- the tick ----------------------------------------------------------------------------
     def _newest_state(self, timeout_s: float):
-        try:
-            raws = [self.states.get(timeout=timeout_s)]
-        except queue.Empty:
-            return None
-        while True:
-            try:
-                raws.append(self.states.get_nowait())
-            except queue.Empty:
-                break
-        newest = None
-        for raw in raws:
-            try:
-                newest = codec.decode(raw, Kind.STATE, self.core.arms if self.core else None)
-            except CodecError as e:
-                self.rejections.reject("state", e)
-        return newest
+        arms = self.core.arms if self.core else None
+        msg, _ = newest_valid(self.states, lambda raw: codec.decode(raw, Kind.STATE, arms),
+                              self.rejections, "state", timeout_s)
+        return msg
 
     def handle_state(self, msg: codec.Message) -> None:
         t0 = time.perf_counter()

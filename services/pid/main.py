@@ -19,7 +19,8 @@ from services.pid.core import PidConfig, PidCore
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, CodecError, Kind
 from shared.config import add_config_args, as_dict, config_from_args
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
+from shared.runtime import (Periodic, Rejections, encode_stats, install_shutdown, newest_valid, raise_priority,
+                            setup_logging)
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 SERVICE = "pid"
@@ -52,26 +53,11 @@ class PidService:
 
     def _newest_state(self, timeout_s: float) -> codec.Message | None:
         """The freshest valid STATE; every message queued is validated (and rejections counted)."""
-        try:
-            raws = [self.states.get(timeout=timeout_s)]
-        except queue.Empty:
-            return None
-        while True:
-            try:
-                raws.append(self.states.get_nowait())
-            except queue.Empty:
-                break
-        newest = None
-        for raw in raws:
-            try:
-                msg = codec.decode(raw, Kind.STATE, self.core.arms if self.core else None)
-            except CodecError as e:
-                self.rejections.reject("state", e)
-                continue
-            if newest is not None:
-                self.counters["dropped_states"] += 1  # a real-time loop acts on the freshest only
-            newest = msg
-        return newest
+        arms = self.core.arms if self.core else None
+        msg, skipped = newest_valid(self.states, lambda raw: codec.decode(raw, Kind.STATE, arms),
+                                    self.rejections, "state", timeout_s)
+        self.counters["dropped_states"] += skipped  # a real-time loop acts on the freshest only
+        return msg
 
     def _apply_targets(self) -> None:
         while True:
