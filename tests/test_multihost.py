@@ -144,13 +144,15 @@ def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp
     net.link("h2", False)
     t_cut = time.monotonic()
     try:
-        lost = progress.wait(lambda p: p["losses"] >= 1, timeout_s=15)
+        # An idle link goes at the 3 s lease; with traffic queued towards the cut host it took ~13 s
+        # here (docs/deploy.md), so allow well beyond that.
+        lost = progress.wait(lambda p: p["losses"] >= 1, timeout_s=30)
         noticed = time.monotonic() - t_cut
     finally:
         net.link("h2", True)
     print(f"host cut off: dropped after {noticed:.1f} s (lease 3 s), {lost['requeued']} postures re-queued; "
           f"sampler a meanwhile {a_at_cut} -> {lost['per_sampler'].get('a', 0)}")
-    assert 1.5 < noticed < 20 and "b" not in lost["per_sampler"]
+    assert 1.5 < noticed < 30 and "b" not in lost["per_sampler"]
     back = progress.wait(lambda p: p["joins"] >= 3, timeout_s=30)  # a, b, and b again
     assert back["losses"] == 1
     data = _complete(col, out)

@@ -14,7 +14,6 @@ version changes). Holding (target frozen, said in the log and in stats["holding"
 no model yet, model server gone (liveliness lost), stale state (no STATE for state_timeout_s), and
 settle_s after start, a teleport or a stale-state recovery (the PID's integrator is still settling).
 """
-import argparse
 import json
 import logging
 import queue
@@ -28,11 +27,9 @@ import zenoh
 from services.interaction.core import InteractionConfig, InteractionCore
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, Kind, braked
-from shared.config import add_config_args, as_dict, config_from_args
 from shared.model_client import MetaWatch, ModelServerError, fetch_model
-from shared.runtime import (Periodic, Rejections, encode_stats, install_shutdown, newest_valid, raise_priority,
-                            setup_logging)
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.runtime import Periodic, Rejections, encode_stats, newest_valid
+from shared.service import parse, serve
 
 SERVICE = "interaction"
 SETTLE_S = 0.6   # after start / teleport / recovery: the PID's integrator settles (ur5.md: max 0.39 s)
@@ -281,17 +278,8 @@ class InteractionService:
 
 
 def run(conf: zenoh.Config, cfg: InteractionConfig, stop, log: logging.Logger) -> dict:
-    raise_priority(cfg.nice, log)  # before Zenoh starts its threads: they inherit it
-    with zenoh.open(conf) as session:
-        service = InteractionService(session, cfg, log)
-        log.info("interaction up: %s", as_dict(cfg))
-        try:
-            service.run(stop)
-        finally:
-            stats = service.stats()
-            service.close()
-            log.info("interaction stopped: %s", stats)
-        return stats
+    return serve(conf, cfg, log, "interaction", lambda session: InteractionService(session, cfg, log), stop,
+                 nice=cfg.nice)
 
 
 def main(argv=None) -> None:
@@ -300,14 +288,10 @@ def main(argv=None) -> None:
     if argv and argv[0] == "thresholds":
         from services.interaction.thresholds import main as thresholds_main
         return thresholds_main(argv[1:])
-    parser = argparse.ArgumentParser(prog="ahl-interaction", description=__doc__.splitlines()[0],
-                                     epilog="Subcommand: `thresholds` (Table IV procedure), see `thresholds --help`.")
-    add_zenoh_args(parser)
-    add_config_args(parser, InteractionConfig)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    log = setup_logging(f"interaction[{args.sampler_id or 's0'}]", args.log_level)
-    run(zenoh_config_from_args(args), config_from_args(InteractionConfig, args), install_shutdown(), log)
+    _, cfg, conf, log, stop = parse("ahl-interaction", __doc__.splitlines()[0], InteractionConfig, argv,
+                                    logger=lambda a: f"interaction[{a.sampler_id or 's0'}]",
+                                    epilog="Subcommand: `thresholds` (Table IV procedure), see `thresholds --help`.")
+    run(conf, cfg, stop, log)
 
 
 if __name__ == "__main__":

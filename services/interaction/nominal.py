@@ -13,7 +13,6 @@ Differences from the plain service: the model is never fetched (so no model serv
 liveliness of one is not a hold reason); everything else (settling, stale-state hold, update rule,
 clamps, status and stats) is the service's own code.
 """
-import argparse
 import logging
 
 import numpy as np
@@ -21,10 +20,8 @@ import zenoh
 
 from services.interaction.core import InteractionConfig
 from services.interaction.main import InteractionService, Models
-from shared.config import add_config_args, as_dict, config_from_args
-from shared.runtime import install_shutdown, setup_logging
 from shared.ur5 import dh
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.service import parse, serve
 
 
 class NominalModel:
@@ -87,33 +84,20 @@ class NominalInteractionService(InteractionService):
 
 
 def run(conf: zenoh.Config, cfg: InteractionConfig, model: NominalModel, stop, log: logging.Logger) -> dict:
-    cfg_dict = as_dict(cfg)
-    with zenoh.open(conf) as session:
-        service = NominalInteractionService(session, cfg, log, model)
-        log.info("interaction (nominal analytic model, payload %.3g kg) up: %s", model.payload_kg, cfg_dict)
-        try:
-            service.run(stop)
-        finally:
-            stats = service.stats()
-            stats["model"] = "nominal"
-            service.close()
-            log.info("interaction stopped: %s", stats)
-        return stats
+    stats = serve(conf, cfg, log, f"interaction (nominal analytic model, payload {model.payload_kg:.3g} kg)",
+                  lambda session: NominalInteractionService(session, cfg, log, model), stop, nice=cfg.nice)
+    stats["model"] = "nominal"
+    return stats
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="ahl-interaction-nominal", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    add_config_args(parser, InteractionConfig)
-    parser.add_argument("--nominal-payload-kg", type=float, default=0.0)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    cfg = config_from_args(InteractionConfig, args)
+    args, cfg, conf, log, stop = parse(
+        "ahl-interaction-nominal", __doc__.splitlines()[0], InteractionConfig, argv,
+        extra=lambda p: p.add_argument("--nominal-payload-kg", type=float, default=0.0))
     # torque_model names it in the stats; model_timeout_s bounds the (pointless) wait for a model server in InteractionService.run.
     from dataclasses import replace
     cfg = replace(cfg, model_timeout_s=0.1, torque_model="nominal")
-    log = setup_logging(f"interaction-nominal[{cfg.sampler_id}]", args.log_level)
-    run(zenoh_config_from_args(args), cfg, NominalModel(args.nominal_payload_kg), install_shutdown(), log)
+    run(conf, cfg, NominalModel(args.nominal_payload_kg), stop, log)
 
 
 if __name__ == "__main__":

@@ -10,7 +10,6 @@ Ports (docs/protocol.md, "Adaptive handling"):
 The model directory is rescanned every scan_period_s: a new or changed artifact is picked up without
 a restart (its version counter goes up, the metadata is republished at once).
 """
-import argparse
 import json
 import logging
 import queue
@@ -23,9 +22,8 @@ import zenoh
 from services.model_server.core import ModelServerConfig, ModelStore, RequestError, answer_predict
 from shared import keys
 from shared.codec import CodecError
-from shared.config import add_config_args, as_dict, config_from_args
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.runtime import Periodic, Rejections, encode_stats
+from shared.service import parse, serve
 
 SERVICE = "model_server"
 
@@ -129,26 +127,13 @@ class ModelServer:
 
 
 def run(conf: zenoh.Config, cfg: ModelServerConfig, stop, log: logging.Logger) -> dict:
-    with zenoh.open(conf) as session:
-        server = ModelServer(session, cfg, log)
-        log.info("model server up: %s", as_dict(cfg))
-        try:
-            server.run(stop)
-        finally:
-            stats = server.stats()
-            server.close()
-            log.info("model server stopped: %s", stats)
-        return stats
+    return serve(conf, cfg, log, "model server", lambda session: ModelServer(session, cfg, log), stop)
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="ahl-model-server", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    add_config_args(parser, ModelServerConfig)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    log = setup_logging("model_server", args.log_level)
-    run(zenoh_config_from_args(args), config_from_args(ModelServerConfig, args), install_shutdown(), log)
+    _, cfg, conf, log, stop = parse("ahl-model-server", __doc__.splitlines()[0], ModelServerConfig, argv,
+                                    logger=lambda a: "model_server")
+    run(conf, cfg, stop, log)
 
 
 if __name__ == "__main__":

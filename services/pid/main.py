@@ -7,7 +7,6 @@ sends nothing. A gap of more than watchdog_timeout_s in simulator time between t
 process was starved) -> that step is not integrated. Simulator time going back (a new simulator)
 -> the integrators reset and every arm holds the posture it is found in.
 """
-import argparse
 import logging
 import queue
 import time
@@ -18,10 +17,8 @@ import zenoh
 from services.pid.core import PidConfig, PidCore
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, CodecError, Kind
-from shared.config import add_config_args, as_dict, config_from_args
-from shared.runtime import (Periodic, Rejections, encode_stats, install_shutdown, newest_valid, raise_priority,
-                            setup_logging)
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.runtime import Periodic, Rejections, encode_stats, newest_valid
+from shared.service import parse, serve
 
 SERVICE = "pid"
 
@@ -137,27 +134,13 @@ class PidService:
 
 
 def run(conf: zenoh.Config, cfg: PidConfig, stop, log: logging.Logger) -> dict:
-    raise_priority(cfg.nice, log)  # before Zenoh starts its threads: they inherit it
-    with zenoh.open(conf) as session:
-        service = PidService(session, cfg, log)
-        log.info("PID up: %s", as_dict(cfg))
-        try:
-            service.run(stop)
-        finally:
-            stats = service.stats()
-            service.close()
-            log.info("PID stopped: %s", stats)
-        return stats
+    return serve(conf, cfg, log, "PID", lambda session: PidService(session, cfg, log), stop, nice=cfg.nice)
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="ahl-pid", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    add_config_args(parser, PidConfig)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    log = setup_logging(f"pid[{args.sampler_id or 's0'}]", args.log_level)
-    run(zenoh_config_from_args(args), config_from_args(PidConfig, args), install_shutdown(), log)
+    _, cfg, conf, log, stop = parse("ahl-pid", __doc__.splitlines()[0], PidConfig, argv,
+                                    logger=lambda a: f"pid[{a.sampler_id or 's0'}]")
+    run(conf, cfg, stop, log)
 
 
 if __name__ == "__main__":

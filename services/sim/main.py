@@ -5,7 +5,6 @@ and as fast as the machine allows) and ``realtime`` (paced to the wall clock, ze
 last command; late commands and missed deadlines counted; no command for command_timeout_s -> the
 brakes hold the arm and an alarm is raised).
 """
-import argparse
 import logging
 import queue
 import time
@@ -16,10 +15,9 @@ import zenoh
 from services.sim.core import SimConfig, Simulator, brake
 from shared import codec, keys
 from shared.codec import CodecError, Kind
-from shared.config import add_config_args, as_dict, config_from_args
 from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, raise_priority, setup_logging
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.runtime import Periodic, Rejections, encode_stats
+from shared.service import parse, serve
 
 SERVICE = "sim"
 LATENCY_WINDOW = 65536  # 131 s at 500 Hz
@@ -226,29 +224,15 @@ class SimService:
 
 
 def run(conf: zenoh.Config, cfg: SimConfig, stop, log: logging.Logger) -> dict:
-    if cfg.clock_mode == "realtime":
-        raise_priority(cfg.realtime_nice, log)  # before Zenoh starts its threads: they inherit it
-    with zenoh.open(conf) as session:
-        service = SimService(session, cfg, log)
-        log.info("simulator up: %s", as_dict(cfg))
-        try:
-            (service.run_lockstep if cfg.clock_mode == "lockstep" else service.run_realtime)(stop)
-        finally:
-            stats = service.stats()
-            service.close()
-            log.info("simulator stopped: %s", stats)
-        return stats
+    loop = SimService.run_lockstep if cfg.clock_mode == "lockstep" else SimService.run_realtime
+    return serve(conf, cfg, log, "simulator", lambda session: SimService(session, cfg, log), stop, loop,
+                 nice=cfg.realtime_nice if cfg.clock_mode == "realtime" else 0)
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="ahl-sim", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    add_config_args(parser, SimConfig)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    log = setup_logging(f"sim[{args.sampler_id or 's0'}]", args.log_level)
-    cfg = config_from_args(SimConfig, args)
-    run(zenoh_config_from_args(args), cfg, install_shutdown(), log)
+    _, cfg, conf, log, stop = parse("ahl-sim", __doc__.splitlines()[0], SimConfig, argv,
+                                    logger=lambda a: f"sim[{a.sampler_id or 's0'}]")
+    run(conf, cfg, stop, log)
 
 
 if __name__ == "__main__":
