@@ -20,8 +20,8 @@ import zenoh
 
 from services.interaction.core import InteractionConfig
 from services.interaction.main import InteractionService, Models
-from shared.ur5 import dh
 from shared.service import parse, serve
+from shared.ur5 import dh
 
 
 class NominalModel:
