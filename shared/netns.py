@@ -12,13 +12,11 @@ once do not collide. Needs root and a kernel that allows namespaces; `available(
 import os
 import random
 import shutil
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
-from shared.config import REPO_ROOT
+from shared.procs import ServiceProcess
 
 ROUTER = "router"
 ROUTER_PORT = 7447
@@ -53,45 +51,11 @@ def _free_subnet() -> str:
     raise RuntimeError("no free 10.2xx.x.0/24 subnet")
 
 
-class NsProcess:
+class NsProcess(ServiceProcess):
     """`python -m module args...` inside a namespace (`ip netns exec` execs: pid is Python's)."""
 
     def __init__(self, ns: str, module: str, *args: str, log_dir: Path, name: str):
-        self.name = name
-        self.log_path = Path(log_dir) / f"{name}-{time.monotonic_ns()}.log"
-        self._log = open(self.log_path, "wb")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH", "")]))
-        self.proc = subprocess.Popen(["ip", "netns", "exec", ns, sys.executable, "-m", module, *map(str, args)],
-                                     cwd=REPO_ROOT, env=env, stdout=self._log, stderr=subprocess.STDOUT)
-
-    @property
-    def pid(self) -> int:
-        return self.proc.pid
-
-    def alive(self) -> bool:
-        return self.proc.poll() is None
-
-    def output(self) -> str:
-        if not self._log.closed:
-            self._log.flush()
-        return self.log_path.read_text(errors="replace")
-
-    def kill9(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.kill()
-        self.proc.wait(10)
-
-    def stop(self, timeout_s: float = 10.0) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout_s)
-        self._log.close()
-        return self.proc.returncode
+        super().__init__(module, *args, log_dir=log_dir, name=name, prefix=("ip", "netns", "exec", ns))
 
 
 class Topology:

@@ -30,14 +30,16 @@ def wait_port(port: int, timeout_s: float = 20.0, host: str = "127.0.0.1") -> No
 class ServiceProcess:
     """A service started as `python -m <module> args...`, its output in a log file."""
 
-    def __init__(self, module: str, *args: str, log_dir: Path | None = None, name: str | None = None):
+    def __init__(self, module: str, *args: str, log_dir: Path | None = None, name: str | None = None,
+                 prefix: tuple = ()):
+        """prefix: a command that execs the rest (e.g. `ip netns exec NS`), so pid stays Python's."""
         self.name = name or module.rsplit(".", 1)[-1]
         self.log_path = Path(log_dir or "/tmp") / f"{self.name}-{os.getpid()}-{time.monotonic_ns()}.log"
         self._log = open(self.log_path, "wb")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(REPO_ROOT), env.get("PYTHONPATH", "")]))
-        self.proc = subprocess.Popen([sys.executable, "-m", module, *map(str, args)], cwd=REPO_ROOT, env=env,
-                                     stdout=self._log, stderr=subprocess.STDOUT)
+        self.proc = subprocess.Popen([*prefix, sys.executable, "-m", module, *map(str, args)], cwd=REPO_ROOT,
+                                     env=env, stdout=self._log, stderr=subprocess.STDOUT)
 
     @property
     def pid(self) -> int:
@@ -63,5 +65,6 @@ class ServiceProcess:
         return self.proc.returncode
 
     def kill9(self) -> None:
-        self.proc.kill()
+        if self.proc.poll() is None:
+            self.proc.kill()
         self.proc.wait(10)

@@ -2,6 +2,9 @@
 import pytest
 import zenoh
 
+from shared import keys
+from shared.stack_client import wait_alive
+
 from shared.procs import ServiceProcess, free_port, wait_port
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
@@ -39,3 +42,12 @@ def session(hub):
     conf = zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])
     with zenoh.open(conf) as s:
         yield s
+
+
+def start_stack(services, session, sid, *sim_args):
+    """A sampler stack (simulator + PID) under sid, up when both liveliness tokens are seen."""
+    sim = services("services.sim", "--sampler-id", sid, *sim_args, name=f"sim-{sid}")
+    pid = services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
+    wait_alive(session, keys.alive(sid, "sim"))
+    wait_alive(session, keys.alive(sid, "pid"))
+    return sim, pid

@@ -13,22 +13,15 @@ from shared.procs import ServiceProcess, free_port, wait_port
 from shared.stack_client import StackClient, wait_alive
 from shared.stats_watch import StatsWatch
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
+from conftest import start_stack
 
 pytestmark = pytest.mark.integration
 Q_A = np.array([[0.5, -1.2, 2.0, -1.0, 0.3, 0.2]])
 
 
-def _stack(services, session, sid, *sim_args):
-    sim = services("services.sim", "--sampler-id", sid, *sim_args, name=f"sim-{sid}")
-    pid = services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
-    wait_alive(session, keys.alive(sid, "sim"))
-    wait_alive(session, keys.alive(sid, "pid"))
-    return sim, pid
-
-
 def test_pid_killed_in_realtime_brakes_and_alarms(services, session):
     sid = "frt"
-    sim, pid = _stack(services, session, sid, "--clock-mode", "realtime")
+    sim, pid = start_stack(services, session, sid, "--clock-mode", "realtime")
     watch = StatsWatch(session, keys.sim_stats(sid))
     c = StackClient(session, sid)
     c.teleport(Q_A)
@@ -52,7 +45,7 @@ def test_pid_killed_in_realtime_brakes_and_alarms(services, session):
 
 def test_pid_killed_in_lockstep_holds_the_tick(services, session):
     sid = "flk"
-    sim, pid = _stack(services, session, sid, "--lockstep-timeout-s", "0.2")
+    sim, pid = start_stack(services, session, sid, "--lockstep-timeout-s", "0.2")
     watch = StatsWatch(session, keys.sim_stats(sid))
     c = StackClient(session, sid)
     c.wait_state(after_seq=100)
@@ -67,7 +60,7 @@ def test_pid_killed_in_lockstep_holds_the_tick(services, session):
 
 def test_sim_killed_pid_goes_stale_and_stops_commanding(services, session):
     sid = "fsm"
-    sim, pid = _stack(services, session, sid)
+    sim, pid = start_stack(services, session, sid)
     watch = StatsWatch(session, keys.pid_stats(sid))
     torques = []
     sub = session.declare_subscriber(keys.pid_torque(sid), lambda s: torques.append(time.monotonic()))
@@ -84,7 +77,7 @@ def test_sim_killed_pid_goes_stale_and_stops_commanding(services, session):
 
 
 def test_collector_killed_resumes_without_loss_or_duplicates(services, session, tmp_path):
-    _stack(services, session, "fcl", "--arms", "8")
+    start_stack(services, session, "fcl", "--arms", "8")
     out = tmp_path / "ds"
     progress = StatsWatch(session, keys.collector_progress())
     args = ("--dataset-dir", str(out), "--generator", "uniform", "--count", "160", "--progress-period-s", "0.2",

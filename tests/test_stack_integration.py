@@ -7,20 +7,13 @@ import zenoh
 
 from shared import codec, keys
 from shared.codec import Kind
-from shared.stack_client import StackClient, wait_alive
+from shared.stack_client import StackClient
 from shared.stats_watch import StatsWatch
 from shared.ur5 import dh
+from conftest import start_stack
 
 pytestmark = pytest.mark.integration
 Q_A = np.array([0.5, -1.2, 2.0, -1.0, 0.3, 0.2])
-
-
-def _stack(services, session, sid, *sim_args):
-    sim = services("services.sim", "--sampler-id", sid, *sim_args, name=f"sim-{sid}")
-    pid = services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
-    wait_alive(session, keys.alive(sid, "sim"))
-    wait_alive(session, keys.alive(sid, "pid"))
-    return sim, pid
 
 
 def _settled(client, after_seq, ticks=400):
@@ -30,7 +23,7 @@ def _settled(client, after_seq, ticks=400):
 
 
 def test_lockstep_reaches_posture_with_static_torque(services, session):
-    _stack(services, session, "lk", "--arms", "2")
+    start_stack(services, session, "lk", "--arms", "2")
     c = StackClient(session, "lk")
     start = c.wait_state()
     payload = np.array([[0.0, 0, 0, 0.05], [3.0, 0.0, 0.02, 0.06]])
@@ -50,7 +43,7 @@ def test_lockstep_reaches_posture_with_static_torque(services, session):
 
 
 def test_realtime_clock_tracks_wall_clock(services, session):
-    _stack(services, session, "rt", "--clock-mode", "realtime")
+    start_stack(services, session, "rt", "--clock-mode", "realtime")
     watch = StatsWatch(session, keys.sim_stats("rt"))
     c = StackClient(session, "rt")
     first = c.wait_state()
@@ -88,7 +81,7 @@ def _garbage(kind: Kind, n: int, rng) -> list[bytes]:
 
 
 def test_garbage_on_every_key_is_counted_and_ignored(services, session):
-    sim, pid = _stack(services, session, "gb")
+    sim, pid = start_stack(services, session, "gb")
     sim_stats = StatsWatch(session, keys.sim_stats("gb"))
     pid_stats = StatsWatch(session, keys.pid_stats("gb"))
     c = StackClient(session, "gb")
