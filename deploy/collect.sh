@@ -6,7 +6,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
-preset="${1:?preset: fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg}"
+preset="${1:?preset: fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg uniform_0kg uniform_1kg uniform_3kg uniform_5kg}"
 samplers="${2:-1}"; arms="${3:-64}"; shift $(( $# < 3 ? $# : 3 ))
 export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/collect-$preset}"
 export AHL_HUB_PORT="${AHL_HUB_PORT:-7451}"

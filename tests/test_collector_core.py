@@ -4,8 +4,15 @@ import pytest
 from services.collector.core import PRESETS, CollectorConfig, SettleTracker, WorkQueue, plan
 
 
-def test_presets_give_the_six_datasets():
-    assert set(PRESETS) == {"fixed_0kg", "fixed_1kg", "fixed_3kg", "fixed_5kg", "random_0_5kg", "random_5_10kg"}
+def test_presets_give_the_six_datasets_and_the_uniform_ones():
+    assert set(PRESETS) == {"fixed_0kg", "fixed_1kg", "fixed_3kg", "fixed_5kg", "random_0_5kg", "random_5_10kg",
+                            "uniform_0kg", "uniform_1kg", "uniform_3kg", "uniform_5kg"}
+    # the uniform presets fix generator and count: flags given with them do not change the dataset
+    cfg = CollectorConfig(preset="uniform_5kg", generator="grid", count=10).resolved()
+    assert (cfg.generator, cfg.count, cfg.payload_kg_min, cfg.payload_kg_max) == ("uniform", 15625, 5.0, 5.0)
+    q, pay = plan(cfg)
+    assert q.shape == (15625, 6) and (pay[:, 0] == 5.0).all()
+    assert np.unique(q[:, 1]).size == 15625      # uniform: every posture has its own q2 (a grid has 5)
     q, pay = plan(CollectorConfig(preset="fixed_3kg", values_per_joint=2).resolved())
     assert q.shape == (64, 6) and (pay[:, 0] == 3.0).all()
     q, pay = plan(CollectorConfig(preset="random_5_10kg", values_per_joint=3).resolved())

@@ -24,6 +24,13 @@ PRESETS = {
     "fixed_5kg": dict(payload_kg_min=5.0, payload_kg_max=5.0, seed=105),
     "random_0_5kg": dict(payload_kg_min=0.0, payload_kg_max=5.0, seed=200),
     "random_5_10kg": dict(payload_kg_min=5.0, payload_kg_max=10.0, seed=300),
+    # Beyond the paper: the fixed payloads at uniformly drawn postures (as many as the grid holds).
+    # A grid has 5 values per joint and an ELM trained on it is accurate at those values only; the
+    # parameterised learners and the payload predictor of docs/results.md train on these.
+    "uniform_0kg": dict(payload_kg_min=0.0, payload_kg_max=0.0, seed=110, generator="uniform", count=15625),
+    "uniform_1kg": dict(payload_kg_min=1.0, payload_kg_max=1.0, seed=111, generator="uniform", count=15625),
+    "uniform_3kg": dict(payload_kg_min=3.0, payload_kg_max=3.0, seed=113, generator="uniform", count=15625),
+    "uniform_5kg": dict(payload_kg_min=5.0, payload_kg_max=5.0, seed=115, generator="uniform", count=15625),
 }
 
 
@@ -31,7 +38,7 @@ PRESETS = {
 class CollectorConfig:
     SECTION = "collector"
     dataset_dir: str = field(default="data/fixed_0kg", metadata={"help": "output dataset directory"})
-    preset: str = field(default="", metadata={"help": f"named dataset preset: {', '.join(PRESETS)} (sets payload and seed)"})
+    preset: str = field(default="", metadata={"help": f"named dataset preset: {', '.join(PRESETS)} (sets payload and seed; uniform_*: generator and count too)"})
     generator: str = field(default="grid", metadata={"help": "grid (n^6 Cartesian product, the paper's) | uniform"})
     values_per_joint: int = field(default=5, metadata={"help": "grid: random values per joint (5 -> 15625 postures)"})
     count: int = field(default=1000, metadata={"help": "uniform: number of postures"})

@@ -1,7 +1,8 @@
 """Hand-guiding experiments against the real services (issue items 5-7): attachments, Fig. 5, drift.
 
-  python -m services.interaction.experiments models [--count 8000]
-      Uniform-posture datasets at 0 kg and 1 kg (lockstep stack + collector, data/uniform_{0,1}kg) and
+  python -m services.interaction.experiments models
+      Uniform-posture datasets at 0 kg and 1 kg (lockstep stack + collector presets uniform_0kg and
+      uniform_1kg, 15625 postures each, into data/uniform_{0,1}kg, shared with the learning report) and
       fixed ELMs (R = 1500) in models/experiments/ for `drift` and `fig5`. (A model on the paper's 4^6
       grid is accurate only at the grid values; docs/handling_results.md.)
   python -m services.interaction.experiments attachments [--scenarios none,hose,shield,cable] [--count 8000]
@@ -351,12 +352,11 @@ def cmd_models(a) -> int:
     """Uniform-posture datasets and fixed models for the drift and Fig. 5 experiments (no attachment)."""
     out_dir = REPO_ROOT / "models" / "experiments"
     out_dir.mkdir(parents=True, exist_ok=True)
-    for preset in ("fixed_0kg", "fixed_1kg"):
-        name = f"uniform_{preset.split('_')[1]}"
+    for name in ("uniform_0kg", "uniform_1kg"):   # the collector presets, shared with the learning report
         data = REPO_ROOT / "data" / name
         if a.collect or _rows(data) < a.count:
-            log(f"collect {name}: {a.count} uniform postures")
-            collect(data, "", preset, "uniform", a.count)
+            log(f"collect {name} (preset: uniform postures)")
+            collect(data, "", name, "uniform", a.count)
         train_fixed(data, out_dir / name, a.hidden)
     return 0
 
@@ -701,7 +701,7 @@ def main(argv=None) -> int:
     f5.add_argument("--out", type=Path, default=RUN_DIR / "fig5.json")
     mo = sub.add_parser("models", help="uniform 0 kg / 1 kg datasets and models for drift and fig5")
     mo.add_argument("--collect", action="store_true")
-    mo.add_argument("--count", type=int, default=4096)
+    mo.add_argument("--count", type=int, default=4096, help="collect when fewer rows than this are there")
     mo.add_argument("--hidden", type=int, default=1500)
     dr = sub.add_parser("drift", help="posture change at rest without force")
     dr.add_argument("--postures", type=int, default=20)
