@@ -40,10 +40,13 @@ Uniform model interface (all kinds):
     model.kind                      one of ARTIFACT_KINDS
     model.metadata                  the JSON metadata (dict)
     model.predict_torque(q (N,6) [rad], payload_kg (N,) | float | None) -> (N,6) [Nm]   torque models
-    model.predict_payload(q (N,6) [rad], tau (N,6) [Nm]) -> (N,) [kg]                  payload predictor
+    model.predict_payload(q (N,6) [rad], tau (N,6) [Nm]) -> (N,) [kg]                  payload predictor,
+                                                                                      model_space_linear
 A torque model that cannot honour the call raises ValueError (a fixed-payload model asked about another
 payload, a parameterised model asked without a payload); the payload predictor's predict_torque and the
-torque models' predict_payload raise NotImplementedError.
+other torque models' predict_payload raise NotImplementedError. The affine model (model_space_linear)
+predicts payload by inverting its torque model: tau_hat(p) = a(q) + p b(q), so the least-squares payload
+over the six joints is b . (tau - a) / (b . b), in closed form and not bounded to the training payloads.
 """
 from __future__ import annotations
 
@@ -590,6 +593,20 @@ class ModelSpaceModel(_Model):
 
     def elms(self):
         return [self.specialist] + ([self.generalist] if self.generalist is not None else [])
+
+    def predict_payload(self, q, tau) -> np.ndarray:
+        """Affine kind only: the payload whose predicted torque a(q) + p b(q) is nearest (least squares
+        over the six joints) to the measured tau; NaN where the payload moves no joint (b = 0)."""
+        if self.generalist is not None:
+            return super().predict_payload(q, tau)
+        q = _q_array(q)
+        tau = np.asarray(tau, dtype=np.float64).reshape(q.shape[0], self.n_outputs)
+        ab = self.specialist.predict_with(q, self._wab)            # (N, 2*O): [a(q) b(q)]
+        a, b = ab[:, :self.n_outputs], ab[:, self.n_outputs:]
+        den = np.sum(b * b, axis=1)
+        num = np.sum(b * (tau - a), axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return np.where(den > 1e-12, num / den, np.nan)
 
     def set_precision(self, precision: str) -> "ModelSpaceModel":
         """As for the other kinds, except that Method II (generalist) always predicts in float64: its
