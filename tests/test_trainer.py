@@ -157,4 +157,41 @@ def test_training_curves_small():
     assert np.all(np.isfinite(res.torque_mse["method_I"]["out"]))
     # the exact model class (baseline c) is near-perfect on noise-level data
     assert res.torque_mse["ls_identification"]["in"][-1].mean() < 0.01
+    assert set(res.payload_mse) == set(core.PAYLOAD_METHODS)
+    assert np.all(np.isfinite(res.payload_mse["affine_inversion"]["out"]))
     json.dumps(res.to_json())
+
+
+def test_affine_inversion_recovers_payload_and_extrapolates():
+    """Noise-free static torques at 0 and 3 kg train the affine model (baseline b); tau is affine in the
+    payload, so inverting the learned model recovers payloads inside and far outside 0..3 kg."""
+    data = _per_payload(n=1500)
+    q = np.concatenate([data[p][0] for p in (0.0, 3.0)])
+    tau = np.concatenate([data[p][1] for p in (0.0, 3.0)])
+    p = np.repeat([0.0, 3.0], 1500)
+    lin = core.train_model_space(q, p, tau, core.ELMConfig(300, 1e-9), linear=True)
+    qt = uniform_postures(300, seed=77)
+    for true_kg in (0.5, 2.0, 8.0):
+        est = lin.predict_payload(qt, static_torque(qt, true_kg))
+        assert abs(np.median(est) - true_kg) < 0.05 * max(true_kg, 1.0), (true_kg, np.median(est))
+
+
+def test_report_end_to_end_on_small_synthetic_presets(tmp_path):
+    """The report command on SYNTHETIC stand-ins of the ten presets (3^6 postures each, tiny grids)."""
+    from services.trainer import report
+    report.make_synthetic_presets(tmp_path / "data", noise_std_nm=0.01, seed=1, values_per_joint=3)
+    small = core.ELMConfig(40, 1e-6)
+    cfg = report.ReportConfig(
+        table_ii_repeats=2, table_ii_train_samples=200, cv_sample_sizes=(100, 200),
+        cv=core.CVConfig(hidden_sizes=(10, 40), lambdas=(1e-6, 1e-3)),
+        curve=core.CurveConfig((50, 100), 1, small, small, small, core.ELMConfig(5, 1e-9)))
+    res = report.generate(tmp_path / "data", tmp_path / "docs" / "results.md", cfg, progress=lambda s: None)
+    text = (tmp_path / "docs" / "results.md").read_text()
+    assert "SYNTHETIC DATA" in text and "uniform postures" in text
+    for fig in ("fig4_cv_fixed_0kg", "fig6_cv_parameterised", "fig7_cv_model_space",
+                "fig8_payload_prediction", "fig9_parameterised_torque"):
+        assert (tmp_path / "docs" / "figures" / f"{fig}.png").stat().st_size > 1000
+    assert set(res["torque_goals_met"]) == {"grid", "uniform"}
+    by = res["payload_rmse_kg_by_method"]
+    # 0.01 Nm noise on nominal torques: the exact model class identifies the payload to ~0.01 kg
+    assert by["ls_identification"]["random_0_5kg"] < 0.05, by

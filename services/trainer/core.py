@@ -5,11 +5,14 @@ Conventions: q (N, 6) [rad], tau (N, 6) [Nm], payload (N,) [kg]; joints are 0-ba
 
 Fast K-fold CV (``cv_fast``), exact, for all hidden sizes R <= R_max and all lambda at once:
   1. H = f(X_s W_inp^T + b) for the R_max-unit ELM (units nested: the R-unit ELM is the first R columns).
-  2. Per fold k: G_k = H_k^T H_k and C_k = H_k^T T_k; the training Gram of fold f is
-     G_(-f) = sum_{k != f} G_k (sums, no subtractive downdate, so no cancellation).
+  2. Per fold k: G_k = H_k^T H_k (lower triangle only, by block rows: half the multiply-adds) and
+     C_k = H_k^T T_k; the training Gram of fold f is G_(-f) = sum_{k != f} G_k (sums, no subtractive
+     downdate, so no cancellation).
   3. Per (fold, lambda): one Cholesky L L^T = G_(-f) + lambda I of size R_max (blocked, left-looking,
      the gemm updates through OpenBLAS). The Cholesky factor of a leading R x R block is the leading
-     block of L, and so is the forward solve y = L^-1 C: W_R = L[:R,:R]^-T y[:R] for every R in the grid.
+     block of L, and so is the forward solve y = L^-1 C: W_R = L[:R,:R]^-T y[:R] for every R in the grid,
+     all R in ONE back solve of L^T W = [y_R1 ... y_RM], each y_R zero-padded below row R (then W_R is
+     zero below R and, above, solves the leading R x R system).
      Should a pivot fail at column k (numerically singular Gram, tiny lambda), R < k still use L and
      R >= k use the eigendecomposition of G_(-f)[:R,:R] (eigenvalues clipped at 0), once for all lambda.
   4. Validation predictions H_val[:, :R] [W_R(lambda_1) ... W_R(lambda_L)] in one product per (fold, R).
@@ -54,6 +57,7 @@ GENERALIST_HIDDEN_GRID = (2, 5, 10, 20, 50, 100, 200, 500)
 TRAIN_SIZES = (100, 200, 500, 1000, 2000, 5000, 7500)
 
 _CHOL_BLOCK = 256
+_GRAM_BLOCK = 256
 
 
 def _check_pos(name, v):
@@ -118,6 +122,9 @@ class CurveConfig:
     payload_predictor: ELMConfig = ELMConfig(2000, 1e-4)
     specialist: ELMConfig = ELMConfig(500, 1e-5)
     generalist: ELMConfig = ELMConfig(20, 1e-9)
+    # hidden layer of the affine model inverted for the payload (affine_inversion); R and lambda as our
+    # fixed-payload CV selects them on uniform postures (docs/results.md, Table III)
+    affine_inversion: ELMConfig = ELMConfig(2000, 1e-8)
 
     def __post_init__(self):
         if self.n_trials < 1:
@@ -250,6 +257,18 @@ def cv_fast(x, y, cfg: CVConfig, progress: Callable[[int, int], None] | None = N
         return _cv_fast(x, y, cfg, progress)
 
 
+def lower_gram(h: torch.Tensor, block: int = _GRAM_BLOCK) -> torch.Tensor:
+    """The lower triangle (with the diagonal blocks) of H^T H, by block rows: half the multiply-adds of
+    a full product. The strictly upper part beyond the diagonal blocks is zero; potrf (uplo L) and eigh
+    (UPLO L) read only the lower triangle."""
+    n = h.shape[1]
+    g = torch.zeros((n, n), dtype=h.dtype, device=h.device)
+    for s in range(0, n, block):
+        e = min(n, s + block)
+        torch.mm(h[:, s:e].T, h[:, :e], out=g[s:e, :e])
+    return g
+
+
 def _cv_fast(x, y, cfg: CVConfig, progress) -> CVResult:
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64).reshape(len(x), -1)
@@ -263,38 +282,45 @@ def _cv_fast(x, y, cfg: CVConfig, progress) -> CVResult:
         h = elm.hidden(torch.as_tensor(x, device=cpu) if elm.device.type == "cpu" else x).to(cpu)
         yt = torch.as_tensor(y)
         hf = [h[torch.as_tensor(f)] for f in folds]
-        grams = [torch.mm(hk.T, hk) for hk in hf]
+        grams = [lower_gram(hk) for hk in hf]
         rhs = [torch.mm(hk.T, yt[torch.as_tensor(f)]) for hk, f in zip(hf, folds)]
         mse = np.zeros((len(sizes), len(lams), k_f, o))
         euclid = np.zeros((len(sizes), len(lams), k_f))
         fallbacks = 0
         total, done = k_f * len(lams), 0
-        eye = torch.eye(r_max, dtype=h.dtype)
         for fi, f in enumerate(folds):
             others = [j for j in range(k_f) if j != fi]
             g_tr, c_tr = grams[others[0]].clone(), rhs[others[0]].clone()
             for j in others[1:]:
                 g_tr += grams[j]
                 c_tr += rhs[j]
+            diag0 = g_tr.diagonal().clone()
             h_val, y_val = hf[fi], y[f]
             w = {r: torch.empty((r, len(lams) * o), dtype=h.dtype) for r in sizes}  # W_R^T, all lambda
             eig_cache = {}
             for li, lam in enumerate(lams):
-                l, n_ok = _nested_cholesky_t(torch.add(g_tr, eye, alpha=lam))
-                if n_ok:
+                g_tr.diagonal().copy_(diag0 + lam)           # G + lambda I in place (potrf copies its input)
+                l, n_ok = _nested_cholesky_t(g_tr)
+                cols = slice(li * o, (li + 1) * o)
+                ok = [r for r in sizes if r <= n_ok]
+                if ok:
+                    # One back solve for every R <= n_ok: with y zero-padded below row R, the full system
+                    # L^T w = y has w = 0 below R and, above, exactly L[:R,:R]^T w = y[:R].
                     y_fw = torch.linalg.solve_triangular(l, c_tr[:n_ok], upper=False)
-                for r in sizes:
-                    cols = slice(li * o, (li + 1) * o)
-                    if r <= n_ok:   # L[:r,:r]^T w = y[:r]  <=>  w^T L[:r,:r] = y[:r]^T
-                        w[r][:, cols] = torch.linalg.solve_triangular(
-                            l[:r, :r], y_fw[:r].T, upper=False, left=False).T
-                    else:
-                        fallbacks += 1
-                        if r not in eig_cache:
-                            s, v = torch.linalg.eigh(g_tr[:r, :r])
-                            eig_cache[r] = (torch.clamp(s, min=0.0), v, v.T @ c_tr[:r])
-                        s, v, p = eig_cache[r]
-                        w[r][:, cols] = v @ (p * _inv_shifted(s, lam)[:, None])
+                    z = torch.zeros((n_ok, len(ok) * o), dtype=h.dtype)
+                    for i, r in enumerate(ok):
+                        z[:r, i * o:(i + 1) * o] = y_fw[:r]
+                    wz = torch.linalg.solve_triangular(l.mT, z, upper=True)
+                    for i, r in enumerate(ok):
+                        w[r][:, cols] = wz[:r, i * o:(i + 1) * o]
+                for r in sizes[len(ok):]:
+                    fallbacks += 1
+                    if r not in eig_cache:
+                        g_tr.diagonal().copy_(diag0)
+                        s, v = torch.linalg.eigh(g_tr[:r, :r])
+                        eig_cache[r] = (torch.clamp(s, min=0.0), v, v.T @ c_tr[:r])
+                    s, v, p = eig_cache[r]
+                    w[r][:, cols] = v @ (p * _inv_shifted(s, lam)[:, None])
                 done += 1
                 if progress:
                     progress(done, total)
@@ -509,8 +535,20 @@ def train_model_space(q, payload, tau, specialist: ELMConfig = ELMConfig(500, 1e
                       generalist: ELMConfig = ELMConfig(20, 1e-9), linear: bool = False,
                       metadata: dict | None = None) -> ModelSpaceModel:
     """Method II (or, linear=True, baseline (b)) from data at a few fixed payloads."""
-    m2, lin = train_model_space_pair(q, payload, tau, specialist, generalist, metadata)
-    return lin if linear else m2
+    if linear:
+        return train_affine_readout(q, payload, tau, specialist, metadata)
+    return train_model_space_pair(q, payload, tau, specialist, generalist, metadata)[0]
+
+
+def train_affine_readout(q, payload, tau, specialist: ELMConfig = ELMConfig(500, 1e-5),
+                         metadata: dict | None = None) -> ModelSpaceModel:
+    """Baseline (b) alone (kind model_space_linear): specialists and W(p) = A + p B, no generalist."""
+    qg, tg = _group(np.asarray(q), np.asarray(tau), payload)
+    hidden, readouts = fit_specialists(qg, tg, specialist)
+    meta = {"inputs": _Q_IO + _P_IO, "outputs": _TAU_IO, "R": specialist.n_hidden,
+            "lambda": specialist.ridge_lambda, "seed": specialist.seed, "training_payloads_kg": sorted(readouts)}
+    meta.update(metadata or {})
+    return ModelSpaceModel(hidden, 6, affine=fit_linear_readout(readouts), metadata=meta)
 
 
 def train_model_space_pair(q, payload, tau, specialist: ELMConfig = ELMConfig(500, 1e-5),
@@ -583,7 +621,7 @@ class CurveResult:
     n_trials: int
     torque_mse: dict = field(default_factory=dict)
     payload_mse: dict = field(default_factory=dict)
-    payload_scatter: dict = field(default_factory=dict)  # set -> (true, predicted) of the last fit
+    payload_scatter: dict = field(default_factory=dict)  # set -> (true, ELM, affine inversion) of the last fit
 
     def to_json(self) -> dict:
         return {"sizes": list(self.sizes), "n_trials": self.n_trials,
@@ -592,7 +630,9 @@ class CurveResult:
 
 
 TORQUE_METHODS = ("method_I", "method_II", "linear_readout", "ls_identification", "nominal")
-PAYLOAD_METHODS = ("payload_elm", "ls_identification", "nominal")
+# payload_elm: the paper's predictor (q, tau) -> payload; affine_inversion (beyond the paper): the
+# payload that the learned affine model of baseline (b) needs to explain tau (closed form, extrapolates).
+PAYLOAD_METHODS = ("payload_elm", "affine_inversion", "ls_identification", "nominal")
 
 
 def training_curves(train: dict, eval_sets: Sequence[EvalSet], cfg: CurveConfig, progress=None) -> CurveResult:
@@ -622,6 +662,8 @@ def training_curves(train: dict, eval_sets: Sequence[EvalSet], cfg: CurveConfig,
             m2, lin = train_model_space_pair(q_tr, p_tr, tau_tr, seeded(cfg.specialist), seeded(cfg.generalist))
             ident = GravityIdentification.fit(q_tr, tau_tr, p_tr)
             pp = train_payload_predictor(q_tr, tau_tr, p_tr, seeded(cfg.payload_predictor))
+            inv = (lin if cfg.affine_inversion == cfg.specialist else
+                   train_affine_readout(q_tr, p_tr, tau_tr, seeded(cfg.affine_inversion)))
             for e in eval_sets:
                 for m, model in (("method_I", m1), ("method_II", m2), ("linear_readout", lin),
                                  ("ls_identification", ident)):
@@ -629,11 +671,13 @@ def training_curves(train: dict, eval_sets: Sequence[EvalSet], cfg: CurveConfig,
                 res.torque_mse["nominal"][e.name][si, t] = nominal[e.name]
                 p_hat = pp.predict_payload(e.q, e.tau)
                 res.payload_mse["payload_elm"][e.name][si, t] = np.mean((p_hat - e.payload) ** 2)
+                p_inv = inv.predict_payload(e.q, e.tau)
+                res.payload_mse["affine_inversion"][e.name][si, t] = np.mean((p_inv - e.payload) ** 2)
                 res.payload_mse["ls_identification"][e.name][si, t] = np.mean(
                     (ident.predict_payload(e.q, e.tau) - e.payload) ** 2)
                 res.payload_mse["nominal"][e.name][si, t] = nominal_p[e.name]
                 if si == len(sizes) - 1 and t == cfg.n_trials - 1:
-                    res.payload_scatter[e.name] = (e.payload.copy(), p_hat)
+                    res.payload_scatter[e.name] = (e.payload.copy(), p_hat, p_inv)
             done += 1
             if progress:
                 progress(done, total)
