@@ -106,7 +106,7 @@ def cmd_cv(a) -> int:
 
 def cmd_report(a) -> int:
     from services.trainer import report
-    cfg = report.ReportConfig(table_ii_repeats=a.repeats, select=a.select,
+    cfg = report.ReportConfig(table_ii_repeats=a.repeats, select=a.select, parameterised_train=a.train_postures,
                               curve=core.CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials))
     res = report.generate(a.data, a.out, cfg, progress=lambda s: print(s, file=sys.stderr))
     print(json.dumps({k: res[k] for k in ("torque_goals_met", "payload_rmse_kg", "synthetic")}, default=str))
@@ -115,7 +115,7 @@ def cmd_report(a) -> int:
 
 def cmd_synth(a) -> int:
     from services.trainer import report
-    report.make_synthetic_presets(a.out, a.noise_std_nm, a.seed)
+    report.make_synthetic_presets(a.out, a.noise_std_nm, a.seed, a.values_per_joint)
     print(f"SYNTHETIC presets written to {a.out}")
     return 0
 
@@ -148,17 +148,20 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--out", help="write the full CV table as JSON")
     c.set_defaults(fn=cmd_cv)
     r = sub.add_parser("report", help="regenerate the learning section of docs/results.md")
-    r.add_argument("--data", default="data", help="root holding the six preset datasets")
+    r.add_argument("--data", default="data", help="root holding the ten preset datasets")
     r.add_argument("--out", default="docs/results.md")
     r.add_argument("--repeats", type=int, default=10)
     r.add_argument("--trials", type=int, default=10)
     r.add_argument("--sizes", type=_ints, default=core.TRAIN_SIZES)
     r.add_argument("--select", choices=("table3", "cv"), default="table3")
+    r.add_argument("--train-postures", choices=("uniform", "grid"), default="uniform",
+                   help="training sets of the parameterised learners and payload predictors (Fig 6-9)")
     r.set_defaults(fn=cmd_report)
-    s = sub.add_parser("synth", help="write SYNTHETIC stand-ins of the six presets (tests, demos)")
+    s = sub.add_parser("synth", help="write SYNTHETIC stand-ins of the ten presets (tests, demos)")
     s.add_argument("--out", required=True)
     s.add_argument("--noise-std-nm", type=float, default=0.01)
     s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--values-per-joint", type=int, default=5, help="grid size n (n^6 postures per set)")
     s.set_defaults(fn=cmd_synth)
     return ap
 

@@ -15,8 +15,12 @@ import numpy as np
 from shared import dataset as ds
 from services.trainer import core
 
-PRESETS = ("fixed_0kg", "fixed_1kg", "fixed_3kg", "fixed_5kg", "random_0_5kg", "random_5_10kg")
+PAPER_PRESETS = ("fixed_0kg", "fixed_1kg", "fixed_3kg", "fixed_5kg", "random_0_5kg", "random_5_10kg")
 FIXED_PRESETS = {0.0: "fixed_0kg", 1.0: "fixed_1kg", 3.0: "fixed_3kg", 5.0: "fixed_5kg"}
+# Beyond the paper: the fixed payloads at uniformly drawn postures (collector presets uniform_*).
+UNIFORM_PRESETS = {0.0: "uniform_0kg", 1.0: "uniform_1kg", 3.0: "uniform_3kg", 5.0: "uniform_5kg"}
+PRESETS = PAPER_PRESETS + tuple(UNIFORM_PRESETS.values())
+TRAIN_SOURCES = {"grid": FIXED_PRESETS, "uniform": UNIFORM_PRESETS}
 JOINT_NAMES = ("joint 1", "joint 2", "joint 3", "joint 4", "joint 5", "joint 6")
 
 
@@ -30,10 +34,16 @@ class ReportConfig:
     curve: core.CurveConfig = core.CurveConfig()
     select: str = "table3"          # "table3" (paper's Table III) or "cv" (our CV choice) for Table II
     cv: core.CVConfig = core.CVConfig()
+    # Training postures of the parameterised learners and the payload predictor (Fig 6-9): "uniform"
+    # (uniform_* sets, our default) or "grid" (the paper's fixed_* sets).
+    parameterised_train: str = "uniform"
 
     def __post_init__(self):
         if self.select not in ("table3", "cv"):
             raise ValueError(f"select must be 'table3' or 'cv', got {self.select!r}")
+        if self.parameterised_train not in TRAIN_SOURCES:
+            raise ValueError(f"parameterised_train must be one of {list(TRAIN_SOURCES)}, got "
+                             f"{self.parameterised_train!r}")
         if self.table_ii_repeats < 1 or self.table_ii_train_samples < 2:
             raise ValueError("table_ii_repeats >= 1 and table_ii_train_samples >= 2 required")
 
@@ -117,93 +127,106 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
         lines.append(f"| {n} | " + " | ".join(_fmt(v, 3) for v in floors[n]) + " |")
     results["noise_floor"] = {n: v.tolist() for n, v in floors.items()}
 
-    # ---- CV for fixed payloads (Fig 4 and Table III)
+    # ---- CV for fixed payloads (Fig 4 and Table III), on the grid sets and on the uniform sets
     progress("CV fixed payloads (Fig 4, Table III)")
+    n_max = max(cfg.cv_sample_sizes)
     cv_fixed = {}
-    for p, name in FIXED_PRESETS.items():
-        q, tau, _, _ = sets[name]["train"]
-        for n in cfg.cv_sample_sizes:
-            if p != 0.0 and n != max(cfg.cv_sample_sizes):
-                continue
-            idx = core.subsample(len(q), n, 11)
-            cv_fixed[(p, n)] = core.cv_fast(q[idx], tau[idx], cfg.cv)
+    for src, names in TRAIN_SOURCES.items():
+        for p, name in names.items():
+            q, tau, _, _ = sets[name]["train"]
+            for n in cfg.cv_sample_sizes:
+                if n != n_max and (p != 0.0 or src != "grid"):
+                    continue
+                idx = core.subsample(len(q), n, 11)
+                cv_fixed[(src, p, n)] = core.cv_fast(q[idx], tau[idx], cfg.cv)
     fig, axes = plt.subplots(1, len(cfg.cv_sample_sizes), figsize=(6 * len(cfg.cv_sample_sizes), 4.5))
     for ax, n in zip(np.atleast_1d(axes), cfg.cv_sample_sizes):
-        cv = cv_fixed[(0.0, n)]
+        cv = cv_fixed[("grid", 0.0, n)]
         _heatmap(ax, cv, cv.euclid, f"0 kg, N = {cv.n_samples}: mean Euclidean error j2-5 [Nm]")
     fig.tight_layout()
     fig.savefig(fig_dir / "fig4_cv_fixed_0kg.png", dpi=120)
     plt.close(fig)
-    n_max = max(cfg.cv_sample_sizes)
     lines += ["", "## Table III: ELM parameters (5-fold CV, our grid)", "",
               f"Best (R, lambda) by mean validation MSE of joints 2-5 at N = {n_max}; grid R in "
-              f"{list(cfg.cv.hidden_sizes)}, lambda in 1e-9..1e-1.", "",
+              f"{list(cfg.cv.hidden_sizes)}, lambda in 1e-9..1e-1. Grid postures: the paper's fixed_* sets; "
+              "uniform postures: our uniform_* sets.", "",
               "| | 0 kg | 1 kg | 3 kg | 5 kg |", "|---|---|---|---|---|",
-              "| paper: hidden / lambda | " + " | ".join(f"{r} / {l:.0e}" for r, l in PAPER3()) + " |",
-              "| ours (CV): hidden / lambda | " + " | ".join(
-                  "{} / {:.0e}".format(*cv_fixed[(p, n_max)].best) for p in FIXED_PRESETS) + " |",
-              "| ours: CV MSE j2-5 at our best | " + " | ".join(
-                  _fmt(np.nanmin(cv_fixed[(p, n_max)].score), 3) for p in FIXED_PRESETS) + " |",
-              "| ours: CV MSE j2-5 at paper's choice | " + " | ".join(
-                  _fmt(_score_at(cv_fixed[(p, n_max)], *core.PAPER_TABLE_III[p]), 3) for p in FIXED_PRESETS) + " |",
-              "", "![Fig 4](figures/fig4_cv_fixed_0kg.png)", "",
-              "Fig 4 equivalent: mean Euclidean validation error over joints 2-5, 0 kg."]
-    results["table_iii"] = {str(p): cv_fixed[(p, n_max)].best for p in FIXED_PRESETS}
+              "| paper: hidden / lambda | " + " | ".join("{} / {:.0e}".format(*core.PAPER_TABLE_III[p])
+                                                       for p in FIXED_PRESETS) + " |"]
+    for src in TRAIN_SOURCES:
+        lines += [f"| ours ({src} postures, CV): hidden / lambda | " + " | ".join(
+                      "{} / {:.0e}".format(*cv_fixed[(src, p, n_max)].best) for p in FIXED_PRESETS) + " |",
+                  f"| ours ({src}): CV MSE j2-5 at our best | " + " | ".join(
+                      _fmt(np.nanmin(cv_fixed[(src, p, n_max)].score), 3) for p in FIXED_PRESETS) + " |",
+                  f"| ours ({src}): CV MSE j2-5 at paper's choice | " + " | ".join(
+                      _fmt(_score_at(cv_fixed[(src, p, n_max)], *core.PAPER_TABLE_III[p]), 3)
+                      for p in FIXED_PRESETS) + " |"]
+    lines += ["", "![Fig 4](figures/fig4_cv_fixed_0kg.png)", "",
+              "Fig 4 equivalent: mean Euclidean validation error over joints 2-5, 0 kg, grid postures."]
+    results["table_iii"] = {src: {str(p): cv_fixed[(src, p, n_max)].best for p in FIXED_PRESETS}
+                            for src in TRAIN_SOURCES}
 
-    # ---- Table II
+    # ---- Table II (paper protocol on the grid sets; the same on the uniform sets)
     progress("Table II repeats")
-    lines += ["", f"## Table II: test MSE per joint, N = {cfg.table_ii_train_samples}, "
-              f"{cfg.table_ii_repeats} repeats ({'paper Table III settings' if cfg.select == 'table3' else 'our CV settings'})",
-              "", "Mean of the per-joint test MSE over repeats [Nm^2] (variance over repeats in brackets); "
-                  "paper's value after the slash.", "",
-              "| | 0 kg | 1 kg | 3 kg | 5 kg |", "|---|---|---|---|---|"]
-    t2 = {}
-    for p, name in FIXED_PRESETS.items():
-        q, tau, _, _ = sets[name]["train"]
-        qt, taut, _, _ = sets[name]["test"]
-        r, lam = core.PAPER_TABLE_III[p] if cfg.select == "table3" else cv_fixed[(p, n_max)].best
-        t2[p] = core.table_ii_repeats(q, tau, qt, taut, core.ELMConfig(r, lam), cfg.table_ii_train_samples,
-                                      cfg.table_ii_repeats)
-    for j in range(6):
-        lines.append(f"| joint {j + 1} MSE (var) / paper | " + " | ".join(
-            f"{_fmt(t2[p].mean[j], 3)} ({_fmt(t2[p].var[j], 2)}) / {core.PAPER_TABLE_II_MSE[p][j]}"
-            for p in FIXED_PRESETS) + " |")
-    lines += ["", "Quality goals, joints 2-5 (ours <= paper / 10, and ours <= 2 x noise floor):", "",
-              "| payload | joint | ours | paper / 10 | 2 x floor | met |", "|---|---|---|---|---|---|"]
-    goals = []
-    for p, name in FIXED_PRESETS.items():
-        for j in core.JOINTS_2_5:
-            ours, tenth, floor2 = t2[p].mean[j], core.PAPER_TABLE_II_MSE[p][j] / 10, 2 * floors[name][j]
-            ok = bool(ours <= tenth and ours <= floor2)
-            goals.append(ok)
-            lines.append(f"| {p:g} kg | {j + 1} | {_fmt(ours, 3)} | {_fmt(tenth, 3)} | {_fmt(floor2, 3)} | "
-                         f"{'yes' if ok else 'no'} |")
-    results["table_ii"] = {str(p): {"mean": t2[p].mean.tolist(), "var": t2[p].var.tolist(),
-                                    "R_lambda": list(core.PAPER_TABLE_III[p] if cfg.select == "table3"
-                                                     else cv_fixed[(p, n_max)].best)} for p in t2}
-    results["torque_goal_rows"] = []
-    for p, name in FIXED_PRESETS.items():
-        for j in core.JOINTS_2_5:
-            results["torque_goal_rows"].append({"payload": p, "joint": j + 1, "ours": float(t2[p].mean[j]),
-                                                "paper_tenth": core.PAPER_TABLE_II_MSE[p][j] / 10,
-                                                "floor": float(floors[name][j])})
-    if cfg.select == "cv":   # the paper's Table III settings on our data, for comparison
-        lines += ["", f"Same protocol with the paper's Table III settings (0/1 kg: R = 500, 3/5 kg: R = 750, "
-                  "lambda = 1e-5), joints 2-5 [Nm^2]:", "", "| | 0 kg | 1 kg | 3 kg | 5 kg |", "|---|---|---|---|---|"]
-        t2p = {}
-        for p, name in FIXED_PRESETS.items():
+    settings = "paper Table III settings" if cfg.select == "table3" else "our CV settings"
+    t2, goals, results["torque_goal_rows"], results["table_ii"] = {}, {}, [], {}
+    for src, names in TRAIN_SOURCES.items():
+        for p, name in names.items():
             q, tau, _, _ = sets[name]["train"]
             qt, taut, _, _ = sets[name]["test"]
-            t2p[p] = core.table_ii_repeats(q, tau, qt, taut, core.ELMConfig(*core.PAPER_TABLE_III[p]),
-                                           cfg.table_ii_train_samples, cfg.table_ii_repeats)
-        for j in core.JOINTS_2_5:
-            lines.append(f"| joint {j + 1} | " + " | ".join(_fmt(t2p[p].mean[j], 3) for p in FIXED_PRESETS) + " |")
-        results["table_ii_paper_settings"] = {str(p): t2p[p].mean.tolist() for p in t2p}
-    results["torque_goals_met"] = f"{sum(goals)}/{len(goals)}"
+            r, lam = core.PAPER_TABLE_III[p] if cfg.select == "table3" else cv_fixed[(src, p, n_max)].best
+            t2[(src, p)] = core.table_ii_repeats(q, tau, qt, taut, core.ELMConfig(r, lam),
+                                                 cfg.table_ii_train_samples, cfg.table_ii_repeats)
+            results["table_ii"].setdefault(src, {})[str(p)] = {
+                "mean": t2[(src, p)].mean.tolist(), "var": t2[(src, p)].var.tolist(), "R_lambda": [r, lam]}
+        title = ("the paper's protocol: grid postures, fixed_* sets" if src == "grid"
+                 else "the same protocol on uniform postures, uniform_* sets")
+        lines += ["", f"## Table II: test MSE per joint, N = {cfg.table_ii_train_samples}, "
+                  f"{cfg.table_ii_repeats} repeats ({settings}; {title})", "",
+                  "Mean of the per-joint test MSE over repeats [Nm^2] (variance over repeats in brackets); "
+                  "paper's value after the slash.", "",
+                  "| | 0 kg | 1 kg | 3 kg | 5 kg |", "|---|---|---|---|---|"]
+        for j in range(6):
+            lines.append(f"| joint {j + 1} MSE (var) / paper | " + " | ".join(
+                f"{_fmt(t2[(src, p)].mean[j], 3)} ({_fmt(t2[(src, p)].var[j], 2)}) / "
+                f"{core.PAPER_TABLE_II_MSE[p][j]}" for p in FIXED_PRESETS) + " |")
+        lines += ["", f"Quality goals, joints 2-5, {src} postures (ours <= paper / 10, and ours <= 2 x noise "
+                  "floor of the same set):", "",
+                  "| payload | joint | ours | paper / 10 | 2 x floor | ours / floor | met |",
+                  "|---|---|---|---|---|---|---|"]
+        goals[src] = []
+        for p, name in names.items():
+            for j in core.JOINTS_2_5:
+                ours, tenth, floor = t2[(src, p)].mean[j], core.PAPER_TABLE_II_MSE[p][j] / 10, floors[name][j]
+                ok = bool(ours <= tenth and ours <= 2 * floor)
+                goals[src].append(ok)
+                lines.append(f"| {p:g} kg | {j + 1} | {_fmt(ours, 3)} | {_fmt(tenth, 3)} | {_fmt(2 * floor, 3)} "
+                             f"| {_fmt(ours / floor if floor > 0 else float('nan'), 3)} | {'yes' if ok else 'no'} |")
+                results["torque_goal_rows"].append({"source": src, "payload": p, "joint": j + 1,
+                                                    "ours": float(ours), "paper_tenth": tenth, "floor": float(floor)})
+    if cfg.select == "cv":   # the paper's Table III settings on our data, for comparison
+        lines += ["", "Same protocol with the paper's Table III settings (0/1 kg: R = 500, 3/5 kg: R = 750, "
+                  "lambda = 1e-5), joints 2-5 [Nm^2]:", "",
+                  "| postures | joint | 0 kg | 1 kg | 3 kg | 5 kg |", "|---|---|---|---|---|---|"]
+        t2p = {}
+        for src, names in TRAIN_SOURCES.items():
+            for p, name in names.items():
+                q, tau, _, _ = sets[name]["train"]
+                qt, taut, _, _ = sets[name]["test"]
+                t2p[(src, p)] = core.table_ii_repeats(q, tau, qt, taut, core.ELMConfig(*core.PAPER_TABLE_III[p]),
+                                                      cfg.table_ii_train_samples, cfg.table_ii_repeats)
+            for j in core.JOINTS_2_5:
+                lines.append(f"| {src} | joint {j + 1} | " + " | ".join(
+                    _fmt(t2p[(src, p)].mean[j], 3) for p in FIXED_PRESETS) + " |")
+        results["table_ii_paper_settings"] = {src: {str(p): t2p[(src, p)].mean.tolist() for p in FIXED_PRESETS}
+                                              for src in TRAIN_SOURCES}
+    results["torque_goals_met"] = {src: f"{sum(g)}/{len(g)}" for src, g in goals.items()}
 
     # ---- Fig 6 / Fig 7 CVs (parameterised learners)
     progress("CV parameterised learners (Fig 6, Fig 7)")
-    train = {p: sets[n]["train"][:2] for p, n in FIXED_PRESETS.items()}
+    train_names = TRAIN_SOURCES[cfg.parameterised_train]
+    train = {p: sets[n]["train"][:2] for p, n in train_names.items()}
+    results["parameterised_train"] = cfg.parameterised_train
     fig6, fig7 = {}, {}
     for n in cfg.cv_sample_sizes:
         qs, ts, ps = [], [], []
@@ -233,7 +256,9 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
     fig.savefig(fig_dir / "fig7_cv_model_space.png", dpi=120)
     plt.close(fig)
     lines += ["", "## Fig 6 and Fig 7: CV of the parameterised learners", "",
-              "N is the number of samples per training payload (0, 1, 3, 5 kg; 4N in all).", "",
+              f"N is the number of samples per training payload (0, 1, 3, 5 kg; 4N in all), drawn from the "
+              f"train splits of {', '.join(train_names.values())} ({cfg.parameterised_train} postures; the "
+              "same sets train Fig 8 and Fig 9).", "",
               "| learner | N | best R | best lambda | val MSE at best | paper's choice | val MSE at paper's |",
               "|---|---|---|---|---|---|---|"]
     for n in cfg.cv_sample_sizes:
@@ -255,7 +280,8 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
     results["curves"] = curves.to_json()
     sizes = np.array(curves.sizes)
     colors = {"method_I": "green", "method_II": "red", "linear_readout": "blue",
-              "ls_identification": "purple", "nominal": "gray", "payload_elm": "green"}
+              "ls_identification": "purple", "nominal": "gray", "payload_elm": "green",
+              "affine_inversion": "blue"}
     fig, axes = plt.subplots(2, 4, figsize=(16, 7), sharex=True)
     for row, e in enumerate(evals):
         for col, j in enumerate(core.JOINTS_2_5):
@@ -289,11 +315,13 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
     axes[0].set_ylabel("payload MSE [kg^2]")
     axes[0].legend(fontsize=7)
     for e, c in zip(evals, ("green", "red")):
-        t, p_hat = curves.payload_scatter[e.name]
-        axes[1].scatter(t, p_hat, s=1, color=c, alpha=0.3, label=e.name)
+        t, p_elm, p_inv = curves.payload_scatter[e.name]
+        axes[1].scatter(t, p_elm, s=1, color=c, alpha=0.3, label=f"payload_elm, {e.name}")
+        axes[1].scatter(t, p_inv, s=1, color="blue" if c == "green" else "purple", alpha=0.3,
+                        label=f"affine_inversion, {e.name}")
     axes[1].plot([0, 10], [0, 10], "k:", lw=1)
     axes[1].set_xlabel("true payload [kg]")
-    axes[1].set_ylabel("predicted payload [kg] (ELM, largest N, last trial)")
+    axes[1].set_ylabel("predicted payload [kg] (largest N, last trial)")
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(fig_dir / "fig8_payload_prediction.png", dpi=120)
@@ -301,14 +329,24 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
     last = len(sizes) - 1
     lines += ["", "## Fig 8: payload prediction", "",
               f"Payload RMSE [kg] at N = {sizes[-1]} per payload (mean over {curves.n_trials} trials); goals: "
-              "<= 0.1 kg on 0-5 kg, <= 0.5 kg on 5-10 kg.", "",
+              "<= 0.1 kg on 0-5 kg, <= 0.5 kg on 5-10 kg. payload_elm: the paper's predictor (q, tau) -> "
+              f"payload (R = {cfg.curve.payload_predictor.n_hidden}, lambda = "
+              f"{cfg.curve.payload_predictor.ridge_lambda:.0e}); affine_inversion (beyond the paper): the payload "
+              "at which the learned affine model tau = a(q) + p b(q) of baseline (b) explains the measured "
+              f"torque, closed form (R = {cfg.curve.affine_inversion.n_hidden}, lambda = "
+              f"{cfg.curve.affine_inversion.ridge_lambda:.0e}); ls_identification: baseline (c); nominal: the "
+              "nominal UR5 model inverted the same way.", "",
               "| method | random 0-5 kg | random 5-10 kg |", "|---|---|---|"]
     for m in core.PAYLOAD_METHODS:
         lines.append(f"| {m} | " + " | ".join(
             _fmt(float(np.mean(np.sqrt(curves.payload_mse[m][e.name][last]))), 3) for e in evals) + " |")
-    pr = [float(np.mean(np.sqrt(curves.payload_mse["payload_elm"][e.name][last]))) for e in evals]
-    results["payload_rmse_kg"] = {"random_0_5kg": pr[0], "random_5_10kg": pr[1]}
-    results["payload_goals_met"] = [pr[0] <= 0.1, pr[1] <= 0.5]
+    results["payload_rmse_kg_by_method"] = {
+        m: {e.name: float(np.mean(np.sqrt(curves.payload_mse[m][e.name][last]))) for e in evals}
+        for m in core.PAYLOAD_METHODS}
+    results["payload_rmse_kg"] = results["payload_rmse_kg_by_method"]["payload_elm"]
+    for m in ("payload_elm", "affine_inversion"):
+        pr = results["payload_rmse_kg_by_method"][m]
+        results.setdefault("payload_goals_met", {})[m] = [pr["random_0_5kg"] <= 0.1, pr["random_5_10kg"] <= 0.5]
     lines += ["", "![Fig 8](figures/fig8_payload_prediction.png)", "",
               "## Fig 9: parameterised torque prediction", "",
               f"Test MSE [Nm^2] of joints 2-5 (mean over joints) against training samples per payload, mean of "
@@ -332,50 +370,60 @@ def generate(data_root, out_md, cfg: ReportConfig = ReportConfig(), progress=pri
 
 def discussion(results: dict, cfg: ReportConfig) -> list[str]:
     """The discussion section, from the numbers (so a regeneration keeps it consistent)."""
-    rows = results["torque_goal_rows"]
-    n_tenth = sum(r["ours"] <= r["paper_tenth"] for r in rows)
-    n_floor = sum(r["ours"] <= 2 * r["floor"] for r in rows)
-    ratio = [r["ours"] / r["floor"] for r in rows if r["floor"] > 0]
-    pr = results["payload_rmse_kg"]
     fl = results["noise_floor"]
-    out = ["", "## Discussion: where and why we differ from the paper", "",
-           f"* **Torque vs the paper (Table II).** {n_tenth}/{len(rows)} (payload, joint) cells of joints 2-5 are "
-           "at or below one tenth of the paper's MSE. Our targets come from a simulator: the controller torque "
-           "at equilibrium differs from the exact static torque only by the settle tolerance, so our data are "
-           "orders of magnitude less noisy than the paper's real UR5 (friction, sensor noise, unmodelled "
-           "dynamics).",
-           f"* **Torque vs our noise floor.** {n_floor}/{len(rows)} cells are within 2x of the noise floor; the "
-           f"ratio MSE / floor ranges {min(ratio):.3g}..{max(ratio):.3g} (median {np.median(ratio):.3g}). The "
-           "floor is tiny (joints 2-3 at 0 kg: "
-           f"{fl['fixed_0kg'][1]:.2g}, {fl['fixed_0kg'][2]:.2g} Nm^2, i.e. an RMS of ~"
-           f"{np.sqrt(fl['fixed_0kg'][1]) * 1e3:.1f} mNm on torques of tens of Nm), so what remains is the "
-           f"ELM's approximation and estimation error with N = {cfg.table_ii_train_samples} samples, not "
-           "noise. Larger R with smaller lambda keeps lowering the error (the CV's choice sits at the edge "
-           "of our grid where it does); reaching 2x the floor would need a relative accuracy of ~1e-5 of "
-           "the torque range.",
-           f"* **Payload prediction (Fig 8).** ELM payload RMSE {pr['random_0_5kg']:.3g} kg on 0-5 kg (goal "
-           f"<= 0.1: {'met' if pr['random_0_5kg'] <= 0.1 else 'not met'}) and {pr['random_5_10kg']:.3g} kg "
-           f"on 5-10 kg (goal <= 0.5: {'met' if pr['random_5_10kg'] <= 0.5 else 'not met'}). 5-10 kg is "
-           "extrapolation: training payloads are 0, 1, 3, 5 kg only. LS identification (baseline c, the "
-           "right model class for static torques) scores " + ", ".join(
-               f"{np.sqrt(np.mean(results['curves']['payload_mse']['ls_identification'][k][-1])):.3g} kg on {k}"
-               for k in ("random_0_5kg", "random_5_10kg")) + ".",
-           "* **Grid training postures vs uniform test postures (Fig 8, 9).** The fixed-payload sets hold the "
-           "5^6 posture grid (5 values per joint); the random-payload sets hold uniformly drawn postures. "
-           "Every learner of Fig 8/9 is trained on the grid and tested between its lines, where an ELM "
-           "interpolates over a quarter of each joint's range: hence the large gap between the fixed-payload "
-           "test MSE (grid test postures) and the Method I/II MSE on random_0_5kg, and the ELM payload "
-           "predictor's error there; the 4-parameter-per-link LS identification is not hurt by this.",
-           f"* **Unsettled rows.** Rows whose settle criterion was not met are dropped (per dataset: "
-           + ", ".join(f"{k} {v}" for k, v in results.get("unsettled_dropped", {}).items() if v) + "); at "
-           "heavy payloads these are postures where joint torques saturate (joint 2 at 150 Nm) and the "
-           "arm is not in static equilibrium.",
-           "* **Grids.** The paper's figures give no axes in its text; our CV grids (R 50..2000, lambda "
-           "1e-9..1e-1) are ours, and so the Fig 4/6/7 equivalents are not numerically comparable point by "
-           "point; only the selected settings and the error levels are.",
-           "* **Postures.** The fixed-payload sets are the 5^6 grid of commanded postures (measured q at "
-           "equilibrium differs slightly); train/test is a random half split of that grid, so the test "
-           "postures lie on the same grid lines as the training ones, as in the paper's protocol."]
+    out = ["", "## Discussion: where and why we differ from the paper", ""]
+    for src in TRAIN_SOURCES:
+        rows = [r for r in results["torque_goal_rows"] if r["source"] == src]
+        n_tenth = sum(r["ours"] <= r["paper_tenth"] for r in rows)
+        n_floor = sum(r["ours"] <= 2 * r["floor"] for r in rows)
+        ratio = [r["ours"] / r["floor"] for r in rows if r["floor"] > 0]
+        out.append(f"* **Torque, {src} postures (Table II).** {n_tenth}/{len(rows)} (payload, joint) cells of "
+                   f"joints 2-5 are at or below one tenth of the paper's MSE; {n_floor}/{len(rows)} are within 2x "
+                   f"of the noise floor (ratio MSE / floor {min(ratio):.3g}..{max(ratio):.3g}, median "
+                   f"{np.median(ratio):.3g}).")
+    out += [
+        "* **Why so far below the paper.** Our targets come from a simulator: the controller torque at "
+        "equilibrium differs from the exact static torque only by the settle tolerance, so our data are "
+        "orders of magnitude less noisy than the paper's real UR5 (friction, sensor noise, unmodelled "
+        "dynamics).",
+        "* **Why not at the noise floor.** The floor is tiny (joints 2-3 at 0 kg, grid: "
+        f"{fl['fixed_0kg'][1]:.2g}, {fl['fixed_0kg'][2]:.2g} Nm^2, an RMS of ~"
+        f"{np.sqrt(fl['fixed_0kg'][1]) * 1e3:.1f} mNm on torques of tens of Nm), so what remains is the "
+        f"ELM's approximation and estimation error with N = {cfg.table_ii_train_samples} samples, not noise: "
+        "reaching 2x the floor needs a relative accuracy of ~1e-5 of the torque range. Larger R with smaller "
+        "lambda keeps lowering the error (the CV's choice sits at the edge of our grid, R = 2000; "
+        "docs/learning.md has measured points beyond it).",
+        "* **Grid vs uniform postures.** Every fixed_* and random_* set holds a 5^6 grid of commanded postures "
+        "(5 values per joint, drawn per set: the random sets use other values than the fixed ones). The "
+        "paper's Table II protocol splits one grid in halves, so its test postures lie on the training "
+        "grid's values; an ELM trained on a grid is accurate at those values and poor between them (a "
+        "quarter of each joint's range apart). On uniform postures (uniform_* sets) the same protocol tests "
+        "between training postures, as a hand-guided arm needs. The parameterised learners and the payload "
+        f"predictors of Fig 6-9 are trained on {cfg.parameterised_train} postures "
+        f"({', '.join(TRAIN_SOURCES[cfg.parameterised_train].values())}) and tested on the random_* grids, "
+        "whose posture values none of them saw.",
+    ]
+    byp = results["payload_rmse_kg_by_method"]
+
+    def goal(m):
+        a, b = byp[m]["random_0_5kg"], byp[m]["random_5_10kg"]
+        return (f"{a:.3g} kg on 0-5 kg (goal <= 0.1: {'met' if a <= 0.1 else 'not met'}) and {b:.3g} kg on "
+                f"5-10 kg (goal <= 0.5: {'met' if b <= 0.5 else 'not met'})")
+    out += [
+        f"* **Payload prediction (Fig 8).** The paper's ELM payload predictor: {goal('payload_elm')}; 5-10 kg "
+        "is extrapolation (training payloads are 0, 1, 3, 5 kg only), where a logistic ELM saturates. "
+        f"Inverting the learned affine model of baseline (b) (`affine_inversion`, beyond the paper): "
+        f"{goal('affine_inversion')}: the static torque is affine in the payload mass, so a model of that "
+        "form extrapolates. LS identification (baseline c, the exact model class for static torques) "
+        f"scores {byp['ls_identification']['random_0_5kg']:.3g} / {byp['ls_identification']['random_5_10kg']:.3g} kg.",
+        "* **Unsettled rows.** Rows whose settle criterion was not met are dropped (per dataset: "
+        + ", ".join(f"{k} {v}" for k, v in results.get("unsettled_dropped", {}).items() if v) + "); at "
+        "heavy payloads these are postures where joint torques saturate (joint 2 at 150 Nm) and the "
+        "arm is not in static equilibrium.",
+        "* **Grids.** The paper's figures give no axes in its text; our CV grids (R 50..2000, lambda "
+        "1e-9..1e-1) are ours, and so the Fig 4/6/7 equivalents are not numerically comparable point by "
+        "point; only the selected settings and the error levels are.",
+    ]
     return out
 
 
@@ -390,15 +438,20 @@ def _score_at(cv: core.CVResult, r, lam) -> float:
     return float("nan")
 
 
-def make_synthetic_presets(root, noise_std_nm=0.01, seed=0, n_random=15625) -> None:
-    """SYNTHETIC stand-ins for the six presets (grid postures for fixed, uniform for random payloads)."""
+def make_synthetic_presets(root, noise_std_nm=0.01, seed=0, values_per_joint=5) -> None:
+    """SYNTHETIC stand-ins for the ten presets, posture kinds as the collector's: grids of
+    values_per_joint^6 postures (one grid for the fixed payloads, others for the random payloads) and
+    as many uniform postures per uniform_* set."""
     from shared.workspace import grid_postures, uniform_postures
     root = Path(root)
-    grid = grid_postures(5, seed=seed)
+    grid = grid_postures(values_per_joint, seed=seed)
     for i, (p, name) in enumerate(FIXED_PRESETS.items()):
         ds.make_synthetic_dataset(root / name, grid, p, noise_std_nm, seed=seed + 1 + i)
+    for i, (p, name) in enumerate(UNIFORM_PRESETS.items()):
+        ds.make_synthetic_dataset(root / name, uniform_postures(len(grid), seed=seed + 10 + i), p,
+                                  noise_std_nm, seed=seed + 20 + i)
     rng = np.random.default_rng(seed + 100)
     for k, (name, lo, hi) in enumerate((("random_0_5kg", 0.0, 5.0), ("random_5_10kg", 5.0, 10.0))):
-        q = uniform_postures(n_random, seed=seed + 200 + k)
-        ds.make_synthetic_dataset(root / name, q, rng.uniform(lo, hi, n_random), noise_std_nm,
+        q = grid_postures(values_per_joint, seed=seed + 200 + k)
+        ds.make_synthetic_dataset(root / name, q, rng.uniform(lo, hi, len(q)), noise_std_nm,
                                   seed=seed + 300 + k)
