@@ -117,6 +117,16 @@ def test_inferred_payload_change_is_absorbed_push_is_not():
     np.testing.assert_allclose(r.target[0, 0] - Q0[0, 0], 0.02 * 3.0 * 0.002)
 
 
+def test_a_nan_payload_estimate_is_not_acted_on():
+    """An estimator that cannot answer (NaN, as the affine inversion where no joint feels the payload)
+    falls back to the search in the torque model's payload space: the 2 kg payload is still absorbed."""
+    c = _core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0)
+    tau_2kg = _linear_model(Q0, [2.0])
+    r = c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model,
+               estimate=lambda q, tau: float("nan"))
+    assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=0.05)
+
+
 def test_inference_waits_for_quiet():
     c = _core(payload_mode="inferred", quiet_s=0.3)
     push = np.array([[-3.0, 0, 0, 0, 0, 0]])

@@ -187,7 +187,7 @@ class InteractionCore:
             for k in np.flatnonzero(fresh & at_rest):
                 qp = self.prediction_posture(q)[k]
                 p = estimate(qp, tau_meas[k]) if estimate is not None else None
-                if p is None:
+                if p is None or not np.isfinite(p):   # no estimate (e.g. NaN where b(q) = 0): search
                     p = fit_payload_grid(predict, qp, tau_meas[k], *self.cfg.payload_range_kg,
                                          weights=1.0 / np.maximum(self.threshold[k], 1e-6) ** 2)
                 p = float(np.clip(p, *self.cfg.payload_range_kg))
