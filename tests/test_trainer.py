@@ -129,6 +129,15 @@ def test_cli_train_cv_and_artifact(tmp_path, capsys):
                  "--out", str(out)]) == 0
     res = json.loads(out.read_text())
     assert res["best"]["R"] in (20, 60) and np.array(res["mse"]).shape == (2, 2, 6)
+    # the affine model from two payloads; evaluated on a third, it also reports its payload RMSE
+    d0, d5 = tmp_path / "p0", tmp_path / "p5"
+    ds.make_synthetic_dataset(d0, uniform_postures(2000, seed=2), 0.0, 0.0, seed=2)
+    ds.make_synthetic_dataset(d5, uniform_postures(2000, seed=3), 5.0, 0.0, seed=3)
+    lin = tmp_path / "models" / "lin"
+    assert main(["train", "--kind", "model_space_linear", "--data", str(d0), str(d5), "--out", str(lin),
+                 "--hidden", "600", "--ridge-lambda", "1e-9", "--eval", str(d)]) == 0
+    meta = json.loads(lin.with_suffix(".json").read_text())
+    assert meta["kind"] == "model_space_linear" and meta["metrics"]["payload_rmse_kg"] < 0.3, meta["metrics"]
     capsys.readouterr()
 
 

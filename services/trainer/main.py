@@ -76,6 +76,8 @@ def cmd_train(a) -> int:
         else:
             model.metadata["metrics"] = {"test_mse_per_joint_nm2": core.mse_per_output(
                 model.predict_torque(qe, pe if a.kind != "fixed" else None), te).tolist()}
+        if a.kind == "model_space_linear":   # it also predicts payload (affine inversion)
+            model.metadata["metrics"]["payload_rmse_kg"] = core.rmse(model.predict_payload(qe, te), pe)
         model.metadata["eval_dataset_manifest_hash"] = eh
     npz, js = save_artifact(a.out, model)
     print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": model.metadata.get("metrics")}))
