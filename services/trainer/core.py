@@ -8,8 +8,8 @@ Fast K-fold CV (``cv_fast``), exact, for all hidden sizes R <= R_max and all lam
   2. Per fold k: G_k = H_k^T H_k (lower triangle only, by block rows: half the multiply-adds) and
      C_k = H_k^T T_k; the training Gram of fold f is G_(-f) = sum_{k != f} G_k (sums, no subtractive
      downdate, so no cancellation).
-  3. Per (fold, lambda): one Cholesky L L^T = G_(-f) + lambda I of size R_max (blocked, left-looking,
-     the gemm updates through OpenBLAS). The Cholesky factor of a leading R x R block is the leading
+  3. Per (fold, lambda): one Cholesky L L^T = G_(-f) + lambda I of size R_max (LAPACK potrf through
+     torch, lambda put on the diagonal in place). The Cholesky factor of a leading R x R block is the leading
      block of L, and so is the forward solve y = L^-1 C: W_R = L[:R,:R]^-T y[:R] for every R in the grid,
      all R in ONE back solve of L^T W = [y_R1 ... y_RM], each y_R zero-padded below row R (then W_R is
      zero below R and, above, solves the leading R x R system).
@@ -540,14 +540,20 @@ def train_model_space(q, payload, tau, specialist: ELMConfig = ELMConfig(500, 1e
     return train_model_space_pair(q, payload, tau, specialist, generalist, metadata)[0]
 
 
-def train_affine_readout(q, payload, tau, specialist: ELMConfig = ELMConfig(500, 1e-5),
-                         metadata: dict | None = None) -> ModelSpaceModel:
-    """Baseline (b) alone (kind model_space_linear): specialists and W(p) = A + p B, no generalist."""
+def _specialists_and_meta(q, payload, tau, specialist: ELMConfig, metadata: dict | None):
+    """The shared hidden layer, the per-payload readouts and the artifact metadata of a model-space fit."""
     qg, tg = _group(np.asarray(q), np.asarray(tau), payload)
     hidden, readouts = fit_specialists(qg, tg, specialist)
     meta = {"inputs": _Q_IO + _P_IO, "outputs": _TAU_IO, "R": specialist.n_hidden,
             "lambda": specialist.ridge_lambda, "seed": specialist.seed, "training_payloads_kg": sorted(readouts)}
     meta.update(metadata or {})
+    return hidden, readouts, meta
+
+
+def train_affine_readout(q, payload, tau, specialist: ELMConfig = ELMConfig(500, 1e-5),
+                         metadata: dict | None = None) -> ModelSpaceModel:
+    """Baseline (b) alone (kind model_space_linear): specialists and W(p) = A + p B, no generalist."""
+    hidden, readouts, meta = _specialists_and_meta(q, payload, tau, specialist, metadata)
     return ModelSpaceModel(hidden, 6, affine=fit_linear_readout(readouts), metadata=meta)
 
 
@@ -555,11 +561,7 @@ def train_model_space_pair(q, payload, tau, specialist: ELMConfig = ELMConfig(50
                            generalist: ELMConfig = ELMConfig(20, 1e-9),
                            metadata: dict | None = None) -> tuple[ModelSpaceModel, ModelSpaceModel]:
     """(Method II, baseline (b)) sharing the same specialists."""
-    qg, tg = _group(np.asarray(q), np.asarray(tau), payload)
-    hidden, readouts = fit_specialists(qg, tg, specialist)
-    meta = {"inputs": _Q_IO + _P_IO, "outputs": _TAU_IO, "R": specialist.n_hidden,
-            "lambda": specialist.ridge_lambda, "seed": specialist.seed, "training_payloads_kg": sorted(readouts)}
-    meta.update(metadata or {})
+    hidden, readouts, meta = _specialists_and_meta(q, payload, tau, specialist, metadata)
     lin = ModelSpaceModel(hidden, 6, affine=fit_linear_readout(readouts), metadata=dict(meta))
     meta.update({"generalist_R": generalist.n_hidden, "generalist_lambda": generalist.ridge_lambda,
                  "generalist_seed": generalist.seed})
