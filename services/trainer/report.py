@@ -427,10 +427,6 @@ def discussion(results: dict, cfg: ReportConfig) -> list[str]:
     return out
 
 
-def PAPER3():
-    return [core.PAPER_TABLE_III[p] for p in FIXED_PRESETS]
-
-
 def _score_at(cv: core.CVResult, r, lam) -> float:
     if r in cv.hidden_sizes and any(abs(l - lam) <= 1e-12 * lam for l in cv.lambdas):
         j = [i for i, l in enumerate(cv.lambdas) if abs(l - lam) <= 1e-12 * lam][0]
