@@ -107,12 +107,17 @@ def test_dataset_across_hosts_and_sampler_host_loss(net, lan, watcher, tmp_path)
     assert before["done"] < 300 and all(p.alive() for p in a)
 
 
-def test_router_restart_is_survived_and_nothing_lost(net, lan, watcher, tmp_path):
+def _two_sampler_hosts(lan, watcher) -> StatsWatch:
+    """Sampler stacks a on h1 and b on h2, both alive; a watch on the collector's progress."""
     for host, sid in (("h1", "a"), ("h2", "b")):
         lan["stack"](host, sid)
     for sid in "ab":
         wait_alive(watcher, keys.alive(sid, "sim"))
-    progress = StatsWatch(watcher, keys.collector_progress())
+    return StatsWatch(watcher, keys.collector_progress())
+
+
+def test_router_restart_is_survived_and_nothing_lost(net, lan, watcher, tmp_path):
+    progress = _two_sampler_hosts(lan, watcher)
     out = tmp_path / "ds"
     col = _collector(lan, out, "--preset", "fixed_1kg")
     before = progress.wait(lambda p: p["done"] > 60, timeout_s=120)
@@ -132,11 +137,7 @@ def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp
     collector re-queues; plugged back, the host's clients reconnect and it gets work again.
     Measured: ~3 s when the link was idle, ~13 s with traffic queued towards the cut-off host (the
     router's teardown of a link with unsent data takes ~10 s more); sampler a keeps working."""
-    for host, sid in (("h1", "a"), ("h2", "b")):
-        lan["stack"](host, sid)
-    for sid in "ab":
-        wait_alive(watcher, keys.alive(sid, "sim"))
-    progress = StatsWatch(watcher, keys.collector_progress())
+    progress = _two_sampler_hosts(lan, watcher)
     out = tmp_path / "ds"
     col = _collector(lan, out, "--preset", "fixed_0kg")
     progress.wait(lambda p: p["per_sampler"].get("b", 0) > 10, timeout_s=120)
