@@ -14,12 +14,12 @@ import time
 
 import numpy as np
 
-from services.collector.check import check
+from lab.datacheck import check
 from services.collector.core import CollectorConfig, SettleTracker, WorkQueue, plan
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from shared import keys
-from shared.procs import ServiceProcess, free_port, wait_port
+from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import wait_alive
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 

@@ -18,9 +18,9 @@ import zenoh
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from shared import codec, keys
-from shared.procs import ServiceProcess, free_port, wait_port
+from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import wait_alive
-from shared.stats_watch import StatsWatch
+from lab.harness import StatsWatch
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
 

@@ -19,27 +19,26 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from shared import codec, elm, keys
+from shared import codec, keys, models
 from shared.codec import Kind
 from shared.model_client import encode_request
-from shared.procs import ServiceProcess, free_port, wait_port
+from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import StackClient, wait_alive
-from shared.stats_watch import StatsWatch
+from lab.harness import StatsWatch
 from shared.workspace import uniform_postures
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
-ECHO_KEY = "ahl/bench/echo"
 
 
 def echo_main(hub: str) -> None:
     """A raw queryable that echoes the payload (the floor of a query round trip)."""
     import queue
-    from shared.runtime import install_shutdown
+    from shared.service import install_shutdown
     stop = install_shutdown()
     with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
         qs = queue.SimpleQueue()
-        s.declare_queryable(ECHO_KEY, qs.put, complete=True)
-        token = s.liveliness().declare_token(ECHO_KEY + "/alive")
+        s.declare_queryable(keys.bench_echo(), qs.put, complete=True)
+        token = s.liveliness().declare_token(keys.bench_echo_alive())
         while not stop.is_set():
             try:
                 q = qs.get(timeout=0.1)
@@ -90,11 +89,11 @@ def main(argv=None) -> int:
     res = {}
     model_dir = Path(a.models)
     if not (model_dir / f"{a.model}.json").exists():
-        from services.model_server.synthetic import write_synthetic_artifacts
+        from lab.fixtures import write_synthetic_artifacts
         model_dir = Path(tempfile.mkdtemp(prefix="ahl-bench-models-"))
         write_synthetic_artifacts(model_dir, param=False)
         res["models"] = "synthetic (models/default missing)"
-    model = elm.load_artifact(model_dir / a.model)
+    model = models.load_artifact(model_dir / a.model)
     res["in_process"] = bench_predictions_per_s(model)
     print("in-process:", res["in_process"], flush=True)
     port = free_port()
@@ -107,12 +106,12 @@ def main(argv=None) -> int:
         procs.append(ServiceProcess("services.model_server", "--connect", hub, "--model-dir", model_dir, log_dir=logs))
         with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
             wait_alive(s, keys.model_alive())
-            wait_alive(s, ECHO_KEY + "/alive")
+            wait_alive(s, keys.bench_echo_alive())
             req = encode_request(uniform_postures(1, seed=2))
             # Interleave the two so both see the same machine load.
             raw, srv = [], []
             for _ in range(4):
-                raw.append(_lat(s, ECHO_KEY, req, a.queries // 4))
+                raw.append(_lat(s, keys.bench_echo(), req, a.queries // 4))
                 srv.append(_lat(s, f"{keys.model_predict()}?model={a.model}", req, a.queries // 4))
             pick = lambda rs, k: float(np.median([r[k] for r in rs]))  # noqa: E731
             res["query_latency"] = {"raw_zenoh_p50_us": pick(raw, "p50_us"), "raw_zenoh_p99_us": pick(raw, "p99_us"),

@@ -25,7 +25,7 @@ import torch  # noqa: E402
 
 from shared.ur5.dh import static_torque  # noqa: E402
 from shared.workspace import grid_postures  # noqa: E402
-from services.trainer import core  # noqa: E402
+from lab.trainer import core  # noqa: E402
 from shared.elm import default_device  # noqa: E402
 
 

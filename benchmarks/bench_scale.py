@@ -15,9 +15,10 @@ import time
 
 import zenoh
 
-from services.collector.check import check
-from shared import keys, netns
-from shared.procs import wait_port
+from lab.datacheck import check
+from lab import netns
+from shared import keys
+from lab.harness import wait_port
 from shared.stack_client import wait_alive
 from shared.zenoh_cli import zenoh_config
 

@@ -5,10 +5,11 @@ import time
 import numpy as np
 import zenoh
 
+from shared import keys
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 # Benchmark-private keys: not part of the system's protocol.
-PING, PONG = "bench/ping", "bench/pong"
+PING, PONG = keys.bench_ping(), keys.bench_pong()
 
 
 def echo(session):

@@ -24,7 +24,7 @@ import zenoh
 
 from shared import keys
 from shared.config import DEPLOY_DIR
-from shared.procs import ServiceProcess, free_port, wait_port
+from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import StackClient, wait_alive
 
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config

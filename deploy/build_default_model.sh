@@ -24,13 +24,13 @@ AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixe
 echo "== collect fixed_3kg (8000 uniform postures at 3 kg)"
 AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg 1 64 --generator uniform --count 8000
 echo "== train"
-"$PY" -m services.trainer train --kind fixed --data "$DATA/fixed_0kg" --out "$OUT/fixed_0kg" \
+"$PY" -m lab.trainer train --kind fixed --data "$DATA/fixed_0kg" --out "$OUT/fixed_0kg" \
   --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_0kg"
-"$PY" -m services.trainer train --kind model_space_linear --data "$DATA/fixed_0kg" "$DATA/fixed_3kg" --out "$OUT/param" \
+"$PY" -m lab.trainer train --kind model_space_linear --data "$DATA/fixed_0kg" "$DATA/fixed_3kg" --out "$OUT/param" \
   --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_3kg"
 if [ "${AHL_WITH_PREDICTOR:-0}" = 1 ]; then
   AHL_RUN_DIR="$ROOT/runs/build-default-random" bash "$ROOT/deploy/collect.sh" random_0_5kg 1 64 --generator uniform --count 3000
-  "$PY" -m services.trainer train --kind payload_predictor --data "$DATA/random_0_5kg" --out "$OUT/payload" \
+  "$PY" -m lab.trainer train --kind payload_predictor --data "$DATA/random_0_5kg" --out "$OUT/payload" \
     --hidden 500 --ridge-lambda 1e-6 --eval "$DATA/random_0_5kg"
 fi
 echo "== models in $OUT ($((SECONDS - t0)) s):"

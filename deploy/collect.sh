@@ -17,4 +17,4 @@ for n in $(seq 0 $((samplers - 1))); do "$ROOT/deploy/ahl" stack start "s$n" --a
 if [ -n "${AHL_RECORD:-}" ]; then "$ROOT/deploy/ahl" record s0 "$AHL_RECORD" >/dev/null; fi
 "$PY" -m services.collector --connect "tcp/127.0.0.1:$AHL_HUB_PORT" --preset "$preset" \
   --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "$@"
-"$PY" -m services.collector check "$DATA/$preset"
+"$PY" -m lab.datacheck "$DATA/$preset"

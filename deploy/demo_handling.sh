@@ -26,7 +26,7 @@ if [ "$RECORD" != 0 ]; then "$AHL" record "$SID" "$RECORD" >/dev/null; echo "rec
 import sys, numpy as np, zenoh
 from shared import keys
 from shared.stack_client import StackClient, wait_alive
-from shared.stats_watch import StatsWatch
+from lab.harness import StatsWatch
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 hub, sid = sys.argv[1:3]
 with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
@@ -39,7 +39,7 @@ with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
     print(f"interaction active: model {st['model']} ({st['model_kind']}), thresholds {st['thresholds_nm']} Nm")
 PY
 set +e
-"$PY" -m services.virtual_human --connect "$HUB" --settings "$AHL_SETTINGS" --sampler-id "$SID" --check \
+"$PY" -m services.virtual_human --connect "$HUB" --settings "$AHL_SETTINGS" --sampler-id "$SID" --check --log-level WARNING \
   --min-follow-m 0.02 > "$AHL_RUN_DIR/push.json"
 rc=$?
 set -e

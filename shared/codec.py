@@ -38,7 +38,7 @@ class Kind(enum.IntEnum):
     WRENCH = 6         # virtual human -> sim: force xyz [N], torque xyz [Nm], world frame, at flange
     STATIC_REQUEST = 7  # query to sim: postures + payloads
     STATIC_REPLY = 8    # reply: static torque
-    # --- adaptive handling (issue 5), appended ---
+    # --- adaptive handling ---
     PREDICT_REQUEST = 9   # query to the model server: postures + parameter row
     PREDICT_REPLY = 10    # reply: predicted torque
     INTERACTION = 11      # interaction service -> recorder/tests: per-tick status of every arm

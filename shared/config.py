@@ -34,12 +34,14 @@ def _parser_for(tp):
     return tp
 
 
-def add_config_args(parser: argparse.ArgumentParser, cls) -> None:
-    """Add one flag per field of cls, plus --settings FILE."""
+def add_config_args(parser: argparse.ArgumentParser, cls, settings_flag: bool = True) -> None:
+    """Add one flag per field of cls, plus --settings FILE (unless settings_flag is False: a second
+    config class of the same program shares the first one's --settings)."""
     hints = typing.get_type_hints(cls)
     group = parser.add_argument_group(f"{cls.__name__} settings")
-    group.add_argument("--settings", type=Path, default=None,
-                       help="TOML file with settings (e.g. one in deploy/config/)")
+    if settings_flag:
+        group.add_argument("--settings", type=Path, default=None,
+                           help="TOML file with settings (e.g. one in deploy/config/)")
     for f in dataclasses.fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         group.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_parser_for(hints[f.name]),

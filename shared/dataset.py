@@ -13,7 +13,7 @@ Columns (``COLUMNS``; one row per posture):
     cog_x_m, cog_y_m, cog_z_m  float64  payload centre of gravity in the flange frame [m]
     sampler               string   id of the sampler stack (simulator + PID process) that recorded the row,
                                    e.g. "s0" (docs/data.md; the posture generator is the manifest's
-                                   config["generator"]); make_synthetic_dataset writes "synthetic"
+                                   config["generator"]); lab.fixtures' synthetic datasets write "synthetic"
     settle_s              float64  simulated time waited before recording [s]
     settled               bool     whether the settle criterion was met
     split                 string   "train" or "test" (see assign_split)
@@ -37,9 +37,10 @@ Reading::
     q, tau = get_q(data), get_tau(data) # (N, 6) each;  get_tau_static(data) for analysis
     train = select(data, data["split"] == "train")
     manifest_hash(dir)                  # sha256 over the manifest's content and the shards' bytes
+    content_hash(data)                  # sha256 of the rows, whatever their order and shards
 
-``make_synthetic_dataset`` writes a SYNTHETIC dataset (tau = nominal analytic static torque + Gaussian
-noise) for tests and benchmarks before the simulator-collected data exist.
+The manifest's ``robot`` entry is the robot description (shared.ur5.description) of the simulator(s)
+that recorded the rows.
 """
 from __future__ import annotations
 
@@ -243,6 +244,25 @@ def read_manifest(dataset_dir) -> dict:
     return m
 
 
+def content_hash(data: dict) -> str:
+    """sha256 of a dataset's rows, independent of row order, shard boundaries and which sampler
+    recorded a row (the ``sampler`` column is left out): the identity of what was measured."""
+    order = np.argsort(np.asarray(data["posture_id"]), kind="stable")
+    h = hashlib.sha256()
+    for c in COLUMNS:
+        if c == "sampler" or c not in data:
+            continue
+        col = np.asarray(data[c])[order]
+        h.update(c.encode() + b"\0")
+        if col.dtype.kind in "OUS":
+            h.update("\0".join(map(str, col.tolist())).encode())
+        elif col.dtype.kind == "b":
+            h.update(col.astype(np.uint8).tobytes())
+        else:
+            h.update(np.ascontiguousarray(col, dtype="<f8" if col.dtype.kind == "f" else "<i8").tobytes())
+    return h.hexdigest()
+
+
 def manifest_hash(dataset_dir) -> str:
     """sha256 over the canonical manifest JSON and every shard's name and bytes (identifies a dataset)."""
     d = Path(dataset_dir)
@@ -252,46 +272,3 @@ def manifest_hash(dataset_dir) -> str:
         h.update(p.name.encode())
         h.update(p.read_bytes())
     return h.hexdigest()
-
-
-def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed: int,
-                           cog_m=(0.0, 0.0, 0.05), sampler: str = "synthetic", split_seed: int | None = None,
-                           shard_rows: int = 8192) -> dict:
-    """SYNTHETIC dataset for tests/benchmarks: tau = nominal static torque + N(0, noise_std^2) noise.
-
-    postures (N, 6) [rad]; payload_kg scalar or (N,); noise_std_nm scalar or (6,) per joint [Nm].
-    tau_static = the noise-free nominal static torque (shared.ur5.dh.static_torque). The split uses
-    assign_split(posture_id, split_seed if given else seed). Returns the manifest (config marks
-    ``"synthetic": True``).
-    """
-    from shared.ur5.dh import static_torque
-
-    q = np.asarray(postures, dtype=np.float64)
-    n = q.shape[0]
-    p = np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)).copy()
-    cog = np.broadcast_to(np.asarray(cog_m, dtype=np.float64), (n, 3)).copy()
-    noise = np.broadcast_to(np.asarray(noise_std_nm, dtype=np.float64), (N_JOINTS,))
-    rng = np.random.default_rng(seed)
-    tau_static = static_torque(q, p, cog[0]) if np.all(cog == cog[0]) else np.stack(
-        [static_torque(q[i], p[i], cog[i]) for i in range(n)])
-    tau = tau_static + rng.standard_normal((n, N_JOINTS)) * noise
-    ids = np.arange(n, dtype=np.int64)
-    split_seed = seed if split_seed is None else split_seed
-    writer = ShardWriter(dataset_dir, sampler)
-    for s in range(0, n, shard_rows):
-        sl = slice(s, s + shard_rows)
-        batch = {"posture_id": ids[sl], "payload_kg": p[sl], "sampler": np.full(len(ids[sl]), sampler, object),
-                 "settle_s": np.zeros(len(ids[sl])), "settled": np.ones(len(ids[sl]), bool),
-                 "split": assign_split(ids[sl], split_seed)}
-        for j in range(N_JOINTS):
-            batch[Q_COLUMNS[j]] = q[sl, j]
-            batch[TAU_COLUMNS[j]] = tau[sl, j]
-            batch[TAU_STATIC_COLUMNS[j]] = tau_static[sl, j]
-        for k, c in enumerate(COG_COLUMNS):
-            batch[c] = cog[sl, k]
-        writer.write(batch)
-    config = {"synthetic": True, "generator": "shared.dataset.make_synthetic_dataset",
-              "noise_std_nm": noise.tolist(), "payload_kg": "per-row" if np.ptp(p) > 0 else float(p[0]),
-              "payload_range_kg": [float(p.min()), float(p.max())] if n else None,
-              "cog_m": list(map(float, cog[0])) if n else None, "split_seed": int(split_seed)}
-    return write_manifest(dataset_dir, config=config, seed=seed)

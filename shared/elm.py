@@ -1,6 +1,6 @@
-"""Extreme Learning Machine (ELM): forward pass, ridge readout and the model-artifact format.
+"""Extreme Learning Machine (ELM): the forward pass. Training lives in the trainer (lab/trainer).
 
-Shared by the trainer, the model server and the interaction service; needs nothing from the trainer.
+Shared by the trainer, the model server and the interaction service (through ``shared.models``).
 
 ELM (paper Sec. III-A, Eq. 2): for an input x in R^I,
     x_s   = (x - center) / half_range                      (input scaling, per input dimension)
@@ -16,53 +16,24 @@ from numpy's PCG64 seeded with SeedSequence([seed, j // 64]) (blocks of 64 units
 depends only on (seed, j, I): the first R units of an R_max-unit ELM *are* the R-unit ELM with the same
 seed ("nested hidden layers"), which the fast cross-validation relies on.
 
-Readout (Eq. 3): W_out = argmin ||H W^T - T||^2 + lambda ||W||^2, solved exactly through the Gram
-matrix: (H^T H + lambda I) W^T = H^T T by Cholesky; should the Cholesky fail (the Gram matrix is
-numerically singular and lambda tiny), by a symmetric eigendecomposition with the eigenvalues clipped
-at zero: W^T = V diag(1 / (s + lambda)) V^T H^T T, directions with s + lambda at rounding level
-(<= R eps max(s)) dropped as in a pseudo-inverse.
+The readout W_out (Eq. 3, ridge regression) is set with ``ELM.set_readout``; the trainer computes it.
 
 Computation is torch float64 on ``default_device()`` (CUDA when present, else CPU); ``predict`` accepts
 numpy or torch input and returns the same kind, processing the batch in chunks (no per-sample loop).
 On CPU, prediction is the fused kernel ``_cpu_forward``: [x, 1] @ [A; c] (scaling and bias folded into
 one (I+1, R) matrix), in-place ``torch.sigmoid_``, @ W_out^T, in L2-sized chunks split over
 ``PREDICT_THREADS`` threads. Prediction precision is float64 by default; ``precision="float32"``
-(``ELM.predict``, ``load_artifact``, ``model.set_precision``) runs the hidden layer and readout in
-float32 (about 2x faster on CPU): on the simulated UR5 its error is < 1 % of the noise floor's MSE on
-every joint (docs/learning.md). Training and CV are always float64.
-
-Artifacts: ``save_artifact(path, model, metadata)`` writes ``<name>.npz`` (weights, plain arrays, no
-pickle) and ``<name>.json`` (metadata); ``load_artifact(path)`` returns a model object with the uniform
-interface below. ``path`` is either a stem/``.json``/``.npz`` file name or a directory (then the files are
-``<dir>/model.npz`` and ``<dir>/model.json``).
-
-Uniform model interface (all kinds):
-    model.kind                      one of ARTIFACT_KINDS
-    model.metadata                  the JSON metadata (dict)
-    model.predict_torque(q (N,6) [rad], payload_kg (N,) | float | None) -> (N,6) [Nm]   torque models
-    model.predict_payload(q (N,6) [rad], tau (N,6) [Nm]) -> (N,) [kg]                  payload predictor,
-                                                                                      model_space_linear
-A torque model that cannot honour the call raises ValueError (a fixed-payload model asked about another
-payload, a parameterised model asked without a payload); the payload predictor's predict_torque and the
-other torque models' predict_payload raise NotImplementedError. The affine model (model_space_linear)
-predicts payload by inverting its torque model: tau_hat(p) = a(q) + p b(q), so the least-squares payload
-over the six joints is b . (tau - a) / (b . b), in closed form and not bounded to the training payloads.
+(``ELM.predict``, ``model.set_precision``) runs the hidden layer and readout in float32 (about 2x
+faster on CPU; its error is measured in docs/learning.md). Training and CV are always float64.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import tempfile
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 
-ARTIFACT_VERSION = 1
-ARTIFACT_KINDS = ("fixed", "input_extension", "payload_predictor", "model_space", "model_space_linear")
 UNITS_PER_SEED_BLOCK = 64
 DEFAULT_WEIGHT_SCALE = 1.0
 DEFAULT_BIAS_SCALE = 1.0
@@ -75,8 +46,6 @@ CPU_CHUNK_ELEMS = 32768
 PREDICT_PARALLEL_MIN_ROWS = 2048
 PREDICT_THREADS = max(1, min(os.cpu_count() or 1, 8))
 PRECISIONS = ("float64", "float32")
-# Tolerance for "same payload" when a fixed-payload model is asked about a payload.
-FIXED_PAYLOAD_TOL_KG = 1e-6
 
 DTYPE = torch.float64
 
@@ -86,7 +55,7 @@ def default_device() -> torch.device:
     return torch.device("cuda") if torch.cuda.is_available() else torch.device("cpu")
 
 
-def _as_tensor(x, device) -> torch.Tensor:
+def as_tensor(x, device) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
         return x.to(device=device, dtype=DTYPE)
     return torch.as_tensor(np.asarray(x, dtype=np.float64), device=device)
@@ -151,57 +120,6 @@ def draw_hidden_parameters(n_inputs: int, n_hidden: int, seed: int,
     return u[:, :n_inputs] * weight_scale, u[:, n_inputs] * bias_scale
 
 
-# ----------------------------------------------------------------------------------------------------
-# Ridge readout
-# ----------------------------------------------------------------------------------------------------
-def matmul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """a @ b in float64. On CPU through numpy's BLAS (zero-copy views): torch's CPU wheel ships MKL,
-    whose dgemm ran at ~35 GFLOP/s on the 2-core AMD EPYC we measured against ~63 GFLOP/s for numpy's
-    OpenBLAS; on CUDA plain torch."""
-    if a.device.type == "cpu" and b.device.type == "cpu":
-        return torch.from_numpy(np.matmul(a.numpy(), b.numpy()))
-    return a @ b
-
-
-def gram(h: torch.Tensor) -> torch.Tensor:
-    """H^T H (R, R)."""
-    return matmul(h.T, h)
-
-
-def solve_gram(gram: torch.Tensor, rhs: torch.Tensor, ridge_lambda: float) -> torch.Tensor:
-    """Solve (gram + lambda I) X = rhs: Cholesky, falling back to a clipped eigendecomposition."""
-    n = gram.shape[0]
-    a = gram + ridge_lambda * torch.eye(n, dtype=gram.dtype, device=gram.device)
-    chol, info = torch.linalg.cholesky_ex(a)
-    if int(info) == 0:
-        return torch.cholesky_solve(rhs, chol)
-    return solve_gram_eigh(gram, rhs, [ridge_lambda])[0]
-
-
-def solve_gram_eigh(gram: torch.Tensor, rhs: torch.Tensor, lambdas) -> list[torch.Tensor]:
-    """All-lambda solve: (gram + lam I)^-1 rhs = V diag(1/(s+lam)) V^T rhs, eigenvalues clipped at 0."""
-    s, v = torch.linalg.eigh(gram)
-    s = torch.clamp(s, min=0.0)
-    p = matmul(v.T, rhs)
-    return [matmul(v, p * _inv_shifted(s, lam)[:, None]) for lam in lambdas]
-
-
-def _inv_shifted(s, lam: float):
-    """1 / (s + lam), with directions at rounding level (s + lam <= n eps max(s)) dropped (pseudo-inverse)."""
-    tol = s.shape[0] * float(torch.finfo(s.dtype).eps) * float(s.max()) if s.numel() else 0.0
-    d = s + lam
-    return torch.where(d > tol, 1.0 / torch.clamp(d, min=1e-300), torch.zeros_like(d))
-
-
-def ridge_readout(h, t, ridge_lambda: float) -> torch.Tensor:
-    """W_out (O, R) of Eq. 3 for hidden states h (N, R) and targets t (N, O)."""
-    if ridge_lambda < 0:
-        raise ValueError(f"ridge_lambda must be >= 0, got {ridge_lambda}")
-    h = _as_tensor(h, h.device if isinstance(h, torch.Tensor) else default_device())
-    t = _as_tensor(t, h.device)
-    if t.ndim == 1:
-        t = t[:, None]
-    return solve_gram(gram(h), matmul(h.T, t), ridge_lambda).T.contiguous()
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -210,7 +128,7 @@ def ridge_readout(h, t, ridge_lambda: float) -> torch.Tensor:
 _POOL = None
 
 
-def _check_precision(precision: str) -> str:
+def check_precision(precision: str) -> str:
     if precision not in PRECISIONS:
         raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
     return precision
@@ -340,22 +258,14 @@ class ELM:
 
     def set_precision(self, precision: str) -> None:
         """Prediction precision ("float64", default, or "float32"); training is always float64."""
-        self.precision = _check_precision(precision)
+        self.precision = check_precision(precision)
 
     def hidden(self, x) -> torch.Tensor:
         """Hidden states H (N, R) for inputs x (N, I), torch float64 on self.device."""
-        x = _as_tensor(x, self.device)
+        x = as_tensor(x, self.device)
         if x.ndim != 2 or x.shape[1] != self.n_inputs:
             raise ValueError(f"expected inputs (N, {self.n_inputs}), got {tuple(x.shape)}")
         return torch.sigmoid_(torch.addmm(self._c, x, self._a_t))
-
-    def fit(self, x, y, ridge_lambda: float) -> "ELM":
-        """Fit the readout on (x (N, I), y (N, O)) by ridge regression; returns self."""
-        y = _as_tensor(y, self.device)
-        if y.ndim == 1:
-            y = y[:, None]
-        self.set_readout(ridge_readout(self.hidden(x), y, ridge_lambda))
-        return self
 
     def predict(self, x, chunk_rows: int | None = None, precision: str | None = None):
         """Outputs (N, O) for inputs x (N, I); numpy in -> numpy out, torch in -> torch out (float64).
@@ -374,7 +284,7 @@ class ELM:
         ``post(z, rows) -> (n, n_out)`` (optional, with ``n_out``) maps a chunk's z = h @ w_t (n, K) and
         its row slice to the output chunk (used by the model-space models).
         """
-        prec = _check_precision(precision or self.precision)
+        prec = check_precision(precision or self.precision)
         is_torch = isinstance(x, torch.Tensor)
         if self.device.type != "cpu":
             return self._predict_torch(x, w_t, chunk_rows, prec, post, n_out, is_torch)
@@ -392,10 +302,10 @@ class ELM:
 
     def _predict_torch(self, x, w_t, chunk_rows, prec, post, n_out, is_torch):
         dt = torch.float64 if prec == "float64" else torch.float32
-        xt = _as_tensor(x, self.device)
+        xt = as_tensor(x, self.device)
         if xt.ndim != 2 or xt.shape[1] != self.n_inputs:
             raise ValueError(f"expected inputs (N, {self.n_inputs}), got {tuple(xt.shape)}")
-        w = self._w_out_t if w_t is None else _as_tensor(w_t, self.device)
+        w = self._w_out_t if w_t is None else as_tensor(w_t, self.device)
         a, c, w = self._a_t.to(dt), self._c.to(dt), w.to(dt)
         chunk_rows = chunk_rows or DEFAULT_CHUNK_ROWS
         parts = []
@@ -432,324 +342,3 @@ class ELM:
                 "scaling": self.scaling.to_json()}
 
 
-# ----------------------------------------------------------------------------------------------------
-# Models with the uniform interface
-# ----------------------------------------------------------------------------------------------------
-def _q_array(q) -> np.ndarray:
-    q = np.asarray(q, dtype=np.float64)
-    if q.ndim == 1:
-        q = q[None, :]
-    if q.ndim != 2 or q.shape[1] != 6:
-        raise ValueError(f"expected q of shape (N, 6) [rad], got {q.shape}")
-    return q
-
-
-def _payload_array(payload_kg, n: int) -> np.ndarray:
-    p = np.asarray(payload_kg, dtype=np.float64).reshape(-1)
-    if p.size == 1:
-        p = np.full(n, float(p[0]))
-    if p.shape != (n,):
-        raise ValueError(f"payload_kg must be a scalar or shape ({n},), got {np.shape(payload_kg)}")
-    return p
-
-
-class _Model:
-    kind = ""
-
-    def __init__(self, metadata: dict | None = None):
-        self.metadata = dict(metadata or {})
-
-    def predict_torque(self, q, payload_kg=None) -> np.ndarray:
-        raise NotImplementedError(f"a {self.kind!r} model does not predict torque")
-
-    def predict_payload(self, q, tau) -> np.ndarray:
-        raise NotImplementedError(f"a {self.kind!r} model does not predict payload")
-
-    def elms(self) -> list["ELM"]:
-        return [self.elm]
-
-    def set_precision(self, precision: str) -> "_Model":
-        """Prediction precision of all this model's ELMs ("float64", default, or "float32"); returns self."""
-        for e in self.elms():
-            e.set_precision(precision)
-        return self
-
-    @property
-    def precision(self) -> str:
-        return self.elms()[0].precision
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        raise NotImplementedError
-
-    def describe(self) -> dict:
-        raise NotImplementedError
-
-
-class FixedPayloadModel(_Model):
-    """q -> tau for one payload (the payload it was trained with, ``payload_kg``)."""
-
-    kind = "fixed"
-
-    def __init__(self, elm: ELM, payload_kg: float, metadata: dict | None = None):
-        super().__init__(metadata)
-        self.elm, self.payload_kg = elm, float(payload_kg)
-
-    def predict_torque(self, q, payload_kg=None) -> np.ndarray:
-        q = _q_array(q)
-        if payload_kg is not None:
-            p = _payload_array(payload_kg, q.shape[0])
-            if np.any(np.abs(p - self.payload_kg) > FIXED_PAYLOAD_TOL_KG):
-                raise ValueError(f"fixed-payload model for {self.payload_kg} kg asked about another payload")
-        return self.elm.predict(q)
-
-    def arrays(self):
-        return self.elm.hidden_arrays("elm.")
-
-    def describe(self):
-        return {"payload_kg": self.payload_kg, "elm": self.elm.describe()}
-
-
-class InputExtensionModel(_Model):
-    """Method I: (q, payload) -> tau."""
-
-    kind = "input_extension"
-
-    def __init__(self, elm: ELM, metadata: dict | None = None):
-        super().__init__(metadata)
-        self.elm = elm
-
-    def predict_torque(self, q, payload_kg=None) -> np.ndarray:
-        q = _q_array(q)
-        if payload_kg is None:
-            raise ValueError("an input-extension model needs payload_kg")
-        p = _payload_array(payload_kg, q.shape[0])
-        return self.elm.predict(np.concatenate([q, p[:, None]], axis=1))
-
-    def arrays(self):
-        return self.elm.hidden_arrays("elm.")
-
-    def describe(self):
-        return {"elm": self.elm.describe()}
-
-
-class PayloadPredictorModel(_Model):
-    """(q, tau) -> payload [kg]."""
-
-    kind = "payload_predictor"
-
-    def __init__(self, elm: ELM, metadata: dict | None = None):
-        super().__init__(metadata)
-        self.elm = elm
-
-    def predict_payload(self, q, tau) -> np.ndarray:
-        q = _q_array(q)
-        tau = np.asarray(tau, dtype=np.float64).reshape(q.shape[0], 6)
-        return self.elm.predict(np.concatenate([q, tau], axis=1))[:, 0]
-
-    def arrays(self):
-        return self.elm.hidden_arrays("elm.")
-
-    def describe(self):
-        return {"elm": self.elm.describe()}
-
-
-class ModelSpaceModel(_Model):
-    """Method II: a specialist hidden layer shared by all payloads whose readout is a function of payload.
-
-    W_S(p) (O, R) = reshape(W_G h_G(p)) with the generalist ELM (kind "model_space"), or
-    W_S(p) = A + p B (kind "model_space_linear", baseline (b)). tau(q, p) = W_S(p) h_S(q).
-    """
-
-    def __init__(self, specialist: ELM, n_outputs: int, generalist: ELM | None = None,
-                 affine: tuple[np.ndarray, np.ndarray] | None = None, metadata: dict | None = None):
-        super().__init__(metadata)
-        if (generalist is None) == (affine is None):
-            raise ValueError("give exactly one of generalist and affine")
-        self.specialist, self.n_outputs = specialist, int(n_outputs)
-        self.generalist = generalist
-        self.affine = None if affine is None else (np.asarray(affine[0], np.float64),
-                                                   np.asarray(affine[1], np.float64))
-        self.kind = "model_space" if generalist is not None else "model_space_linear"
-        r = specialist.n_hidden
-        dev = specialist.device
-        if generalist is not None:
-            if generalist.n_outputs != self.n_outputs * r:
-                raise ValueError(f"generalist outputs {generalist.n_outputs} != O * R = {self.n_outputs * r}")
-            # (R_G, O*R) -> (R, O, R_G): Z = h_S @ wg -> (N, O, R_G)
-            wg = generalist.w_out.reshape(self.n_outputs, r, generalist.n_hidden)
-            self._wg = torch.as_tensor(np.ascontiguousarray(wg.transpose(1, 0, 2)).reshape(r, -1), device=dev)
-        else:
-            a, b = self.affine
-            if a.shape != (self.n_outputs, r) or b.shape != (self.n_outputs, r):
-                raise ValueError(f"affine readout must be two ({self.n_outputs}, {r}) arrays")
-            self._wab = torch.as_tensor(np.concatenate([a.T, b.T], axis=1), device=dev)  # (R, 2*O)
-
-    def readout(self, payload_kg: float) -> np.ndarray:
-        """The specialist readout W_S(p) (O, R) for one payload."""
-        if self.generalist is not None:
-            return self.generalist.predict(np.array([[float(payload_kg)]]))[0].reshape(self.n_outputs, -1)
-        a, b = self.affine
-        return a + float(payload_kg) * b
-
-    def elms(self):
-        return [self.specialist] + ([self.generalist] if self.generalist is not None else [])
-
-    def predict_payload(self, q, tau) -> np.ndarray:
-        """Affine kind only: the payload whose predicted torque a(q) + p b(q) is nearest (least squares
-        over the six joints) to the measured tau; NaN where the payload moves no joint (b = 0)."""
-        if self.generalist is not None:
-            return super().predict_payload(q, tau)
-        q = _q_array(q)
-        tau = np.asarray(tau, dtype=np.float64).reshape(q.shape[0], self.n_outputs)
-        ab = self.specialist.predict_with(q, self._wab)            # (N, 2*O): [a(q) b(q)]
-        a, b = ab[:, :self.n_outputs], ab[:, self.n_outputs:]
-        den = np.sum(b * b, axis=1)
-        num = np.sum(b * (tau - a), axis=1)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return np.where(den > 1e-12, num / den, np.nan)
-
-    def set_precision(self, precision: str) -> "ModelSpaceModel":
-        """As for the other kinds, except that Method II (generalist) always predicts in float64: its
-        generalist readout has large, cancelling weights and float32 hidden states gave errors of
-        ~0.04 Nm (measured), far above the noise floor."""
-        _check_precision(precision)
-        return super().set_precision("float64" if self.generalist is not None else precision)
-
-    def predict_torque(self, q, payload_kg=None, chunk_rows: int | None = None) -> np.ndarray:
-        q = _q_array(q)
-        if payload_kg is None:
-            raise ValueError("a model-space model needs payload_kg")
-        p = _payload_array(payload_kg, q.shape[0])
-        o, spec = self.n_outputs, self.specialist
-        if p.size and np.all(p == p[0]):   # one payload: a plain ELM with readout W_S(p)
-            return spec.predict_with(q, self.readout(p[0]).T, chunk_rows)
-        if self.generalist is not None:
-            hg_all = self.generalist.predict_with(p[:, None], np.eye(self.generalist.n_hidden))  # (N, R_G)
-
-            def post(z, rows):     # z (n, O*R_G) = h_S @ wg; tau_o = sum_g z[o, g] h_G[g]
-                return np.einsum("nog,ng->no", z.reshape(z.shape[0], o, -1), hg_all[rows])
-            w = self._wg
-        else:
-            def post(z, rows):     # z (n, 2*O) = h_S @ [A^T B^T]
-                return z[:, :o] + p[rows, None] * z[:, o:]
-            w = self._wab
-        return spec.predict_with(q, w, chunk_rows, post=post, n_out=o)
-
-    def arrays(self):
-        arrays = self.specialist.hidden_arrays("spec.")
-        if self.generalist is not None:
-            arrays.update(self.generalist.hidden_arrays("gen."))
-        else:
-            arrays["affine.a"], arrays["affine.b"] = self.affine
-        return arrays
-
-    def describe(self):
-        d = {"specialist": self.specialist.describe(), "n_outputs": self.n_outputs}
-        if self.generalist is not None:
-            d["generalist"] = self.generalist.describe()
-        return d
-
-
-# ----------------------------------------------------------------------------------------------------
-# Artifacts
-# ----------------------------------------------------------------------------------------------------
-def artifact_paths(path) -> tuple[Path, Path]:
-    """(weights .npz, metadata .json) for a directory, a stem, or either file name."""
-    p = Path(path)
-    if p.is_dir() or (not p.suffix and str(path).endswith(os.sep)):
-        return p / "model.npz", p / "model.json"
-    if p.suffix in (".npz", ".json"):
-        p = p.with_suffix("")
-    return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
-
-
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def save_artifact(path, model: _Model, metadata: dict[str, Any] | None = None) -> tuple[Path, Path]:
-    """Write model weights (.npz) and metadata (.json) atomically; returns both paths.
-
-    ``metadata`` is merged over the model's own (``model.metadata``); recommended keys: inputs and
-    outputs ([{"name", "unit"}]), R, lambda, seed, scaling, dataset_manifest_hash, metrics. ``kind``,
-    ``version``, the ELM description(s) and the weights' sha256 are filled in here.
-    """
-    if model.kind not in ARTIFACT_KINDS:
-        raise ValueError(f"unknown model kind {model.kind!r}")
-    npz_path, json_path = artifact_paths(path)
-    import io
-    buf = io.BytesIO()
-    np.savez(buf, **model.arrays())
-    data = buf.getvalue()
-    meta = dict(model.metadata)
-    meta.update(metadata or {})
-    meta.update({"kind": model.kind, "version": ARTIFACT_VERSION, "weights_file": npz_path.name,
-                 "weights_sha256": hashlib.sha256(data).hexdigest(), "model": model.describe()})
-    _atomic_write_bytes(npz_path, data)
-    _atomic_write_bytes(json_path, (json.dumps(meta, indent=2, sort_keys=True, default=_json_default)
-                                    + "\n").encode())
-    model.metadata = meta
-    return npz_path, json_path
-
-
-def _json_default(o):
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serialisable: {type(o)}")
-
-
-def read_artifact_metadata(path) -> dict:
-    return json.loads(artifact_paths(path)[1].read_text())
-
-
-def load_artifact(path, device=None, verify: bool = True, precision: str = "float64") -> _Model:
-    """Load a model written by save_artifact; checks version and (optionally) the weights' sha256.
-    ``precision``: prediction precision ("float64" or "float32", see the module docstring)."""
-    _check_precision(precision)
-    npz_path, json_path = artifact_paths(path)
-    meta = json.loads(json_path.read_text())
-    if meta.get("version") != ARTIFACT_VERSION:
-        raise ValueError(f"{json_path}: artifact version {meta.get('version')} != {ARTIFACT_VERSION}")
-    data = npz_path.read_bytes()
-    if verify and hashlib.sha256(data).hexdigest() != meta.get("weights_sha256"):
-        raise ValueError(f"{npz_path}: weights do not match the sha256 in {json_path.name}")
-    import io
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        arrays = {k: z[k] for k in z.files}
-    kind = meta.get("kind")
-    desc = meta.get("model", {})
-
-    def elm(prefix, key):
-        e = ELM.from_arrays(arrays, prefix, device)
-        d = desc.get(key, {})
-        e.seed = d.get("seed")
-        e.weight_scale = d.get("init", {}).get("weight_scale", e.weight_scale)
-        e.bias_scale = d.get("init", {}).get("bias_scale", e.bias_scale)
-        return e
-
-    if kind == "fixed":
-        model = FixedPayloadModel(elm("elm.", "elm"), desc["payload_kg"], meta)
-    elif kind == "input_extension":
-        model = InputExtensionModel(elm("elm.", "elm"), meta)
-    elif kind == "payload_predictor":
-        model = PayloadPredictorModel(elm("elm.", "elm"), meta)
-    elif kind == "model_space":
-        model = ModelSpaceModel(elm("spec.", "specialist"), desc["n_outputs"],
-                                generalist=elm("gen.", "generalist"), metadata=meta)
-    elif kind == "model_space_linear":
-        model = ModelSpaceModel(elm("spec.", "specialist"), desc["n_outputs"],
-                                affine=(arrays["affine.a"], arrays["affine.b"]), metadata=meta)
-    else:
-        raise ValueError(f"{json_path}: unknown artifact kind {kind!r}")
-    return model.set_precision(precision)

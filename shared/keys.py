@@ -17,8 +17,21 @@ def check_id(sampler_id: str) -> str:
     return sampler_id
 
 
-def _k(sampler_id: str, *chunks: str) -> str:
-    return "/".join((ROOT, check_id(sampler_id)) + chunks)
+class _AnySampler:
+    """Stands for every sampler id in a key builder (see any_sampler)."""
+
+
+_ANY = _AnySampler()
+
+
+def _k(sampler_id, *chunks: str) -> str:
+    return "/".join((ROOT, "*" if sampler_id is _ANY else check_id(sampler_id)) + chunks)
+
+
+def any_sampler(builder) -> str:
+    """The key expression of one per-sampler key for every sampler id: any_sampler(sim_state) is
+    "ahl/*/sim/state". For subscriptions and access-control rules; never for a put."""
+    return builder(_ANY)
 
 
 # --- simulator ---------------------------------------------------------------------------------
@@ -50,6 +63,11 @@ def sim_static_torque(sampler_id: str) -> str:
 def sim_stats(sampler_id: str) -> str:
     """JSON counters of the simulator, published once a second."""
     return _k(sampler_id, "sim", "stats")
+
+
+def sim_robot(sampler_id: str) -> str:
+    """Queryable: JSON robot description of the simulated arms (shared.ur5.description)."""
+    return _k(sampler_id, "sim", "robot")
 
 
 # --- PID controller ----------------------------------------------------------------------------
@@ -86,8 +104,13 @@ def alive(sampler_id: str, service: str) -> str:
 
 
 def alive_all(service: str = "*") -> str:
-    """Liveliness selector matching that service of every sampler stack."""
-    return f"{ROOT}/*/alive/{service}"
+    """Liveliness selector matching that service (every service: "*") of every sampler stack."""
+    return _k(_ANY, "alive", "*" if service == "*" else check_id(service))
+
+
+def everything() -> str:
+    """Every key of the system (for observers and access-control rules)."""
+    return f"{ROOT}/**"
 
 
 def sampler_of(key: str) -> str:
@@ -98,9 +121,7 @@ def sampler_of(key: str) -> str:
     return parts[1]
 
 
-# --- adaptive handling (issue 5): model server and interaction service -----------------------------
-# Appended section; owned by the handling work (services/model_server, services/interaction,
-# services/virtual_human). docs/protocol.md, section "Adaptive handling", lists them.
+# --- adaptive handling: model server, interaction service, virtual human -------------------------
 def model_predict() -> str:
     """Queryable of the model server: PREDICT_REQUEST -> PREDICT_REPLY (selector ``?model=NAME``)."""
     return f"{ROOT}/model/predict"
@@ -140,3 +161,32 @@ def interaction_stats(sampler_id: str) -> str:
 def interaction_alive(sampler_id: str) -> str:
     """Liveliness token of the interaction service of one sampler stack."""
     return alive(sampler_id, "interaction")
+
+
+# --- observability and the hub ----------------------------------------------------------------------
+def recorder_stats() -> str:
+    """JSON counters of the recorder, once a period."""
+    return f"{ROOT}/recorder/stats"
+
+
+def router_alive() -> str:
+    """Liveliness token of the hub (the Zenoh router process)."""
+    return alive("hub", "router")
+
+
+# --- benchmarks: the raw Zenoh floor the services are measured against (not part of the protocol) ---
+def bench_echo() -> str:
+    """Queryable of the benchmarks' echo process (answers every query with its payload)."""
+    return f"{ROOT}/bench/echo"
+
+
+def bench_echo_alive() -> str:
+    return f"{ROOT}/bench/echo/alive"
+
+
+def bench_ping() -> str:
+    return f"{ROOT}/bench/ping"
+
+
+def bench_pong() -> str:
+    return f"{ROOT}/bench/pong"

@@ -1,29 +1,29 @@
 """Client of the model server: metadata, weights for local evaluation, and remote predictions.
 
     meta = fetch_meta(session)                       # {"generation", "models": {name: {...}}, ...}
-    model, info = fetch_model(session, "fixed_0kg")  # a shared.elm model, evaluated locally
+    model, info = fetch_model(session, "fixed_0kg")  # a shared.models model, evaluated locally
     tau = predict(session, q, payload_kg=None, model="fixed_0kg")   # over the queryable (one round trip)
 
 ``MetaWatch`` keeps the newest metadata published by the server and tells whether the server's
 liveliness token exists (``alive``), so a client can notice a new artifact version or a lost server.
+Everything that comes from the network is checked before use: a reply that is not what the protocol
+says raises ModelServerError (fetch, predict) or is dropped and counted (MetaWatch).
 """
 from __future__ import annotations
 
 import json
-import tempfile
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from shared import codec, elm, keys
+from shared import codec, keys, models
 from shared.codec import Kind
 
 
 class ModelServerError(RuntimeError):
-    """The server answered with an error reply, or did not answer."""
+    """The server answered with an error reply, a malformed reply, or did not answer."""
 
 
 def _get_one(session: zenoh.Session, selector: str, payload=None, timeout_s: float = 5.0):
@@ -34,16 +34,20 @@ def _get_one(session: zenoh.Session, selector: str, payload=None, timeout_s: flo
     raise ModelServerError(f"{selector}: no reply within {timeout_s} s (is the model server running?)")
 
 
+def parse_meta(raw: bytes) -> dict:
+    """The server's metadata JSON, checked: an object whose "models" is an object of objects."""
+    try:
+        meta = json.loads(bytes(raw))
+    except (ValueError, UnicodeDecodeError) as e:
+        raise ModelServerError(f"model metadata is not JSON: {e}") from None
+    if not isinstance(meta, dict) or not isinstance(meta.get("models"), dict) or \
+            not all(isinstance(v, dict) for v in meta["models"].values()):
+        raise ModelServerError("model metadata is not an object with a 'models' object of objects")
+    return meta
+
+
 def fetch_meta(session: zenoh.Session, timeout_s: float = 5.0) -> dict:
-    return json.loads(_get_one(session, keys.model_meta(), timeout_s=timeout_s).payload.to_bytes())
-
-
-def model_from_bytes(npz: bytes, meta_json: bytes, device=None):
-    """A shared.elm model from an artifact's bytes (checks the sha256 like load_artifact)."""
-    with tempfile.TemporaryDirectory(prefix="ahl-model-") as d:
-        (Path(d) / "model.npz").write_bytes(npz)
-        (Path(d) / "model.json").write_bytes(meta_json)
-        return elm.load_artifact(d, device=device)
+    return parse_meta(_get_one(session, keys.model_meta(), timeout_s=timeout_s).payload.to_bytes())
 
 
 def fetch_model(session: zenoh.Session, name: str = "", timeout_s: float = 5.0, device=None):
@@ -53,8 +57,11 @@ def fetch_model(session: zenoh.Session, name: str = "", timeout_s: float = 5.0, 
     if sample.attachment is None:
         raise ModelServerError("weights reply without metadata attachment")
     meta = sample.attachment.to_bytes()
-    model = model_from_bytes(sample.payload.to_bytes(), meta, device=device)
-    return model, json.loads(meta)
+    try:
+        model = models.load_artifact_bytes(sample.payload.to_bytes(), meta, device=device)
+    except ValueError as e:
+        raise ModelServerError(f"artifact {name!r} from the server: {e}") from None
+    return model, model.metadata
 
 
 def encode_request(q, payload_kg=None, seq: int = 0) -> bytes:
@@ -69,25 +76,31 @@ def encode_request(q, payload_kg=None, seq: int = 0) -> bytes:
 def predict(session: zenoh.Session, q, payload_kg=None, model: str = "", timeout_s: float = 5.0) -> np.ndarray:
     """Predicted torque (N, 6) [Nm] from the server (one query)."""
     sel = f"{keys.model_predict()}?model={model}" if model else keys.model_predict()
+    q = np.asarray(q, dtype=float).reshape(-1, 6)
     raw = _get_one(session, sel, payload=encode_request(q, payload_kg), timeout_s=timeout_s).payload.to_bytes()
-    return codec.decode(raw, Kind.PREDICT_REPLY).fields["tau"].copy()
+    try:
+        return codec.decode(raw, Kind.PREDICT_REPLY, q.shape[0]).fields["tau"].copy()
+    except codec.CodecError as e:
+        raise ModelServerError(f"malformed predict reply: {e}") from None
 
 
 class MetaWatch:
-    """Newest metadata published by the server, and whether its liveliness token exists."""
+    """Newest valid metadata published by the server, and whether its liveliness token exists."""
 
     def __init__(self, session: zenoh.Session):
         self._lock = threading.Lock()
         self._meta = None
         self.alive = False
         self.changes = 0
+        self.rejected = 0
         self._sub = session.declare_subscriber(keys.model_meta(), self._on_meta)
         self._live = session.liveliness().declare_subscriber(keys.model_alive(), self._on_alive, history=True)
 
     def _on_meta(self, sample) -> None:
         try:
-            meta = json.loads(sample.payload.to_bytes())
-        except ValueError:
+            meta = parse_meta(sample.payload.to_bytes())
+        except ModelServerError:
+            self.rejected += 1
             return
         with self._lock:
             self._meta = meta
@@ -102,8 +115,9 @@ class MetaWatch:
             return self._meta
 
     def version_of(self, name: str):
+        """(version, sha256) the server announces for artifact `name`, or None."""
         m = self.meta
-        e = None if m is None else m.get("models", {}).get(name)
+        e = None if m is None else m["models"].get(name)
         return None if e is None else (e.get("version"), e.get("sha256"))
 
     def wait_alive(self, timeout_s: float) -> bool:

@@ -5,11 +5,12 @@ one that disappears (kill -9 included) has its in-flight postures put back at th
 queue. A sample is written only once the simulator's exact static torque for it has come back;
 shards are written atomically, so after a crash the same command resumes where it stopped.
 """
-import argparse
+import json
 import logging
 import queue
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,20 +19,33 @@ import zenoh
 from services.collector.core import CollectorConfig, SettleTracker, WorkQueue, plan
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, STATUS_PAYLOAD_KG, CodecError, Kind
-from shared.config import add_config_args, as_dict, config_from_args
+from shared.config import as_dict
 from shared.dataset import ShardWriter, read_dataset, read_manifest, shard_paths, write_manifest
-from shared.runtime import Periodic, Rejections, encode_stats, install_shutdown, setup_logging
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.service import Periodic, Service, parse, serve
 
 SERVICE = "collector"
 STATE_RING = 16
 IDLE_SLEEP_S = 2e-4  # nothing to read: yield the core to the simulator and the PID
 
 
+@dataclass
+class Sample:
+    """One finished posture, waiting for its exact static torque."""
+    posture_id: int
+    arm: int
+    q: np.ndarray
+    tau: np.ndarray
+    payload: np.ndarray     # mass kg, CoG xyz m
+    sampler: str
+    settle_s: float
+    settled: bool
+    tau_static: np.ndarray | None = None   # filled in by the simulator's answer
+
+
 class Sampler:
     """What the collector knows of one sampler stack."""
 
-    def __init__(self, session, sid: str, events: queue.SimpleQueue):
+    def __init__(self, session, sid: str):
         self.sid = sid
         self.arms = None
         self.tracker = None
@@ -51,38 +65,47 @@ class Sampler:
             p.undeclare()
 
 
-class Collector:
+class Collector(Service):
+    name = SERVICE
+
     def __init__(self, session: zenoh.Session, cfg: CollectorConfig, log: logging.Logger):
-        self.session, self.cfg, self.log = session, cfg, log
+        super().__init__(session, cfg, log, keys.collector_alive(), None)
         self.q_plan, self.payload_plan = plan(cfg)
         self.total = len(self.q_plan)
         self.dir = Path(cfg.dataset_dir)
+        self.robot = None     # the robot description every sampler must share (the manifest's "robot")
         done = self._resume()
         self.work = WorkQueue(range(self.total), done)
         self.resumed = len(done)
         self.writer = ShardWriter(self.dir, sampler=SERVICE, split_seed=cfg.seed)
-        write_manifest(self.dir, self.manifest_config(), cfg.seed, extra={"complete": False, "total": self.total})
+        self._write_manifest(complete=False)
         self.events = queue.SimpleQueue()
         self.samplers: dict[str, Sampler] = {}
-        self.rows: list[tuple] = []
+        self.rows: list[Sample] = []
         self.awaiting: dict[int, tuple] = {}  # query token -> (sid, samples, deadline)
         self._token_seq = 0
-        self.rejections = Rejections(log)
-        self.counters = dict(samples=0, unsettled=0, requeued=0, static_timeouts=0, refused=0, joins=0, losses=0)
+        self.complete = False
+        self.counters.update(samples=0, unsettled=0, requeued=0, static_timeouts=0, refused=0, joins=0, losses=0,
+                             robot_mismatch=0)
         self.started = time.monotonic()
         self._done_at_start = len(done)
-        self.pub_progress = session.declare_publisher(keys.collector_progress())
-        self._live = session.liveliness().declare_subscriber(keys.alive_all("sim"), self._on_liveliness, history=True)
-        self._token = session.liveliness().declare_token(keys.collector_alive())
+        self.pub_progress = self.declare(session.declare_publisher(keys.collector_progress()))
+        self.declare(session.liveliness().declare_subscriber(keys.alive_all("sim"), self._on_liveliness, history=True))
 
     # --- dataset ------------------------------------------------------------------------------
     def manifest_config(self) -> dict:
         return {**as_dict(self.cfg), "total": self.total}
 
+    def _write_manifest(self, complete: bool, **extra) -> None:
+        write_manifest(self.dir, self.manifest_config(), self.cfg.seed,
+                       extra={"complete": complete, "total": self.total, "robot": self.robot, **extra})
+
     def _resume(self) -> set:
         if not shard_paths(self.dir):
             return set()
-        old = read_manifest(self.dir).get("config", {})
+        manifest = read_manifest(self.dir)
+        self.robot = manifest.get("robot")
+        old = manifest.get("config", {})
         keep = ("generator", "values_per_joint", "count", "seed", "payload_kg_min", "payload_kg_max", "payload_cog_m")
         mine = self.manifest_config()
         diff = {k: (old.get(k), mine[k]) for k in keep if old.get(k) != (list(mine[k]) if isinstance(mine[k], tuple) else mine[k])}
@@ -95,12 +118,12 @@ class Collector:
     def flush(self) -> None:
         if not self.rows:
             return
-        cols = list(zip(*self.rows))
-        pid, q, tau, pay, sid, settle_s, settled, static = cols
-        q, tau, pay, static = (np.array(c) for c in (q, tau, pay, static))
-        batch = {"posture_id": np.array(pid, dtype=np.int64), "payload_kg": pay[:, 0], "cog_x_m": pay[:, 1],
-                 "cog_y_m": pay[:, 2], "cog_z_m": pay[:, 3], "sampler": np.array(sid, dtype=object),
-                 "settle_s": np.array(settle_s), "settled": np.array(settled, dtype=bool)}
+        rows = self.rows
+        q, tau, pay, static = (np.array([getattr(r, a) for r in rows]) for a in ("q", "tau", "payload", "tau_static"))
+        batch = {"posture_id": np.array([r.posture_id for r in rows], dtype=np.int64), "payload_kg": pay[:, 0],
+                 "cog_x_m": pay[:, 1], "cog_y_m": pay[:, 2], "cog_z_m": pay[:, 3],
+                 "sampler": np.array([r.sampler for r in rows], dtype=object),
+                 "settle_s": np.array([r.settle_s for r in rows]), "settled": np.array([r.settled for r in rows], dtype=bool)}
         for j in range(6):
             batch[f"q{j + 1}"], batch[f"tau{j + 1}"], batch[f"tau_static{j + 1}"] = q[:, j], tau[:, j], static[:, j]
         self.writer.write(batch)
@@ -110,10 +133,37 @@ class Collector:
     def _on_liveliness(self, sample) -> None:
         self.events.put(("join" if sample.kind == zenoh.SampleKind.PUT else "leave", keys.sampler_of(sample.key_expr), None))
 
+    def _query_robot(self, sid: str) -> dict | None:
+        for reply in self.session.get(keys.sim_robot(sid), timeout=5.0):
+            if reply.ok is not None:
+                try:
+                    robot = json.loads(reply.ok.payload.to_bytes())
+                except ValueError:
+                    continue
+                if isinstance(robot, dict) and "hash" in robot:
+                    return robot
+        return None
+
     def join(self, sid: str) -> None:
         if sid in self.samplers:
             return
-        self.samplers[sid] = Sampler(self.session, sid, self.events)
+        try:
+            keys.check_id(sid)
+        except ValueError as e:
+            self.rejections.reject("liveliness", e)
+            return
+        robot = self._query_robot(sid)
+        if robot is None or (self.robot is not None and robot.get("hash") != self.robot.get("hash")):
+            self.counters["robot_mismatch"] += 1
+            self.log.error("sampler %s refused: %s", sid, "it gave no robot description" if robot is None else
+                           f"it simulates robot {robot.get('hash', '')[:12]}, this dataset holds "
+                           f"{self.robot.get('hash', '')[:12]} ({(robot.get('profile') or {}).get('name')!r} vs "
+                           f"{(self.robot.get('profile') or {}).get('name')!r})")
+            return
+        if self.robot is None:
+            self.robot = robot
+            self._write_manifest(complete=False)
+        self.samplers[sid] = Sampler(self.session, sid)
         self.counters["joins"] += 1
         self.log.info("sampler joined: %s", sid)
 
@@ -158,7 +208,8 @@ class Collector:
                 self.work.give_back(pid)  # the sim did not carry the payload asked for: redo
                 self.counters["refused"] += 1
                 continue
-            samples.append((pid, int(a), msg["q"][a].copy(), msg["tau"][a].copy(), planned.copy(), sid, float(w), bool(ok)))
+            samples.append(Sample(pid, int(a), msg["q"][a].copy(), msg["tau"][a].copy(), planned.copy(), sid,
+                                  float(w), bool(ok)))
         self._query_static(sid, samples)
         self.assign(smp, arms)
 
@@ -167,9 +218,9 @@ class Collector:
             return
         self._token_seq += 1
         token = self._token_seq
-        q = np.array([s[2] for s in samples])
+        q = np.array([s.q for s in samples])
         pay = np.zeros((len(samples), 6))
-        pay[:, :4] = [s[4] for s in samples]
+        pay[:, :4] = [s.payload for s in samples]
         self.awaiting[token] = (sid, samples, time.monotonic() + self.cfg.static_query_timeout_s)
         request = codec.encode(Kind.STATIC_REQUEST, token, 0.0, q, pay)
 
@@ -191,18 +242,18 @@ class Collector:
         except CodecError as e:
             self.rejections.reject("static_reply", e)
             for s in samples:
-                self.work.give_back(s[0])
+                self.work.give_back(s.posture_id)
             self.feed_idle()
             return
         for s, tau_static in zip(samples, static):
-            pid, arm, q, tau, pay, sampler, waited, ok = s
-            if not self.work.complete(pid, sampler, arm):
+            if not self.work.complete(s.posture_id, s.sampler, s.arm):
                 continue  # re-queued meanwhile (its sampler was lost): the new holder records it
-            self.rows.append((pid, q, tau, pay, sampler, waited, ok, tau_static.copy()))
+            s.tau_static = tau_static.copy()
+            self.rows.append(s)
             self.counters["samples"] += 1
-            self.counters["unsettled"] += not ok
-            if sampler in self.samplers:
-                self.samplers[sampler].samples += 1
+            self.counters["unsettled"] += not s.settled
+            if s.sampler in self.samplers:
+                self.samplers[s.sampler].samples += 1
         if len(self.rows) >= self.cfg.shard_rows:
             self.flush()
 
@@ -212,7 +263,7 @@ class Collector:
             _, samples, _ = self.awaiting.pop(token)
             self.counters["static_timeouts"] += 1
             for s in samples:
-                self.work.give_back(s[0])
+                self.work.give_back(s.posture_id)
             self.log.warning("static-torque query timed out: %d postures re-queued", len(samples))
         self.feed_idle()
 
@@ -259,10 +310,12 @@ class Collector:
         elapsed = time.monotonic() - self.started
         rate = (done - self._done_at_start) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - done) / rate if rate > 0 else None
-        return dict(done=done, total=self.total, samples_per_s=rate, eta_s=eta, elapsed_s=elapsed,
-                    in_flight=len(self.work.in_flight), pending=len(self.work.pending),
-                    per_sampler={s.sid: s.samples for s in self.samplers.values()},
-                    rejected_total=self.rejections.total, **self.counters)
+        return dict(**self.base_stats(), done=done, total=self.total, samples_per_s=rate, eta_s=eta,
+                    elapsed_s=elapsed, in_flight=len(self.work.in_flight), pending=len(self.work.pending),
+                    per_sampler={s.sid: s.samples for s in self.samplers.values()}, complete=self.complete)
+
+    def stats(self) -> dict:
+        return self.progress()
 
     def print_progress(self) -> None:
         p = self.progress()
@@ -272,11 +325,11 @@ class Collector:
         per = " ".join(f"{k}:{v}" for k, v in sorted(p["per_sampler"].items()))
         print(f"\r[{'#' * filled}{'.' * (width - filled)}] {p['done']}/{self.total} {p['samples_per_s']:.0f}/s "
               f"ETA {eta} | {per}   ", end="", file=sys.stderr, flush=True)
-        self.pub_progress.put(encode_stats(p))
+        self.pub_progress.put(json.dumps(p, sort_keys=True).encode())
 
     # --- loop ---------------------------------------------------------------------------------------
     def run(self, stop) -> bool:
-        """Collect until every posture is recorded (True) or stop is set (False)."""
+        """Collect until every posture is recorded (self.complete) or stop is set."""
         tick = Periodic(0.05)
         show = Periodic(self.cfg.progress_period_s) if self.cfg.progress_period_s > 0 else None
         last_seen = time.monotonic()
@@ -313,52 +366,32 @@ class Collector:
             if show is not None and show.due():
                 self.print_progress()
         self.flush()
-        complete = self.work.finished and not self.awaiting
-        write_manifest(self.dir, self.manifest_config(), self.cfg.seed,
-                       extra={"complete": complete, "total": self.total, "collector": self.progress()})
+        self.complete = self.work.finished and not self.awaiting
+        self._write_manifest(self.complete, collector=self.progress())
         if show is not None:
             self.print_progress()
             print(file=sys.stderr)
-        return complete
+        return self.complete
 
     def close(self) -> None:
-        self._token.undeclare()
-        self._live.undeclare()
         for smp in self.samplers.values():
             smp.close()
+        super().close()
 
 
 def run(conf: zenoh.Config, cfg: CollectorConfig, stop, log) -> dict:
-    with zenoh.open(conf) as session:
-        c = Collector(session, cfg, log)
-        log.info("collector up: %s", as_dict(cfg))
-        try:
-            complete = c.run(stop)
-        finally:
-            c.close()
-        summary = {**c.progress(), "complete": complete}
-        log.info("collector finished: complete=%s samples=%d in %.1f s (%.0f samples/s) unsettled=%d requeued=%d",
-                 complete, summary["samples"], summary["elapsed_s"], summary["samples_per_s"], summary["unsettled"],
-                 summary["requeued"])
-        return summary
+    summary = serve(conf, cfg, log, "collector", lambda session: Collector(session, cfg, log), stop)
+    log.info("collector finished: complete=%s samples=%d in %.1f s (%.0f samples/s) unsettled=%d requeued=%d",
+             summary["complete"], summary["samples"], summary["elapsed_s"], summary["samples_per_s"],
+             summary["unsettled"], summary["requeued"])
+    return summary
 
 
 def main(argv=None) -> None:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["check"]:
-        from services.collector.check import main as check_main
-        return check_main(argv[1:])
-    if argv[:1] == ["collect"]:
-        argv = argv[1:]
-    parser = argparse.ArgumentParser(prog="ahl-collect", description=__doc__.splitlines()[0],
-                                     epilog="`ahl-collect check DATASET` verifies a dataset.")
-    add_zenoh_args(parser)
-    add_config_args(parser, CollectorConfig)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    log = setup_logging(SERVICE, args.log_level)
-    cfg = config_from_args(CollectorConfig, args).resolved()
-    summary = run(zenoh_config_from_args(args), cfg, install_shutdown(), log)
+    _, cfg, conf, log, stop = parse("ahl-collect", __doc__.splitlines()[0], CollectorConfig, argv,
+                                    logger=lambda a: SERVICE,
+                                    epilog="`ahl-data check DATASET` verifies a dataset.")
+    summary = run(conf, cfg.resolved(), stop, log)
     sys.exit(0 if summary["complete"] else 3)
 
 

@@ -37,6 +37,7 @@ from shared.workspace import clamp_to_workspace, in_workspace
 
 PAYLOAD_MODES = ("fixed", "declared", "inferred")
 PREDICT_AT = ("measured", "target")
+MODEL_SOURCES = ("server", "nominal", "file")
 
 # Defaults (docs/handling.md justifies each, by experiment).
 DEFAULT_THRESHOLDS_NM = (1.0, 1.0, 0.6, 0.3, 0.2, 0.2)
@@ -48,11 +49,13 @@ DEFAULT_RATE_RADPS = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0)
 class InteractionConfig:
     SECTION = "interaction"
     sampler_id: str = field(default="s0", metadata={"help": "sampler stack id"})
-    torque_model: str = field(default="fixed_0kg", metadata={"help": "artifact name (model server) of the torque model"})
-    payload_model: str = field(default="", metadata={"help": "artifact name of a payload predictor ('' = fit in the torque model's space)"})
+    model_source: str = field(default="server", metadata={"help": "server (the model server) | nominal (the analytic model, in this process) | file (artifact files)"})
+    torque_model: str = field(default="fixed_0kg", metadata={"help": "torque model: artifact name on the model server, or a path with model_source file"})
+    payload_model: str = field(default="", metadata={"help": "payload predictor, named like torque_model ('' = fit in the torque model's space)"})
+    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "model_source nominal: CoG of the declared payload in the flange frame [m]"})
     payload_mode: str = field(default="fixed", metadata={"help": "fixed | declared | inferred"})
     declared_payload_kg: float = field(default=0.0, metadata={"help": "payload given to a parameterised model (declared/initial for inferred)"})
-    payload_range_kg: tuple[float, ...] = field(default=(0.0, 5.0), metadata={"help": "inferred payloads are clipped to this range"})
+    payload_range_kg: tuple[float, ...] = field(default=(), metadata={"help": "inferred payloads are clipped to this range (empty: the range the model was trained on)"})
     thresholds_nm: tuple[float, ...] = field(default=DEFAULT_THRESHOLDS_NM, metadata={"help": "per-joint thresholds T_i [Nm]"})
     thresholds_file: str = field(default="", metadata={"help": "JSON thresholds file (thresholds command); overrides thresholds_nm"})
     threshold_scale: float = field(default=1.0, metadata={"help": "factor applied to the thresholds"})
@@ -79,14 +82,26 @@ class InteractionConfig:
             v = getattr(self, name)
             require(len(v) == N_JOINTS, f"{name} needs {N_JOINTS} values, got {len(v)}")
             require(all(np.isfinite(x) and x >= 0 for x in v), f"{name} must be finite and >= 0, got {v}")
-        require(len(self.payload_range_kg) == 2 and 0 <= self.payload_range_kg[0] <= self.payload_range_kg[1],
-                f"payload_range_kg must be (min, max) with 0 <= min <= max, got {self.payload_range_kg}")
+        require(self.model_source in MODEL_SOURCES, f"model_source must be one of {MODEL_SOURCES}, got {self.model_source!r}")
+        require(len(self.payload_cog_m) == 3, f"payload_cog_m needs 3 values, got {self.payload_cog_m}")
+        require(len(self.payload_range_kg) == 0 or (len(self.payload_range_kg) == 2 and
+                                                    0 <= self.payload_range_kg[0] <= self.payload_range_kg[1]),
+                f"payload_range_kg must be empty or (min, max) with 0 <= min <= max, got {self.payload_range_kg}")
         require(self.threshold_scale > 0, "threshold_scale must be > 0")
         require(self.max_lead_rad > 0, "max_lead_rad must be > 0")
         require(0 < self.payload_smoothing <= 1, "payload_smoothing must be in (0, 1]")
         require(self.max_dt_s > 0 and self.state_timeout_s > 0 and self.model_timeout_s > 0, "timeouts must be > 0")
         require(self.status_every >= 1 and self.stats_period_s > 0, "status_every >= 1, stats_period_s > 0")
         require(self.declared_payload_kg >= 0, "declared_payload_kg must be >= 0")
+
+
+def model_problem(cfg: InteractionConfig, kind: str, parameterised: bool, payload_range_kg) -> str | None:
+    """Why a torque model of this kind cannot serve this configuration, or None."""
+    if cfg.payload_mode != "fixed" and not parameterised:
+        return f"payload_mode {cfg.payload_mode} needs a parameterised model, the model is {kind!r}"
+    if cfg.payload_mode == "inferred" and not (cfg.payload_range_kg or payload_range_kg):
+        return "payload_mode inferred needs a payload range: the model records none, give payload_range_kg"
+    return None
 
 
 @dataclass
@@ -129,9 +144,11 @@ def fit_payload_grid(predict, q, tau, lo_kg, hi_kg, weights, n_grid=41):
 class InteractionCore:
     """Target postures of K arms under hand guiding. reset(q) first, then tick(...) per state."""
 
-    def __init__(self, cfg: InteractionConfig, arms: int, thresholds_nm=None):
+    def __init__(self, cfg: InteractionConfig, arms: int, thresholds_nm=None, payload_range_kg=None):
         self.cfg = cfg
         self.arms = arms
+        # Inferred payloads are clipped to this range: the config's, else the model's training range.
+        self.payload_range_kg = tuple(cfg.payload_range_kg or payload_range_kg or (0.0, 0.0))
         t = np.asarray(cfg.thresholds_nm if thresholds_nm is None else thresholds_nm, float).reshape(-1, N_JOINTS)
         self.threshold = np.broadcast_to(t * cfg.threshold_scale, (arms, N_JOINTS)).copy()
         self.gain = np.asarray(cfg.gain_rad_per_nm_s, float)
@@ -188,9 +205,9 @@ class InteractionCore:
                 qp = self.prediction_posture(q)[k]
                 p = estimate(qp, tau_meas[k]) if estimate is not None else None
                 if p is None or not np.isfinite(p):   # no estimate (e.g. NaN where b(q) = 0): search
-                    p = fit_payload_grid(predict, qp, tau_meas[k], *self.cfg.payload_range_kg,
+                    p = fit_payload_grid(predict, qp, tau_meas[k], *self.payload_range_kg,
                                          weights=1.0 / np.maximum(self.threshold[k], 1e-6) ** 2)
-                p = float(np.clip(p, *self.cfg.payload_range_kg))
+                p = float(np.clip(p, *self.payload_range_kg))
                 self.payload_estimate[k] = p
                 tau_p = predict(qp[None], np.array([p]))[0]
                 if np.all(np.abs(tau_p - tau_meas[k]) <= self.threshold[k]):

@@ -2,42 +2,44 @@
 
 Ports (docs/protocol.md, "Adaptive handling"):
   subscriber  ahl/<sid>/sim/state            STATE, every tick
+  query       ahl/<sid>/sim/robot            the simulator's robot description, at start and after a restart
   publisher   ahl/<sid>/pid/target           TARGET (seq = the STATE it answers), when a target moves
                                              and once when the service starts holding
   publisher   ahl/<sid>/interaction/status   INTERACTION every status_every ticks
   publisher   ahl/<sid>/interaction/stats    JSON once per stats_period_s
   liveliness  ahl/<sid>/alive/interaction
-  uses        ahl/model/meta, ahl/model/weights, ahl/model/alive (the model server)
+  uses        ahl/model/meta, ahl/model/weights, ahl/model/alive (model_source server)
 
-The model is evaluated locally (weights fetched from the model server at start and whenever its
-version changes). Holding (target frozen, said in the log and in stats["holding"]/["hold_reason"]):
-no model yet, model server gone (liveliness lost), stale state (no STATE for state_timeout_s), and
-settle_s after start, a teleport or a stale-state recovery (the PID's integrator is still settling).
+The model is evaluated locally every tick; where it comes from is a model source (sources.py): the
+model server (weights fetched at start and when a new version is announced) or this process (the
+nominal analytic model, or artifact files). A model is used only if it fits the payload mode and was
+made for the simulator's robot (shared.ur5.description). Holding (target frozen, said in the log and
+in stats["holding"]/["hold_reason"]): no usable model, model server gone, the robot description
+unknown or different, stale state (no STATE for state_timeout_s), the simulator's brakes, and
+SETTLE_S after start, a teleport or a stale-state recovery (the PID's integrator is still settling).
 """
 import json
 import logging
-import queue
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from services.interaction.core import InteractionConfig, InteractionCore
+from services.interaction.core import InteractionConfig, InteractionCore, model_problem
+from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, Kind, braked
-from shared.model_client import MetaWatch, ModelServerError, fetch_model
-from shared.runtime import Periodic, Rejections, encode_stats, newest_valid
-from shared.service import parse, serve
+from shared.models import ModelCallError
+from shared.service import Periodic, Service, parse, serve
+from shared.ur5.description import compatibility
 
 SERVICE = "interaction"
 SETTLE_S = 0.6   # after start / teleport / recovery: the PID's integrator settles (ur5.md: max 0.39 s)
-PARAMETERISED = ("input_extension", "model_space", "model_space_linear")
 
 
 def load_thresholds(path) -> np.ndarray:
-    """Thresholds file written by `python -m services.interaction thresholds`: {"thresholds_nm": [6]}."""
+    """Thresholds file written by `python -m lab.handling thresholds`: {"thresholds_nm": [6 values]}."""
     data = json.loads(Path(path).read_text())
     t = np.asarray(data["thresholds_nm"], dtype=float)
     if t.shape != (6,) or not np.all(np.isfinite(t)) or np.any(t < 0):
@@ -45,26 +47,31 @@ def load_thresholds(path) -> np.ndarray:
     return t
 
 
-class Models:
-    """The torque model (and optional payload predictor) in use, swapped atomically on a new version."""
-
-    def __init__(self):
-        self.torque = None
-        self.payload = None
-        self.version = 0        # counts loads
-        self.key = None         # (version, sha) of the server's torque model we hold
+def make_source(session, cfg: InteractionConfig, log: logging.Logger):
+    if cfg.model_source == "nominal":
+        return LocalSource.nominal(cfg.declared_payload_kg, cfg.payload_cog_m)
+    if cfg.model_source == "file":
+        return LocalSource.from_file(cfg.torque_model, cfg.payload_model if cfg.payload_mode == "inferred" else "")
+    return ServerSource(session, cfg.torque_model, cfg.payload_model if cfg.payload_mode == "inferred" else "", log)
 
 
-class InteractionService:
-    def __init__(self, session: zenoh.Session, cfg: InteractionConfig, log: logging.Logger):
+class InteractionService(Service):
+    name = SERVICE
+
+    def __init__(self, session: zenoh.Session, cfg: InteractionConfig, log: logging.Logger, source=None):
         sid = cfg.sampler_id
-        self.session, self.cfg, self.log = session, cfg, log
+        super().__init__(session, cfg, log, keys.interaction_alive(sid), keys.interaction_stats(sid), cfg.stats_period_s)
         self.thresholds = load_thresholds(cfg.thresholds_file) if cfg.thresholds_file else np.asarray(cfg.thresholds_nm)
+        self.source = source or make_source(session, cfg, log)
         self.core: InteractionCore | None = None
-        self.models = Models()
-        self.rejections = Rejections(log)
-        self.counters = dict(states=0, ticks=0, target_updates=0, absorbed=0, model_loads=0, hold_events=0,
-                             teleport_resets=0, stale_events=0)
+        self.models: ModelSet | None = None     # the set in use, checked; swapped by one reference
+        self.model_version = 0                  # counts sets taken into use
+        self.refused: str | None = None         # why the newest set offered was not taken
+        self.sim_robot: dict | None = None
+        self._robot_fetch = BackgroundTask(self._fetch_sim_robot, "sim-robot")
+        self._robot_retry = Periodic(1.0)
+        self.counters.update(states=0, ticks=0, target_updates=0, absorbed=0, model_loads=0, models_refused=0,
+                             hold_events=0, teleport_resets=0, stale_events=0)
         self.holding, self.hold_reason = True, "starting"
         self._settle_until = None
         self._braked = False
@@ -72,56 +79,67 @@ class InteractionService:
         self._last_sim_time = None
         self._epochs = None
         self._tick_us = []
-        self.states = queue.SimpleQueue()
-        self.pub_target = session.declare_publisher(keys.pid_target(sid), congestion_control=zenoh.CongestionControl.BLOCK,
-                                                    priority=zenoh.Priority.REAL_TIME, express=True)
-        self.pub_status = session.declare_publisher(keys.interaction_status(sid))
-        self.pub_stats = session.declare_publisher(keys.interaction_stats(sid))
-        self._sub = session.declare_subscriber(keys.sim_state(sid), lambda s: self.states.put(s.payload.to_bytes()))
-        self.watch = MetaWatch(session)
-        self._token = session.liveliness().declare_token(keys.interaction_alive(sid))
-        self._started = time.monotonic()
-        self._fetching = threading.Lock()
+        self.states = self.inbox(keys.sim_state(sid))
+        self.pub_target = self.declare(session.declare_publisher(
+            keys.pid_target(sid), congestion_control=zenoh.CongestionControl.BLOCK,
+            priority=zenoh.Priority.REAL_TIME, express=True))
+        self.pub_status = self.declare(session.declare_publisher(keys.interaction_status(sid)))
 
-    # --- models ------------------------------------------------------------------------------
-    def fetch_models(self) -> bool:
-        """Fetch the configured artifacts from the server; True when the torque model is usable."""
-        if not self._fetching.acquire(blocking=False):
-            return False
-        try:
-            cfg = self.cfg
-            torque, tmeta = fetch_model(self.session, cfg.torque_model)
-            if cfg.payload_mode != "fixed" and torque.kind not in PARAMETERISED:
-                raise ModelServerError(f"payload_mode {cfg.payload_mode} needs a parameterised model, "
-                                       f"{cfg.torque_model!r} is {torque.kind!r}")
-            payload = None
-            if cfg.payload_mode == "inferred" and cfg.payload_model:
-                payload, _ = fetch_model(self.session, cfg.payload_model)
-            torque.predict_torque(np.zeros((1, 6)), None if torque.kind == "fixed" else cfg.declared_payload_kg)
-            m = Models()
-            m.torque, m.payload = torque, payload
-            m.version = self.models.version + 1
-            m.key = (tmeta.get("weights_sha256"),)
-            self.models = m          # one reference swap: the tick loop sees old or new, never half
-            self.counters["model_loads"] += 1
-            self.log.info("model %s (%s) loaded, version %d%s", cfg.torque_model, torque.kind, m.version,
-                          f", payload predictor {cfg.payload_model}" if payload is not None else "")
-            return True
-        except (ModelServerError, ValueError, OSError, KeyError) as e:
-            self.log.warning("cannot load model %r: %s", self.cfg.torque_model, e)
-            return False
-        finally:
-            self._fetching.release()
+    # --- models and the robot ----------------------------------------------------------------
+    def _fetch_sim_robot(self) -> None:
+        """Ask the simulator what robot it simulates (on a side thread: the loop never waits)."""
+        for reply in self.session.get(keys.sim_robot(self.cfg.sampler_id), timeout=2.0):
+            if reply.ok is None:
+                continue
+            try:
+                robot = json.loads(reply.ok.payload.to_bytes())
+            except ValueError as e:
+                self.rejections.reject("sim_robot", e)
+                continue
+            if isinstance(robot, dict) and "arm_hash" in robot:
+                self.sim_robot = robot
+                return
+            self.rejections.reject("sim_robot", "not a robot description")
 
-    def _refetch_async(self) -> None:
-        threading.Thread(target=self.fetch_models, daemon=True, name="model-fetch").start()
+    def take_models(self, offered: ModelSet) -> bool:
+        """Use the offered set if it fits this configuration; otherwise keep what we had (or hold)."""
+        t = offered.torque
+        problem = model_problem(self.cfg, t.kind, t.parameterised, t.payload_range_kg)
+        if problem is None and not t.predicts_torque:
+            problem = f"{t.kind!r} is no torque model"
+        if problem is None:
+            try:
+                t.predict_torque(np.zeros((1, 6)), None if not t.parameterised or self.cfg.payload_mode == "fixed"
+                                 else self.cfg.declared_payload_kg)
+            except (ModelCallError, ValueError) as e:
+                problem = f"the model cannot predict: {e}"
+        if problem is not None:
+            self.refused = f"model {offered.label} refused: {problem}"
+            self.counters["models_refused"] += 1
+            self.log.error("%s", self.refused)
+            return False
+        self.models, self.refused = offered, None
+        self.model_version += 1
+        self.counters["model_loads"] += 1
+        if self.core is not None:
+            self.core.payload_range_kg = tuple(self.cfg.payload_range_kg or t.payload_range_kg or (0.0, 0.0))
+        self.log.info("model %s (%s) in use, version %d%s", offered.label, t.kind, self.model_version,
+                      f", payload predictor {offered.payload.kind}" if offered.payload is not None else "")
+        return True
+
+    def _robot_problem(self) -> str | None:
+        t = self.models.torque
+        if self.sim_robot is None:
+            return "waiting for the simulator's robot description"
+        problem = compatibility(t.robot, self.sim_robot, t.profile_matters)
+        return None if problem is None else f"model refused: {problem}"
 
     def _predict(self, q, payload_kg) -> np.ndarray:
         m = self.models.torque
-        return m.predict_torque(q, None if m.kind == "fixed" else payload_kg)
+        return m.predict_torque(q, None if self.cfg.payload_mode == "fixed" else payload_kg)
 
     def _estimate_fn(self):
-        pm = self.models.payload
+        pm = self.models.payload if self.models is not None else None
         if pm is None:
             return None
         return lambda q, tau: float(pm.predict_payload(q[None], tau[None])[0])
@@ -141,10 +159,11 @@ class InteractionService:
             self.hold_reason = reason
 
     def _hold_reason(self, now: float) -> str | None:
-        if self.models.torque is None:
-            return "no model (model server unreachable?)"
-        if not self.watch.alive:
-            return "model server gone"
+        if self.models is None:
+            return self.refused or "no model yet (model server unreachable?)"
+        for reason in (self.source.hold_reason(), self._robot_problem()):
+            if reason is not None:
+                return reason
         if self._braked:
             return "the simulator's brakes hold the arm"
         if self._settle_until is not None and now < self._settle_until:
@@ -152,12 +171,6 @@ class InteractionService:
         return None
 
     # --- the tick ----------------------------------------------------------------------------
-    def _newest_state(self, timeout_s: float):
-        arms = self.core.arms if self.core else None
-        msg, _ = newest_valid(self.states, lambda raw: codec.decode(raw, Kind.STATE, arms),
-                              self.rejections, "state", timeout_s)
-        return msg
-
     def handle_state(self, msg: codec.Message) -> None:
         t0 = time.perf_counter()
         now = time.monotonic()
@@ -165,13 +178,17 @@ class InteractionService:
         q, qd, tau = msg["q"], msg["qd"], msg["tau"]
         epochs = msg["status"][:, STATUS_EPOCH]
         if self.core is None:
-            self.core = InteractionCore(self.cfg, msg.arms, self.thresholds)
+            rng = self.models.torque.payload_range_kg if self.models is not None else None
+            self.core = InteractionCore(self.cfg, msg.arms, self.thresholds, rng)
             self.core.reset(q)
             self._epochs = epochs.copy()
             self._settle_until = now + SETTLE_S
             if not self.core.workspace_ok.all():
                 self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
                                  np.flatnonzero(~self.core.workspace_ok).tolist())
+        if self._last_sim_time is not None and msg.sim_time_s < self._last_sim_time:
+            self.sim_robot = None          # a new simulator: ask again what it simulates
+            self._robot_fetch.start()
         if (epochs != self._epochs).any() or (self._last_wall_gap(now) > self.cfg.state_timeout_s):
             if (epochs != self._epochs).any():
                 self.counters["teleport_resets"] += 1
@@ -186,10 +203,10 @@ class InteractionService:
         dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
         self._last_sim_time, self._last_state_wall = msg.sim_time_s, now
         self._set_hold(self._hold_reason(now), msg)
-        m = self.models
         if self.holding and self.hold_reason == "settling":
             self.core.reset(q)
-        if m.torque is None:
+        m = self.models
+        if m is None or (self.holding and self.hold_reason.startswith(("model refused", "waiting for the simulator"))):
             return
         core = self.core
         try:
@@ -217,7 +234,7 @@ class InteractionService:
             info = np.zeros((msg.arms, 6))
             info[:, codec.INFO_PAYLOAD_KG] = core.payload_kg
             info[:, codec.INFO_HOLDING] = float(self.holding)
-            info[:, codec.INFO_MODEL_VERSION] = m.version
+            info[:, codec.INFO_MODEL_VERSION] = self.model_version
             info[:, codec.INFO_PAYLOAD_ESTIMATE] = core.payload_estimate
             info[:, codec.INFO_IDLE_TICKS] = np.minimum(core.idle_ticks, 1e12)
             self.pub_status.put(codec.encode(Kind.INTERACTION, msg.seq, msg.sim_time_s, tau_hat, err,
@@ -230,51 +247,45 @@ class InteractionService:
 
     def stats(self) -> dict:
         lat = np.asarray(self._tick_us[-5000:]) if self._tick_us else None
-        core = self.core
-        return dict(service=SERVICE, sampler_id=self.cfg.sampler_id, holding=self.holding, hold_reason=self.hold_reason,
-                    model=self.cfg.torque_model, model_version=self.models.version,
-                    model_kind=None if self.models.torque is None else self.models.torque.kind,
-                    payload_mode=self.cfg.payload_mode,
+        core, m = self.core, self.models
+        return dict(**self.base_stats(), sampler_id=self.cfg.sampler_id, holding=self.holding,
+                    hold_reason=self.hold_reason, model=self.cfg.torque_model, model_version=self.model_version,
+                    model_kind=None if m is None else m.torque.kind, model_label=None if m is None else m.label,
+                    model_refused=self.refused, payload_mode=self.cfg.payload_mode,
+                    payload_range_kg=None if core is None else list(core.payload_range_kg),
                     payload_kg=None if core is None else core.payload_kg.tolist(),
                     payload_estimate_kg=None if core is None else core.payload_estimate.tolist(),
                     thresholds_nm=None if core is None else core.threshold[0].tolist(),
                     target=None if core is None or core.target is None else core.target.tolist(),
-                    server_alive=self.watch.alive, wall_s=time.monotonic() - self._started,
+                    sim_robot_hash=None if self.sim_robot is None else self.sim_robot.get("hash"),
                     tick_p50_us=None if lat is None else float(np.percentile(lat, 50)),
                     tick_p99_us=None if lat is None else float(np.percentile(lat, 99)),
-                    rejected=dict(self.rejections.counts), rejected_total=self.rejections.total, **self.counters)
+                    **self.source.stats())
 
     def run(self, stop) -> None:
-        stats_due = Periodic(self.cfg.stats_period_s)
-        retry = Periodic(1.0)
-        self.watch.wait_alive(self.cfg.model_timeout_s)
-        if self.watch.alive:
-            self.fetch_models()
-        seen_key = self.watch.version_of(self.cfg.torque_model)
-        was_alive = self.watch.alive
+        self._robot_fetch.start()
+        self.source.start(self.cfg.model_timeout_s)
         while not stop.is_set():
-            msg = self._newest_state(self.cfg.state_timeout_s)
-            if msg is None:
-                if self.core is not None and not (self.holding and self.hold_reason == "stale state"):
-                    self.counters["stale_events"] += 1
-                    self.holding = False
-                    self._set_hold("stale state")
-            else:
-                self.handle_state(msg)
-            alive = self.watch.alive
-            key = self.watch.version_of(self.cfg.torque_model)
-            if alive and ((key is not None and key != seen_key) or not was_alive
-                          or (self.models.torque is None and retry.due())):
-                seen_key = key
-                self._refetch_async()   # a new version (or the server is back): fetch without blocking ticks
-            was_alive = alive
-            if stats_due.due():
-                self.pub_stats.put(encode_stats(self.stats()))
+            got = self.newest(self.states, lambda raw: codec.decode(raw, Kind.STATE, self.core.arms if self.core else None),
+                              "state", self.cfg.state_timeout_s)
+            if got.msg is not None:
+                self.handle_state(got.msg)
+            elif self.core is not None and self._last_wall_gap(time.monotonic()) > self.cfg.state_timeout_s \
+                    and not (self.holding and self.hold_reason == "stale state"):
+                # No *valid* state for state_timeout_s (malformed traffic does not count as fresh).
+                self.counters["stale_events"] += 1
+                self.holding = False
+                self._set_hold("stale state")
+            offered = self.source.poll()
+            if offered is not None:
+                self.take_models(offered)
+            if self.sim_robot is None and self._robot_retry.due():
+                self._robot_fetch.start()
+            self.publish_stats_if_due()
 
     def close(self) -> None:
-        self._token.undeclare()
-        self.pub_stats.put(encode_stats(self.stats()))
-        self.watch.close()
+        super().close()
+        self.source.close()
 
 
 def run(conf: zenoh.Config, cfg: InteractionConfig, stop, log: logging.Logger) -> dict:
@@ -283,14 +294,8 @@ def run(conf: zenoh.Config, cfg: InteractionConfig, stop, log: logging.Logger) -
 
 
 def main(argv=None) -> None:
-    import sys
-    argv = sys.argv[1:] if argv is None else argv
-    if argv and argv[0] == "thresholds":
-        from services.interaction.thresholds import main as thresholds_main
-        return thresholds_main(argv[1:])
     _, cfg, conf, log, stop = parse("ahl-interaction", __doc__.splitlines()[0], InteractionConfig, argv,
-                                    logger=lambda a: f"interaction[{a.sampler_id or 's0'}]",
-                                    epilog="Subcommand: `thresholds` (Table IV procedure), see `thresholds --help`.")
+                                    logger=lambda a: f"interaction[{a.sampler_id or 's0'}]")
     run(conf, cfg, stop, log)
 
 

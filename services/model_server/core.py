@@ -1,6 +1,6 @@
 """Model server logic, pure: a directory of artifacts, versions, and predictions from request bytes.
 
-A model directory holds artifacts written by ``shared.elm.save_artifact``: ``<name>.json`` +
+A model directory holds artifacts written by ``shared.models.save_artifact``: ``<name>.json`` +
 ``<name>.npz`` (or a sub-directory ``<name>/model.json``). The artifact's name is its file stem.
 ``ModelStore.scan()`` (called periodically by the service) loads new artifacts and reloads changed ones
 (the weights' sha256 in the JSON changed); a broken artifact is reported and the previous version kept.
@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from shared import codec, elm
+from shared import codec, models
 from shared.codec import PARAM_HAS_PAYLOAD, PARAM_PAYLOAD_KG, CodecError, Kind
 from shared.config import require
 
@@ -49,10 +49,16 @@ class Entry:
 
     def describe(self) -> dict:
         m = self.metadata
+        prov = self.model.provenance
         return {"name": self.name, "kind": m.get("kind"), "version": self.version, "sha256": self.sha256,
                 "payload_kg": m.get("model", {}).get("payload_kg"), "metrics": m.get("metrics"),
-                "inputs": m.get("inputs"), "outputs": m.get("outputs"), "train": m.get("train"),
-                "payload_range_kg": m.get("payload_range_kg") or m.get("dataset_payload_range_kg")}
+                "inputs": m.get("inputs"), "outputs": m.get("outputs"),
+                "payload_range_kg": self.model.payload_range_kg and list(self.model.payload_range_kg),
+                "payload_cogs_m": prov.get("payload_cogs_m"), "training": prov.get("training"),
+                "datasets": [{k: d.get(k) for k in ("path", "content_hash", "rows", "payload_range_kg")}
+                             for d in prov.get("datasets", []) if isinstance(d, dict)],
+                "robot": None if self.model.robot is None else {
+                    k: self.model.robot.get(k) for k in ("hash", "arm_hash", "profile")}}
 
 
 def _artifact_files(model_dir: Path) -> dict[str, Path]:
@@ -90,11 +96,11 @@ class ModelStore:
             if old is not None and old.sha256 == sha:
                 continue
             try:
-                model = elm.load_artifact(json_path)
-            except Exception as e:  # noqa: BLE001 - any broken artifact: keep the old version, say so
+                model = models.load_artifact(json_path)
+            except (OSError, ValueError, KeyError) as e:   # a broken artifact: keep the old version, say so
                 self._error(name, f"cannot load: {e}")
                 continue
-            npz_path = elm.artifact_paths(json_path)[0]
+            npz_path = models.artifact_paths(json_path)[0]
             self.entries[name] = Entry(name, json_path, npz_path, sha, (old.version + 1) if old else 1,
                                        model, model.metadata)
             self.errors.pop(name, None)
@@ -136,7 +142,7 @@ def predict_from_model(model, q, param) -> np.ndarray:
         raise RequestError("payload must be >= 0 kg")
     try:
         return np.asarray(model.predict_torque(q, payload), dtype=float)
-    except (ValueError, NotImplementedError) as e:
+    except ValueError as e:
         raise RequestError(str(e)) from None
 
 

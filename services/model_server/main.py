@@ -22,8 +22,7 @@ import zenoh
 from services.model_server.core import ModelServerConfig, ModelStore, RequestError, answer_predict
 from shared import keys
 from shared.codec import CodecError
-from shared.runtime import Periodic, Rejections, encode_stats
-from shared.service import parse, serve
+from shared.service import Periodic, Service, parse, serve
 
 SERVICE = "model_server"
 
@@ -32,23 +31,21 @@ def _model_param(query: zenoh.Query) -> str:
     return query.parameters.get("model") or ""
 
 
-class ModelServer:
+class ModelServer(Service):
+    name = SERVICE
+
     def __init__(self, session: zenoh.Session, cfg: ModelServerConfig, log: logging.Logger):
-        self.session, self.cfg, self.log = session, cfg, log
+        super().__init__(session, cfg, log, keys.model_alive(), keys.model_stats(), cfg.stats_period_s)
         self.store = ModelStore(cfg.model_dir, log)
-        self.rejections = Rejections(log)
-        self.counters = dict(predict_queries=0, predicted_postures=0, weights_queries=0, meta_queries=0, reloads=0)
+        self.counters.update(predict_queries=0, predicted_postures=0, weights_queries=0, meta_queries=0, reloads=0)
         self._latency_us = []
         self.store.scan()
         log.info("models: %s", {n: (e.metadata.get("kind"), e.version) for n, e in self.store.entries.items()})
-        self.pub_meta = session.declare_publisher(keys.model_meta())
-        self.pub_stats = session.declare_publisher(keys.model_stats())
+        self.pub_meta = self.declare(session.declare_publisher(keys.model_meta()))
         self.queries = queue.SimpleQueue()
-        self._q_predict = session.declare_queryable(keys.model_predict(), self.queries.put, complete=True)
-        self._q_weights = session.declare_queryable(keys.model_weights(), self._on_weights, complete=True)
-        self._q_meta = session.declare_queryable(keys.model_meta(), self._on_meta, complete=True)
-        self._token = session.liveliness().declare_token(keys.model_alive())
-        self._started = time.monotonic()
+        self.declare(session.declare_queryable(keys.model_predict(), self.queries.put, complete=True))
+        self.declare(session.declare_queryable(keys.model_weights(), self._on_weights, complete=True))
+        self.declare(session.declare_queryable(keys.model_meta(), self._on_meta, complete=True))
 
     # Weights and metadata queries are rare and cheap (file bytes): answered from Zenoh's thread.
     def _on_weights(self, query: zenoh.Query) -> None:
@@ -88,7 +85,7 @@ class ModelServer:
         self.pub_meta.put(json.dumps(self.store.meta()).encode())
 
     def _housekeeping(self, stop) -> None:
-        scan, meta, stats = Periodic(self.cfg.scan_period_s), Periodic(self.cfg.meta_period_s), Periodic(self.cfg.stats_period_s)
+        scan, meta = Periodic(self.cfg.scan_period_s), Periodic(self.cfg.meta_period_s)
         self.publish_meta()
         while not stop.wait(0.05):
             if scan.due():
@@ -99,16 +96,13 @@ class ModelServer:
                     self.publish_meta()
             if meta.due():
                 self.publish_meta()
-            if stats.due():
-                self.pub_stats.put(encode_stats(self.stats()))
+            self.publish_stats_if_due()
 
     def stats(self) -> dict:
         lat = np.asarray(self._latency_us[-4096:]) if self._latency_us else None
-        return dict(service=SERVICE, wall_s=time.monotonic() - self._started, models=sorted(self.store.entries),
-                    generation=self.store.generation, rejected=dict(self.rejections.counts),
-                    rejected_total=self.rejections.total,
+        return dict(**self.base_stats(), models=sorted(self.store.entries), generation=self.store.generation,
                     handle_p50_us=None if lat is None else float(np.percentile(lat, 50)),
-                    handle_p99_us=None if lat is None else float(np.percentile(lat, 99)), **self.counters)
+                    handle_p99_us=None if lat is None else float(np.percentile(lat, 99)))
 
     def run(self, stop) -> None:
         house = threading.Thread(target=self._housekeeping, args=(stop,), daemon=True, name="model-house")
@@ -120,10 +114,6 @@ class ModelServer:
                 continue
             self._answer(query)
         house.join(1.0)
-
-    def close(self) -> None:
-        self._token.undeclare()
-        self.pub_stats.put(encode_stats(self.stats()))
 
 
 def run(conf: zenoh.Config, cfg: ModelServerConfig, stop, log: logging.Logger) -> dict:

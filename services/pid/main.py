@@ -17,44 +17,37 @@ import zenoh
 from services.pid.core import PidConfig, PidCore
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, CodecError, Kind
-from shared.runtime import Periodic, Rejections, encode_stats, newest_valid
-from shared.service import parse, serve
+from shared.service import Service, parse, serve
 
 SERVICE = "pid"
 
 
-class PidService:
+class PidService(Service):
+    name = SERVICE
+
     def __init__(self, session: zenoh.Session, cfg: PidConfig, log: logging.Logger):
         sid = cfg.sampler_id
-        self.cfg, self.log = cfg, log
+        super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.pid_stats(sid), cfg.stats_period_s)
         self.core: PidCore | None = None
-        self.rejections = Rejections(log)
-        self.counters = dict(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0)
+        self.counters.update(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0)
         self.stale = False
         self._last_sim_time = None
         self._last_seq = None
         self._last_tau = None
+        self._last_state_wall = None
         self._epochs = None
-        self.states = queue.SimpleQueue()
-        self.targets = queue.SimpleQueue()
-        self.pub_torque = session.declare_publisher(
+        self.pub_torque = self.declare(session.declare_publisher(
             keys.pid_torque(sid), congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME, express=True)
-        self.pub_stats = session.declare_publisher(keys.pid_stats(sid))
-        self._subs = [
-            session.declare_subscriber(keys.sim_state(sid), lambda s: self.states.put(s.payload.to_bytes())),
-            session.declare_subscriber(keys.pid_target(sid), lambda s: self.targets.put(s.payload.to_bytes())),
-        ]
-        self._token = session.liveliness().declare_token(keys.alive(sid, SERVICE))
-        self._started = time.monotonic()
+            priority=zenoh.Priority.REAL_TIME, express=True))
+        self.states = self.inbox(keys.sim_state(sid))
+        self.targets = self.inbox(keys.pid_target(sid))
 
     def _newest_state(self, timeout_s: float) -> codec.Message | None:
         """The freshest valid STATE; every message queued is validated (and rejections counted)."""
         arms = self.core.arms if self.core else None
-        msg, skipped = newest_valid(self.states, lambda raw: codec.decode(raw, Kind.STATE, arms),
-                                    self.rejections, "state", timeout_s)
-        self.counters["dropped_states"] += skipped  # a real-time loop acts on the freshest only
-        return msg
+        got = self.newest(self.states, lambda raw: codec.decode(raw, Kind.STATE, arms), "state", timeout_s)
+        self.counters["dropped_states"] += got.skipped  # a real-time loop acts on the freshest only
+        return got.msg
 
     def _apply_targets(self) -> None:
         while True:
@@ -106,31 +99,26 @@ class PidService:
         self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, tau))
         self.counters["states"] += 1
         self._last_seq, self._last_sim_time, self._last_tau = msg.seq, msg.sim_time_s, tau
+        self._last_state_wall = time.monotonic()
         if self.stale:
             self.log.info("state fresh again")
             self.stale = False
 
     def stats(self) -> dict:
-        return dict(service=SERVICE, sampler_id=self.cfg.sampler_id, stale=self.stale,
-                    arms=self.core.arms if self.core else None, wall_s=time.monotonic() - self._started,
-                    rejected=dict(self.rejections.counts), rejected_total=self.rejections.total, **self.counters)
+        return dict(**self.base_stats(), sampler_id=self.cfg.sampler_id, stale=self.stale,
+                    arms=self.core.arms if self.core else None)
 
     def run(self, stop) -> None:
-        stats_due = Periodic(self.cfg.stats_period_s)
         while not stop.is_set():
             msg = self._newest_state(self.cfg.watchdog_timeout_s)
-            if msg is None:
-                if self.core is not None and not self.stale:
-                    self.stale = True
-                    self.log.warning("no state for %.0f ms: sending no torque", self.cfg.watchdog_timeout_s * 1e3)
-            else:
+            if msg is not None:
                 self.handle_state(msg)
-            if stats_due.due():
-                self.pub_stats.put(encode_stats(self.stats()))
-
-    def close(self) -> None:
-        self._token.undeclare()
-        self.pub_stats.put(encode_stats(self.stats()))
+            elif self.core is not None and not self.stale and self._last_state_wall is not None and \
+                    time.monotonic() - self._last_state_wall > self.cfg.watchdog_timeout_s:
+                # No *valid* state for the watchdog period (malformed traffic does not count).
+                self.stale = True
+                self.log.warning("no state for %.0f ms: sending no torque", self.cfg.watchdog_timeout_s * 1e3)
+            self.publish_stats_if_due()
 
 
 def run(conf: zenoh.Config, cfg: PidConfig, stop, log: logging.Logger) -> dict:

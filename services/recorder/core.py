@@ -22,7 +22,7 @@ import numpy as np
 from shared import codec, keys
 from shared.codec import STATUS_COG, STATUS_EPOCH, STATUS_PAYLOAD_KG, CodecError, Kind
 from shared.config import require
-from shared.rerun_log import (
+from services.recorder.entities import (
     GLOBAL_EVENTS, body_path, events_path, signal_path, stats_path, world_path, wrench_arrow_path,
 )
 from shared.ur5.mjcf import arm_prefix, build_mjcf

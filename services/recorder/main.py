@@ -5,7 +5,6 @@ flushes every flush_period_s with send_columns (services/recorder/core.py). Samp
 named in sampler_ids, or, if none are named, every sampler whose simulator announces itself by its
 liveliness token. Sinks: --save FILE.rrd, --serve (gRPC + web viewer on 127.0.0.1), --viewer-url.
 """
-import argparse
 import json
 import logging
 import queue
@@ -15,43 +14,50 @@ from pathlib import Path
 import zenoh
 
 from services.recorder.core import SIGNALS, STATS, RecorderConfig, RecorderCore
+from services.recorder.rerun_log import RerunSink, SinkConfig, blueprint, open_recording
 from shared import keys
-from shared.config import add_config_args, as_dict, config_from_args
-from shared.rerun_log import RerunSink, SinkConfig, add_sink_args, blueprint, open_recording
-from shared.runtime import Periodic, Rejections, install_shutdown, setup_logging
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.config import as_dict
+from shared.service import Periodic, Service, parse, serve
 
 SERVICE = "recorder"
 LIVE = "__liveliness__"
 # Ports, per recorded sampler <sid> (key builders from shared/keys.py):
-#   sim_state, pid_torque, pid_target, sim_wrench, sim_payload  -> SIGNALS in core.py
-#   sim_stats, pid_stats (JSON)                                  -> STATS in core.py
-#   liveliness ahl/*/alive/* (history)                           -> joins, losses, discovery
-# Out: liveliness token keys.alive(<sid>, "recorder") once <sid> is subscribed.
+#   sim_state, pid_torque, pid_target, sim_wrench, sim_payload, interaction_status -> SIGNALS in core.py
+#   sim_stats, pid_stats, interaction_stats (JSON)                                 -> STATS in core.py
+#   liveliness ahl/*/alive/* (history)                                             -> joins, losses, discovery
+# Out: liveliness token keys.alive(<sid>, "recorder") once <sid> is subscribed; stats on keys.recorder_stats().
 
 
-class RecorderService:
-    def __init__(self, session: zenoh.Session, cfg: RecorderConfig, core: RecorderCore, log: logging.Logger):
-        self.session, self.cfg, self.core, self.log = session, cfg, core, log
-        self.inbox = queue.SimpleQueue()   # (sid, port, bytes) | (LIVE, key, alive)
-        self._subs, self._tokens = {}, {}
+class RecorderService(Service):
+    name = SERVICE
+
+    def __init__(self, session: zenoh.Session, cfg: RecorderConfig, sink_cfg: SinkConfig, log: logging.Logger,
+                 stats_path: str = ""):
+        super().__init__(session, cfg, log, None, keys.recorder_stats(), 1.0)
+        self.sink_cfg, self.stats_path = sink_cfg, stats_path
+        self.rec, self.served = open_recording(sink_cfg, blueprint(cfg.blueprint_sampler_id, cfg.blueprint_arm), log)
+        self.core = RecorderCore(cfg, RerunSink(self.rec), self.rejections)
+        self.inbox_q = queue.SimpleQueue()   # (sid, port, bytes) | (LIVE, key, alive)
+        self._subscribed = set()
         for sid in cfg.sampler_ids:
             self.subscribe(sid)
-        self._live = session.liveliness().declare_subscriber(keys.alive_all("*"), self._on_live, history=True)
+        self.declare(session.liveliness().declare_subscriber(keys.alive_all("*"), self._on_live, history=True))
+        log.info("sinks %s", as_dict(sink_cfg))
 
     def _on_live(self, sample) -> None:
-        self.inbox.put((LIVE, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        self.inbox_q.put((LIVE, str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
 
     def subscribe(self, sid: str) -> None:
-        if sid in self._subs:
+        if sid in self._subscribed:
             return
-        put = self.inbox.put
-        subs = [self.session.declare_subscriber(sig.key_fn(sid), lambda s, p=sig.port: put((sid, p, s.payload.to_bytes())))
-                for sig in SIGNALS]
-        subs += [self.session.declare_subscriber(fn(sid), lambda s, p=port: put((sid, p, s.payload.to_bytes())))
-                 for port, fn, _service in STATS]
-        self._subs[sid] = subs
-        self._tokens[sid] = self.session.liveliness().declare_token(keys.alive(sid, SERVICE))
+        put = self.inbox_q.put
+        for sig in SIGNALS:
+            self.declare(self.session.declare_subscriber(
+                sig.key_fn(sid), lambda s, p=sig.port: put((sid, p, s.payload.to_bytes()))))
+        for port, fn, _service in STATS:
+            self.declare(self.session.declare_subscriber(fn(sid), lambda s, p=port: put((sid, p, s.payload.to_bytes()))))
+        self.declare(self.session.liveliness().declare_token(keys.alive(sid, SERVICE)))
+        self._subscribed.add(sid)
         self.log.info("recording sampler %s", sid)
 
     def _dispatch(self, item) -> None:
@@ -59,7 +65,10 @@ class RecorderService:
         if a == LIVE:
             sid = self.core.liveliness(b, c)
             if c and sid and not self.cfg.sampler_ids and b == keys.alive(sid, "sim"):
-                self.subscribe(sid)
+                try:
+                    self.subscribe(sid)
+                except ValueError as e:   # a token whose sampler id is no valid key chunk
+                    self.rejections.reject("liveliness", e)
         else:
             self.core.handle(a, b, c)
 
@@ -67,26 +76,30 @@ class RecorderService:
         """Handle what is queued; wait at most timeout_s for the first item. Returns items handled."""
         n = 0
         try:
-            item = self.inbox.get(timeout=timeout_s) if timeout_s > 0 else self.inbox.get_nowait()
+            item = self.inbox_q.get(timeout=timeout_s) if timeout_s > 0 else self.inbox_q.get_nowait()
         except queue.Empty:
             return 0
         while True:
             self._dispatch(item)
             n += 1
             try:
-                item = self.inbox.get_nowait()
+                item = self.inbox_q.get_nowait()
             except queue.Empty:
                 return n
 
+    def stats(self) -> dict:
+        return {**self.base_stats(), **self.core.stats()}
+
     def run(self, stop) -> None:
         flush_due = Periodic(self.cfg.flush_period_s)
-        stats_due = Periodic(10.0)
+        log_due = Periodic(10.0)
         while not stop.is_set():
             self.drain(min(0.05, self.cfg.flush_period_s))
             if flush_due.due():
                 self.core.flush()
-            if stats_due.due():
+            if log_due.due():
                 self.log.info("stats %s", json.dumps(self.core.stats()))
+            self.publish_stats_if_due()
         # Stopping: what was sent before the stop is still arriving; drain until quiet (bounded).
         deadline = time.monotonic() + 2.0
         quiet_since = time.monotonic()
@@ -96,58 +109,37 @@ class RecorderService:
         self.core.flush()
 
     def close(self) -> None:
-        for t in self._tokens.values():
-            t.undeclare()
-        self._live.undeclare()
-        for subs in self._subs.values():
-            for s in subs:
-                s.undeclare()
+        try:
+            super().close()
+        finally:
+            self.rec.flush()
+            if self.stats_path:
+                Path(self.stats_path).write_text(json.dumps(self.core.stats(), sort_keys=True))
+            if self.served is not None:
+                self.rec.disconnect()
+                self.served.close()
 
 
 def run(conf: zenoh.Config, cfg: RecorderConfig, sink_cfg: SinkConfig, stop, log: logging.Logger,
         stats_path: str = "") -> dict:
-    rec, served = open_recording(sink_cfg, blueprint(cfg.blueprint_sampler_id, cfg.blueprint_arm), log)
-    core = RecorderCore(cfg, RerunSink(rec), Rejections(log))
-    try:
-        with zenoh.open(conf) as session:
-            service = RecorderService(session, cfg, core, log)
-            log.info("recorder up: %s; sinks %s", as_dict(cfg), as_dict(sink_cfg))
-            try:
-                service.run(stop)
-            finally:
-                service.close()
-    finally:
-        rec.flush()
-        stats = core.stats()
-        if stats_path:
-            Path(stats_path).write_text(json.dumps(stats, sort_keys=True))
-        log.info("recorder stopped: %s", json.dumps(stats))
-        if served is not None:
-            rec.disconnect()
-            served.close()
-    return stats
-
-
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ahl-recorder", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    add_config_args(parser, RecorderConfig)
-    add_sink_args(parser)
-    parser.add_argument("--stats-path", default="", help="write the final counters as JSON to this file")
-    parser.add_argument("--log-level", default="INFO")
-    return parser
+    return serve(conf, cfg, log, "recorder", lambda session: RecorderService(session, cfg, sink_cfg, log, stats_path),
+                 stop)
 
 
 def main(argv=None) -> None:
-    args = build_parser().parse_args(argv)
-    log = setup_logging(SERVICE, args.log_level)
-    cfg = config_from_args(RecorderConfig, args)
+    from services.recorder.rerun_log import add_sink_args
+
+    def extra(parser):
+        add_sink_args(parser)
+        parser.add_argument("--stats-path", default="", help="write the final counters as JSON to this file")
+    args, cfg, conf, log, stop = parse("ahl-recorder", __doc__.splitlines()[0], RecorderConfig, argv,
+                                       logger=lambda a: SERVICE, extra=extra)
+    from shared.config import config_from_args
     sink_cfg = config_from_args(SinkConfig, args)
     if not sink_cfg.any:
         sink_cfg = SinkConfig(**{**as_dict(sink_cfg), "serve": True})
         log.info("no sink given: serving a live viewer (use --save FILE.rrd to record)")
-    stop = install_shutdown()
-    run(zenoh_config_from_args(args), cfg, sink_cfg, stop, log, args.stats_path)
+    run(conf, cfg, sink_cfg, stop, log, args.stats_path)
 
 
 if __name__ == "__main__":

@@ -6,22 +6,43 @@ messages. Messages go out in recorded order (by sim time; a STATE before the TOR
 as fast as possible or paced at --rate-factor x real time. Run the interaction service (or a new
 model) against the replayed keys, with no simulator or PID running under that sampler id.
 
-    python -m services.recorder.replay run.rrd --sampler-id s0 [--as-sampler-id r0] [--rate-factor 1]
+    python -m services.recorder.replay --recording run.rrd --sampler-id s0 [--as-sampler-id r0] [--rate-factor 1]
 """
-import argparse
 import logging
 import re
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import zenoh
 
+from services.recorder.entities import SEQ_TIMELINE, TIMELINE
 from shared import codec, keys
 from shared.codec import Kind
-from shared.rerun_log import SEQ_TIMELINE, TIMELINE
-from shared.runtime import install_shutdown, setup_logging
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+from shared.config import require
+from shared.service import Service, parse, serve
+
+
+@dataclass(frozen=True)
+class ReplayConfig:
+    SECTION = "replay"
+    recording: str = field(default="", metadata={"help": ".rrd file written by the recorder"})
+    sampler_id: str = field(default="s0", metadata={"help": "recorded sampler to replay"})
+    as_sampler_id: str = field(default="", metadata={"help": "publish under this sampler id ('' = the same)"})
+    rate_factor: float = field(default=0.0, metadata={"help": "pace at this multiple of real (simulator) time; 0 = as fast as possible"})
+    with_torque: bool = field(default=True, metadata={"help": "also publish the recorded TORQUE messages"})
+    wait_subscriber_s: float = field(default=0.0, metadata={"help": "wait up to this long for a subscriber of the state key"})
+
+    def __post_init__(self):
+        require(bool(self.recording), "recording: give the .rrd file (--recording FILE)")
+        keys.check_id(self.sampler_id)
+        if self.as_sampler_id:
+            keys.check_id(self.as_sampler_id)
+        require(self.rate_factor >= 0 and self.wait_subscriber_s >= 0, "rate_factor and wait_subscriber_s must be >= 0")
+
+    @property
+    def out_sampler_id(self) -> str:
+        return self.as_sampler_id or self.sampler_id
 
 STATE_LEAVES = ("q", "qd", "tau_meas", "status")
 TORQUE_LEAVES = ("tau_cmd",)
@@ -115,76 +136,61 @@ def schedule(state: Trace, torque: Trace | None):
     return items
 
 
-def replay(session: zenoh.Session, path: str, sid: str, out_sid: str, rate_factor: float, with_torque: bool,
-           stop, log: logging.Logger) -> dict:
-    scan = _scan(path, sid)
-    state = load_trace(path, sid, Kind.STATE, scan)
-    torque = load_trace(path, sid, Kind.TORQUE, scan) if with_torque else None
-    log.info("replaying %s: %d states, %d torques of sampler %s as %s, %s", path, len(state),
-             0 if torque is None else len(torque), sid, out_sid,
-             "as fast as possible" if rate_factor <= 0 else f"at {rate_factor} x real time")
-    opts = dict(congestion_control=zenoh.CongestionControl.BLOCK)
-    pubs = {0: session.declare_publisher(keys.sim_state(out_sid), **opts),
-            1: session.declare_publisher(keys.pid_torque(out_sid), **opts)}
-    token = session.liveliness().declare_token(keys.alive(out_sid, "replay"))
-    counts = {0: 0, 1: 0}
-    traces = {0: state, 1: torque}
-    t_wall0 = time.monotonic()
-    t_sim0 = float(state.t[0]) if len(state) else 0.0
-    try:
-        for t, kind, i in schedule(state, torque):
+class ReplayService(Service):
+    """Publishes one recording's messages onto the keys of out_sampler_id, then ends."""
+    name = "replay"
+
+    def __init__(self, session: zenoh.Session, cfg: ReplayConfig, log: logging.Logger):
+        sid = cfg.out_sampler_id
+        super().__init__(session, cfg, log, keys.alive(sid, "replay"), None)
+        scan = _scan(cfg.recording, cfg.sampler_id)
+        self.state = load_trace(cfg.recording, cfg.sampler_id, Kind.STATE, scan)
+        self.torque = load_trace(cfg.recording, cfg.sampler_id, Kind.TORQUE, scan) if cfg.with_torque else None
+        opts = dict(congestion_control=zenoh.CongestionControl.BLOCK)
+        self.pubs = {0: self.declare(session.declare_publisher(keys.sim_state(sid), **opts)),
+                     1: self.declare(session.declare_publisher(keys.pid_torque(sid), **opts))}
+        self.counters.update(states=0, torques=0)
+
+    def run(self, stop) -> None:
+        cfg, log = self.cfg, self.log
+        log.info("replaying %s: %d states, %d torques of sampler %s as %s, %s", cfg.recording, len(self.state),
+                 0 if self.torque is None else len(self.torque), cfg.sampler_id, cfg.out_sampler_id,
+                 "as fast as possible" if cfg.rate_factor <= 0 else f"at {cfg.rate_factor} x real time")
+        if cfg.wait_subscriber_s > 0:
+            wait_matching(self.pubs[0], cfg.wait_subscriber_s, log)
+        traces = {0: self.state, 1: self.torque}
+        names = {0: "states", 1: "torques"}
+        t_wall0 = time.monotonic()
+        t_sim0 = float(self.state.t[0]) if len(self.state) else 0.0
+        for t, kind, i in schedule(self.state, self.torque):
             if stop.is_set():
                 break
-            if rate_factor > 0:
-                wait = (t - t_sim0) / rate_factor - (time.monotonic() - t_wall0)
+            if cfg.rate_factor > 0:
+                wait = (t - t_sim0) / cfg.rate_factor - (time.monotonic() - t_wall0)
                 if wait > 0:
                     time.sleep(wait)
-            pubs[kind].put(traces[kind].encode(i))
-            counts[kind] += 1
-    finally:
-        token.undeclare()
-        for p in pubs.values():
-            p.undeclare()
-    out = dict(states=counts[0], torques=counts[1], wall_s=time.monotonic() - t_wall0)
-    log.info("replay done: %s", out)
-    return out
+            self.pubs[kind].put(traces[kind].encode(i))
+            self.counters[names[kind]] += 1
+
+
+def wait_matching(pub, timeout_s: float, log: logging.Logger) -> bool:
+    """Wait up to timeout_s for a subscriber of pub's key."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pub.matching_status.matching:
+            return True
+        time.sleep(0.02)
+    log.warning("no subscriber of %s within %.1f s: publishing anyway", pub.key_expr, timeout_s)
+    return False
+
+
+def run(conf: zenoh.Config, cfg: ReplayConfig, stop, log: logging.Logger) -> dict:
+    return serve(conf, cfg, log, "replay", lambda session: ReplayService(session, cfg, log), stop)
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="ahl-replay", description=__doc__.splitlines()[0])
-    parser.add_argument("recording", help=".rrd file written by the recorder")
-    parser.add_argument("--sampler-id", default="s0", help="recorded sampler to replay")
-    parser.add_argument("--as-sampler-id", default=None, help="publish under this sampler id (default: the same)")
-    parser.add_argument("--rate-factor", type=float, default=0.0,
-                        help="pace at this multiple of real (simulator) time; 0 = as fast as possible")
-    parser.add_argument("--no-torque", action="store_true", help="publish STATE only, not the recorded TORQUE")
-    parser.add_argument("--wait-subscriber-s", type=float, default=0.0,
-                        help="wait up to this long for a subscriber of the state key before publishing")
-    add_zenoh_args(parser)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
-    keys.check_id(args.sampler_id)
-    out_sid = keys.check_id(args.as_sampler_id or args.sampler_id)
-    log = setup_logging("replay", args.log_level)
-    stop = install_shutdown()
-    with zenoh.open(zenoh_config_from_args(args)) as session:
-        if args.wait_subscriber_s > 0:
-            wait_matching(session, keys.sim_state(out_sid), args.wait_subscriber_s, log)
-        replay(session, args.recording, args.sampler_id, out_sid, args.rate_factor, not args.no_torque, stop, log)
-
-
-def wait_matching(session: zenoh.Session, key: str, timeout_s: float, log: logging.Logger) -> bool:
-    pub = session.declare_publisher(key)
-    deadline = time.monotonic() + timeout_s
-    try:
-        while time.monotonic() < deadline:
-            if pub.matching_status.matching:
-                return True
-            time.sleep(0.02)
-        log.warning("no subscriber of %s within %.1f s: publishing anyway", key, timeout_s)
-        return False
-    finally:
-        pub.undeclare()
+    _, cfg, conf, log, stop = parse("ahl-replay", __doc__.splitlines()[0], ReplayConfig, argv, logger=lambda a: "replay")
+    run(conf, cfg, stop, log)
 
 
 if __name__ == "__main__":

@@ -3,32 +3,37 @@
 There is no zenohd binary here (notes/zenoh.md). On one machine peers meet through it and then
 link directly by gossip; across machines, clients route through it.
 """
-import argparse
+from dataclasses import dataclass
 
 import zenoh
 
 from shared import keys
-from shared.runtime import install_shutdown, setup_logging
-from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, add_zenoh_args, zenoh_config_from_args
+from shared.service import Service, parse, serve
+from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config_from_args
 
 DEFAULT_LISTEN = "tcp/127.0.0.1:7447"
 
 
-def run(conf: zenoh.Config, stop, log) -> None:
-    with zenoh.open(conf) as session:
-        token = session.liveliness().declare_token(keys.alive("hub", "router"))
-        log.info("router up, zid %s", session.info.zid())
+@dataclass(frozen=True)
+class RouterConfig:
+    """The router has no settings of its own: its endpoints are Zenoh flags or its Zenoh config."""
+    SECTION = "router"
+
+
+class Router(Service):
+    name = "router"
+
+    def __init__(self, session: zenoh.Session, cfg: RouterConfig, log):
+        super().__init__(session, cfg, log, keys.router_alive(), None)
+        log.info("router zid %s", session.info.zid())
+
+    def run(self, stop) -> None:
         while not stop.wait(0.5):
             pass
-        token.undeclare()
-        log.info("router stopped")
 
 
 def main(argv=None) -> None:
-    parser = argparse.ArgumentParser(prog="ahl-router", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    parser.add_argument("--log-level", default="INFO")
-    args = parser.parse_args(argv)
+    args, cfg, _, log, stop = parse("ahl-router", __doc__.splitlines()[0], RouterConfig, argv, logger=lambda a: "router")
     if args.mode is None:
         args.mode = "router"
     if args.config == str(DEFAULT_ZENOH_CONFIG):
@@ -38,8 +43,7 @@ def main(argv=None) -> None:
             args.listen = [DEFAULT_LISTEN]
         if args.connect is None:
             args.connect = []
-    log = setup_logging("router", args.log_level)
-    run(zenoh_config_from_args(args), install_shutdown(), log)
+    serve(zenoh_config_from_args(args), cfg, log, "router", lambda session: Router(session, cfg, log), stop)
 
 
 if __name__ == "__main__":

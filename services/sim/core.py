@@ -9,11 +9,13 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from shared.attachments import SCENARIOS, attachment_for
+from services.sim.attachments import SCENARIOS, attachment_for
 from shared.config import require
+from shared.ur5 import description
 from shared.ur5.dh import DEFAULT_PAYLOAD_COG_M
-from shared.ur5.mjcf import Attachment, JointSettings, arm_prefix, build_mjcf
+from shared.ur5.mjcf import Attachment, JointSettings, arm_prefix, build_mjcf, set_payload
 from shared.ur5.params import N_JOINTS, Q_UPRIGHT, TORQUE_LIMIT_NM
+from shared.ur5.statics import StaticTorque
 
 CLOCK_MODES = ("lockstep", "realtime")
 
@@ -67,6 +69,16 @@ class SimConfig:
     def joints(self) -> JointSettings:
         return JointSettings(self.damping_nms_per_rad, self.armature_kgm2, self.frictionloss_nm)
 
+    def robot_description(self) -> dict:
+        """The simulated robot (shared.ur5.description): the arm and how its joints and sensors behave."""
+        return description.describe({
+            "name": "ideal",
+            "joints": {"damping_nms_per_rad": self.damping_nms_per_rad, "armature_kgm2": self.armature_kgm2,
+                       "frictionloss_nm": self.frictionloss_nm},
+            "sensing": {"torque_noise_std_nm": self.torque_noise_std_nm},
+            "timing": {"physics_step_s": self.physics_step_s, "control_period_s": self.control_period_s},
+        })
+
 
 def build_model(cfg: SimConfig, arms: int | None = None) -> mujoco.MjModel:
     xml = build_mjcf(arms or cfg.arms, cfg.physics_step_s, cfg.joints, cfg.payload_kg, cfg.payload_cog_m,
@@ -105,9 +117,9 @@ class Simulator:
         self._bad_qacc_seen = 0
         mujoco.mj_forward(self.model, self.data)
         # A single-arm model of the same settings answers static-torque queries for any posture.
-        self._static_model = build_model(cfg, arms=1)
-        self._static_data = mujoco.MjData(self._static_model)
-        self._static_payload_body = mujoco.mj_name2id(self._static_model, mujoco.mjtObj.mjOBJ_BODY, "a0_payload")
+        extra = (lambda m, d: self.attachment.joint_forces(m, d, arm_prefix(0))) if self._has_forces else None
+        self._static = StaticTorque(build_mjcf(1, cfg.physics_step_s, cfg.joints, cfg.payload_kg, cfg.payload_cog_m,
+                                               self.attachment), extra_forces=extra)
 
     def _body(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -223,17 +235,10 @@ class Simulator:
         mask = np.isfinite(payload).all(axis=1)
         self._prepared = False
         for i in np.flatnonzero(mask):
-            self._set_body_payload(self.model, int(self._payload_body[i]), payload[i])
+            set_payload(self.model, int(self._payload_body[i]), payload[i])
         self.payload[mask] = payload[mask]
         self._refresh_status()
         return mask
-
-    @staticmethod
-    def _set_body_payload(model, body, row):
-        mass = float(row[0])
-        model.body_mass[body] = mass
-        model.body_ipos[body] = row[1:4]
-        model.body_inertia[body] = max(mass, 1e-9) * 0.4 * 0.04 ** 2
 
     def set_wrench(self, wrench: np.ndarray) -> None:
         self.wrench = np.asarray(wrench, dtype=float).reshape(self.arms, 6).copy()
@@ -244,20 +249,7 @@ class Simulator:
 
     def static_torque(self, q: np.ndarray, payload: np.ndarray) -> np.ndarray:
         """Exact static torque (qvel = qacc = 0) of postures q (N, 6) with payload rows (N, >=4)."""
-        q = np.asarray(q, dtype=float).reshape(-1, N_JOINTS)
-        payload = np.asarray(payload, dtype=float).reshape(q.shape[0], -1)
-        m, d = self._static_model, self._static_data
-        out = np.empty_like(q)
-        for n in range(q.shape[0]):
-            self._set_body_payload(m, self._static_payload_body, payload[n, :4])
-            d.qpos[:] = q[n]
-            d.qvel[:] = 0.0
-            d.qacc[:] = 0.0
-            mujoco.mj_inverse(m, d)
-            out[n] = d.qfrc_inverse
-            if self._has_forces:  # applied forces are not part of mj_inverse: the motors need less
-                self._apply_attachment_forces(m, d, 1, out[n], -1.0)
-        return out
+        return self._static(q, payload)
 
 
 def brake(sim: Simulator) -> None:

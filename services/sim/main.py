@@ -5,6 +5,7 @@ and as fast as the machine allows) and ``realtime`` (paced to the wall clock, ze
 last command; late commands and missed deadlines counted; no command for command_timeout_s -> the
 brakes hold the arm and an alarm is raised).
 """
+import json
 import logging
 import queue
 import time
@@ -16,46 +17,46 @@ from services.sim.core import SimConfig, Simulator, brake
 from shared import codec, keys
 from shared.codec import CodecError, Kind
 from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
-from shared.runtime import Periodic, Rejections, encode_stats
-from shared.service import parse, serve
+from shared.service import Service, parse, serve
 
 SERVICE = "sim"
 LATENCY_WINDOW = 65536  # 131 s at 500 Hz
 
 
-class SimService:
+class SimService(Service):
     """Ports of one simulator, wired to a Simulator core."""
+    name = SERVICE
 
     def __init__(self, session: zenoh.Session, cfg: SimConfig, log: logging.Logger):
         sid = cfg.sampler_id
-        self.cfg, self.log, self.session = cfg, log, session
+        super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.sim_stats(sid), cfg.stats_period_s)
         self.sim = Simulator(cfg)
-        self.rejections = Rejections(log)
-        self.counters = dict(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
+        self.robot_json = json.dumps(cfg.robot_description(), sort_keys=True).encode()
+        self.counters.update(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
                              teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0,
-                             diverged=0)
+                             diverged=0, robot_queries=0)
         self.braked = False
         self._latency_us = np.zeros(LATENCY_WINDOW)
         self._latency_n = 0
-        self.torques = queue.SimpleQueue()   # (arrival monotonic s, bytes)
         self.commands = queue.SimpleQueue()  # (port, payload bytes | Query)
-        self.pub_state = session.declare_publisher(
+        self.pub_state = self.declare(session.declare_publisher(
             keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME, express=True)
-        self.pub_stats = session.declare_publisher(keys.sim_stats(sid))
+            priority=zenoh.Priority.REAL_TIME, express=True))
         # Callbacks only enqueue: decoding and acting happen on the loop's thread.
-        self._subs = [
-            session.declare_subscriber(keys.pid_torque(sid),
-                                       lambda s: self.torques.put((time.monotonic(), s.payload.to_bytes()))),
-            session.declare_subscriber(keys.sim_teleport(sid), lambda s: self.commands.put(("teleport", s.payload.to_bytes()))),
-            session.declare_subscriber(keys.sim_payload(sid), lambda s: self.commands.put(("payload", s.payload.to_bytes()))),
-            session.declare_subscriber(keys.sim_wrench(sid), lambda s: self.commands.put(("wrench", s.payload.to_bytes()))),
-        ]
-        self._queryable = session.declare_queryable(keys.sim_static_torque(sid), lambda q: self.commands.put(("static", q)))
-        self._token = session.liveliness().declare_token(keys.alive(sid, SERVICE))
+        self.torques = self.inbox(keys.pid_torque(sid), stamp=True)   # (arrival monotonic s, bytes)
+        for port, key in (("teleport", keys.sim_teleport(sid)), ("payload", keys.sim_payload(sid)),
+                          ("wrench", keys.sim_wrench(sid))):
+            self.declare(session.declare_subscriber(key, lambda s, p=port: self.commands.put((p, s.payload.to_bytes()))))
+        self.declare(session.declare_queryable(keys.sim_static_torque(sid), lambda q: self.commands.put(("static", q))))
+        self.declare(session.declare_queryable(keys.sim_robot(sid), self._on_robot))
         self.seq = 0
         self._published_at = time.monotonic()
-        self._started = time.monotonic()
+
+    def _on_robot(self, query: zenoh.Query) -> None:
+        # A constant answer: replied from Zenoh's thread.
+        self.counters["robot_queries"] += 1
+        query.reply(query.key_expr, self.robot_json)
+        query.drop()
 
     # --- ports ------------------------------------------------------------------------------
     def guard(self) -> None:
@@ -139,16 +140,14 @@ class SimService:
     def stats(self) -> dict:
         n = min(self._latency_n, LATENCY_WINDOW)
         lat = self._latency_us[:n]
-        return dict(service=SERVICE, sampler_id=self.cfg.sampler_id, clock_mode=self.cfg.clock_mode,
+        return dict(**self.base_stats(), sampler_id=self.cfg.sampler_id, clock_mode=self.cfg.clock_mode,
                     arms=self.sim.arms, tick=self.sim.tick, seq=self.seq, sim_time_s=self.sim.sim_time_s,
-                    wall_s=time.monotonic() - self._started, braked=self.braked,
-                    rejected=dict(self.rejections.counts), rejected_total=self.rejections.total,
+                    braked=self.braked,
                     latency_p50_us=float(np.percentile(lat, 50)) if n else None,
-                    latency_p99_us=float(np.percentile(lat, 99)) if n else None, **self.counters)
+                    latency_p99_us=float(np.percentile(lat, 99)) if n else None)
 
     # --- loops ------------------------------------------------------------------------------
     def run_lockstep(self, stop) -> None:
-        stats_due = Periodic(self.cfg.stats_period_s)
         self.publish_state()
         while not stop.is_set():
             got = self.take_torque(self.cfg.lockstep_timeout_s)
@@ -167,12 +166,10 @@ class SimService:
                 self.apply_commands()
                 self.publish_state()
                 self.sim.prepare()  # overlaps the physics with the round trip to the PID
-            if stats_due.due():
-                self.pub_stats.put(encode_stats(self.stats()))
+            self.publish_stats_if_due()
 
     def run_realtime(self, stop) -> None:
         period = self.cfg.control_period_s
-        stats_due = Periodic(self.cfg.stats_period_s)
         tau = None
         last_command_at = time.monotonic()
         self.publish_state()
@@ -215,12 +212,7 @@ class SimService:
                 missed = int(late_by // period) + 1
                 self.counters["missed_deadlines"] += missed
                 deadline += missed * period
-            if stats_due.due():
-                self.pub_stats.put(encode_stats(self.stats()))
-
-    def close(self) -> None:
-        self._token.undeclare()
-        self.pub_stats.put(encode_stats(self.stats()))
+            self.publish_stats_if_due()
 
 
 def run(conf: zenoh.Config, cfg: SimConfig, stop, log: logging.Logger) -> dict:

@@ -6,8 +6,8 @@ its component along the push, the largest joint speed after release and whether 
 (flange moved < stop_tol_m over the last half of after_s). Exit code 0 when the arm followed
 (component along the push >= min_follow_m) and stopped; 1 otherwise (with --check).
 """
-import argparse
 import json
+import logging
 import sys
 import time
 
@@ -15,13 +15,32 @@ import numpy as np
 import zenoh
 
 from services.virtual_human.core import PushConfig, wrench
-from shared.config import add_config_args, as_dict, config_from_args
+from shared import keys
+from shared.config import as_dict
+from shared.service import Service, parse, serve
 from shared.stack_client import StackClient
 from shared.ur5 import dh
-from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
+
+SERVICE = "push"
 
 
-def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3) -> dict:
+class PushService(Service):
+    """One push with a force profile; the report is its final stats (``self.report``)."""
+    name = SERVICE
+
+    def __init__(self, session: zenoh.Session, cfg: PushConfig, log: logging.Logger, stop_tol_m: float):
+        super().__init__(session, cfg, log, keys.alive(cfg.sampler_id, SERVICE), None)
+        self.stop_tol_m = stop_tol_m
+        self.report: dict | None = None
+
+    def run(self, stop) -> None:
+        self.report = push(self.session, self.cfg, self.stop_tol_m, stop)
+
+    def stats(self) -> dict:
+        return {**self.base_stats(), "report": self.report}
+
+
+def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop=None) -> dict:
     client = StackClient(session, cfg.sampler_id)
     try:
         first = client.wait_state(timeout_s=10)
@@ -36,12 +55,12 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3) -> d
             track.append((t, m.sim_time_s, *dh.flange_position(m["q"][cfg.arm]), float(np.abs(m["qd"][cfg.arm]).max()), pushing))
 
         t0 = time.monotonic() + cfg.delay_s
-        while time.monotonic() < t0:
+        while time.monotonic() < t0 and not (stop is not None and stop.is_set()):
             sample(time.monotonic() - t0, 0.0)
             time.sleep(period)
         start_pos = np.array(track[-1][2:5]) if track else dh.flange_position(client.newest()["q"][cfg.arm])
         end = cfg.duration_s
-        while (t := time.monotonic() - t0) < end:
+        while (t := time.monotonic() - t0) < end and not (stop is not None and stop.is_set()):
             client.wrench(wrench(cfg, t, arms))
             sample(t, 1.0)
             time.sleep(period)
@@ -73,16 +92,16 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3) -> d
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(prog="ahl-push", description=__doc__.splitlines()[0])
-    add_zenoh_args(parser)
-    add_config_args(parser, PushConfig)
-    parser.add_argument("--min-follow-m", type=float, default=0.01, help="--check: least displacement along the push")
-    parser.add_argument("--stop-tol-m", type=float, default=1e-3, help="stopped: moved less than this late after release")
-    parser.add_argument("--check", action="store_true", help="exit 1 unless the arm followed and stopped")
-    args = parser.parse_args(argv)
-    cfg = config_from_args(PushConfig, args)
-    with zenoh.open(zenoh_config_from_args(args)) as session:
-        report = push(session, cfg, args.stop_tol_m)
+    def extra(parser):
+        parser.add_argument("--min-follow-m", type=float, default=0.01, help="--check: least displacement along the push")
+        parser.add_argument("--stop-tol-m", type=float, default=1e-3, help="stopped: moved less than this late after release")
+        parser.add_argument("--check", action="store_true", help="exit 1 unless the arm followed and stopped")
+    args, cfg, conf, log, stop = parse("ahl-push", __doc__.splitlines()[0], PushConfig, argv,
+                                       logger=lambda a: SERVICE, extra=extra)
+    stats = serve(conf, cfg, log, "virtual human", lambda session: PushService(session, cfg, log, args.stop_tol_m), stop)
+    report = stats["report"]
+    if report is None:
+        return 1
     report["config"] = as_dict(cfg)
     print(json.dumps(report, indent=2))
     ok = report["along_push_final_m"] >= args.min_follow_m and report["stopped"]

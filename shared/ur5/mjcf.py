@@ -25,7 +25,7 @@ PAYLOAD_RADIUS_M = 0.04
 class Attachment:
     """Something mounted on the arm that nobody modelled (a hose package, a shield, a cable).
 
-    Scenarios live in shared/attachments.py; the defaults add nothing. ``prefix`` is the arm's name
+    Scenarios live in services/sim/attachments.py; the defaults add nothing. ``prefix`` is the arm's name
     prefix (``a{k}_``): every name an attachment creates must start with it."""
     name = "none"
 
@@ -61,6 +61,18 @@ class JointSettings:
 
 def arm_prefix(k: int) -> str:
     return f"a{k}_"
+
+
+def payload_inertia_kgm2(mass_kg: float) -> float:
+    """Diagonal inertia of the payload, a solid sphere of PAYLOAD_RADIUS_M (no effect on static torque)."""
+    return max(float(mass_kg), 1e-9) * 0.4 * PAYLOAD_RADIUS_M ** 2
+
+
+def set_payload(model, body: int, row) -> None:
+    """Set a payload body's mass [kg] and CoG [m] (row: mass, x, y, z in the flange frame) in a model."""
+    model.body_mass[body] = float(row[0])
+    model.body_ipos[body] = row[1:4]
+    model.body_inertia[body] = payload_inertia_kgm2(row[0])
 
 
 def _quat_rx(alpha):
@@ -109,7 +121,7 @@ def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, at
         closing = ["</body>", "</body>"] + closing
     cog = np.asarray(payload_cog_m, dtype=float)
     body.append(f'<site name="{p}flange" size="0.01"/>')
-    inertia = max(payload_kg, 1e-9) * 0.4 * PAYLOAD_RADIUS_M ** 2
+    inertia = payload_inertia_kgm2(payload_kg)
     body.append(f'<body name="{p}payload"><inertial pos="{_fmt(cog)}" mass="{payload_kg:.10g}" '
                 f'diaginertia="{inertia:.6g} {inertia:.6g} {inertia:.6g}"/>'
                 f'<geom type="sphere" size="{PAYLOAD_RADIUS_M}" pos="{_fmt(cog)}" rgba="0.9 0.5 0.1 0.8"/></body>')

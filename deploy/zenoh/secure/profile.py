@@ -35,14 +35,14 @@ def _rule(rid, flow, messages, key_exprs):
 
 def sampler_rules(sid: str) -> list[dict]:
     inputs = [keys.sim_teleport(sid), keys.sim_payload(sid), keys.sim_wrench(sid), keys.pid_torque(sid)]
-    static = keys.sim_static_torque(sid)
+    served = [keys.sim_static_torque(sid), keys.sim_robot(sid)]
     return [
         _rule(f"sim-{sid}-out", "ingress", ["put"], [keys.sim_state(sid), keys.sim_stats(sid)]),
         _rule(f"sim-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "sim")]),
         _rule(f"sim-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
-        _rule(f"sim-{sid}-serve", "ingress", ["declare_queryable", "reply"], [static]),
+        _rule(f"sim-{sid}-serve", "ingress", ["declare_queryable", "reply"], served),
         _rule(f"sim-{sid}-in", "egress", ["put"], inputs),
-        _rule(f"sim-{sid}-queries", "egress", ["query"], [static]),
+        _rule(f"sim-{sid}-queries", "egress", ["query"], served),
         # A declared publisher sends only where the router has told it of a matching subscriber.
         _rule(f"sim-{sid}-readers", "egress", ["declare_subscriber"], [keys.sim_state(sid), keys.sim_stats(sid)]),
     ]
@@ -60,23 +60,24 @@ def controller_rules(sid: str) -> list[dict]:
 
 
 def collector_rules() -> list[dict]:
-    every = f"{keys.ROOT}/*"
-    commands = [f"{every}/sim/teleport", f"{every}/sim/payload", f"{every}/sim/wrench", f"{every}/pid/target"]
+    every = keys.any_sampler
+    commands = [every(keys.sim_teleport), every(keys.sim_payload), every(keys.sim_wrench), every(keys.pid_target)]
+    served = [every(keys.sim_static_torque), every(keys.sim_robot)]
     return [
         _rule("collector-commands", "ingress", ["put"], commands + [keys.collector_progress()]),
         _rule("collector-token", "ingress", ["liveliness_token"], [keys.collector_alive()]),
-        _rule("collector-read", "ingress", DECLARES, [f"{keys.ROOT}/**"]),
-        _rule("collector-query", "ingress", ["query"], [f"{every}/sim/static_torque"]),
-        _rule("collector-recv", "egress", ["put", "liveliness_token", "reply"], [f"{keys.ROOT}/**"]),
+        _rule("collector-read", "ingress", DECLARES, [keys.everything()]),
+        _rule("collector-query", "ingress", ["query"], served),
+        _rule("collector-recv", "egress", ["put", "liveliness_token", "reply"], [keys.everything()]),
         _rule("collector-readers", "egress", ["declare_subscriber"], commands + [keys.collector_progress()]),
-        _rule("collector-servers", "egress", ["declare_queryable"], [f"{every}/sim/static_torque"]),
+        _rule("collector-servers", "egress", ["declare_queryable"], served),
     ]
 
 
 def observer_rules() -> list[dict]:
     return [
-        _rule("observer-read", "ingress", DECLARES, [f"{keys.ROOT}/**"]),
-        _rule("observer-recv", "egress", ["put", "liveliness_token"], [f"{keys.ROOT}/**"]),
+        _rule("observer-read", "ingress", DECLARES, [keys.everything()]),
+        _rule("observer-recv", "egress", ["put", "liveliness_token"], [keys.everything()]),
     ]
 
 

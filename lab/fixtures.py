@@ -1,0 +1,107 @@
+"""SYNTHETIC datasets and model artifacts for tests, benchmarks and quick demos.
+
+Their torques are the nominal analytic static torque (shared.ur5.dh), which equals the simulator's
+exact static torque for the ideal robot (tests/unit/test_model.py), plus optional Gaussian noise.
+Seconds to build; the real datasets and models come from the simulator (deploy/datasets.sh,
+deploy/build_default_model.sh). Everything made here says so: datasets carry ``"synthetic": true`` in
+their manifest's config, models in their metadata, and both carry the ideal robot's description.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from lab.trainer.solver import fit_readout, ridge_readout
+from shared import dataset as ds
+from shared import elm, models
+from shared.ur5 import dh
+from shared.workspace import uniform_postures
+
+
+def ideal_robot() -> dict:
+    """The robot description of the simulator's default (ideal) settings."""
+    from services.sim.core import SimConfig
+    return SimConfig().robot_description()
+
+
+def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed: int,
+                           cog_m=(0.0, 0.0, 0.05), sampler: str = "synthetic", split_seed: int | None = None,
+                           shard_rows: int = 8192) -> dict:
+    """SYNTHETIC dataset: tau = nominal static torque + N(0, noise_std^2) noise.
+
+    postures (N, 6) [rad]; payload_kg scalar or (N,); noise_std_nm scalar or (6,) per joint [Nm];
+    cog_m (3,) or (N, 3). tau_static = the noise-free nominal static torque. The split uses
+    assign_split(posture_id, split_seed if given else seed). Returns the manifest."""
+    q = np.asarray(postures, dtype=np.float64)
+    n = q.shape[0]
+    p = np.broadcast_to(np.asarray(payload_kg, dtype=np.float64), (n,)).copy()
+    cog = np.broadcast_to(np.asarray(cog_m, dtype=np.float64), (n, 3)).copy()
+    noise = np.broadcast_to(np.asarray(noise_std_nm, dtype=np.float64), (ds.N_JOINTS,))
+    rng = np.random.default_rng(seed)
+    tau_static = dh.static_torque(q, p, cog[0]) if np.all(cog == cog[0]) else np.stack(
+        [dh.static_torque(q[i], p[i], cog[i]) for i in range(n)])
+    tau = tau_static + rng.standard_normal((n, ds.N_JOINTS)) * noise
+    ids = np.arange(n, dtype=np.int64)
+    split_seed = seed if split_seed is None else split_seed
+    writer = ds.ShardWriter(dataset_dir, sampler)
+    for s in range(0, n, shard_rows):
+        sl = slice(s, s + shard_rows)
+        batch = {"posture_id": ids[sl], "payload_kg": p[sl], "sampler": np.full(len(ids[sl]), sampler, object),
+                 "settle_s": np.zeros(len(ids[sl])), "settled": np.ones(len(ids[sl]), bool),
+                 "split": ds.assign_split(ids[sl], split_seed)}
+        for j in range(ds.N_JOINTS):
+            batch[ds.Q_COLUMNS[j]] = q[sl, j]
+            batch[ds.TAU_COLUMNS[j]] = tau[sl, j]
+            batch[ds.TAU_STATIC_COLUMNS[j]] = tau_static[sl, j]
+        for k, c in enumerate(ds.COG_COLUMNS):
+            batch[c] = cog[sl, k]
+        writer.write(batch)
+    config = {"synthetic": True, "generator": "lab.fixtures.make_synthetic_dataset",
+              "noise_std_nm": noise.tolist(), "payload_kg": "per-row" if np.ptp(p) > 0 else float(p[0]),
+              "payload_range_kg": [float(p.min()), float(p.max())] if n else None,
+              "cog_m": list(map(float, cog[0])) if n else None, "split_seed": int(split_seed)}
+    return ds.write_manifest(dataset_dir, config=config, seed=seed, extra={"robot": ideal_robot()})
+
+
+def _postures(n, seed, margin_rad=0.15):
+    # A little beyond Table I, so that postures at its edge are not extrapolation.
+    q = uniform_postures(n, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    return q + rng.uniform(-margin_rad, margin_rad, q.shape)
+
+
+def _meta(payload_range_kg) -> dict:
+    return {"synthetic": True, "provenance": models.provenance(
+        [], ideal_robot(), {"source": "lab.fixtures (nominal static torque, no noise)"}) | {
+        "payload_range_kg": list(payload_range_kg), "payload_cogs_m": [list(dh.DEFAULT_PAYLOAD_COG_M)]}}
+
+
+def fixed_model(payload_kg=0.0, n=8000, hidden=1000, seed=0, ridge=1e-10) -> models.FixedPayloadModel:
+    """Max error ~0.2 Nm over Table I with the defaults (~2 s)."""
+    q = _postures(n, seed)
+    tau = dh.static_torque(q, payload_kg)
+    e = fit_readout(elm.ELM.create(6, hidden, seed, elm.InputScaling.from_data(q)), q, tau, ridge)
+    return models.FixedPayloadModel(e, payload_kg, _meta((payload_kg, payload_kg)))
+
+
+def param_model(payload_range_kg=(0.0, 5.0), n=8000, hidden=1000, seed=0, ridge=1e-10) -> models.AffineModel:
+    """An affine readout W(p) = A + p B (kind model_space_linear): the static torque is linear in the
+    payload mass for a fixed CoG, so A fits tau(q, 0) and B fits tau(q, 1) - tau(q, 0)."""
+    q = _postures(n, seed)
+    t0 = dh.static_torque(q, 0.0)
+    t1 = dh.static_torque(q, 1.0)
+    spec = elm.ELM.create(6, hidden, seed, elm.InputScaling.from_data(q))
+    h = spec.hidden(q)
+    a = ridge_readout(h, t0, ridge).numpy()
+    b = ridge_readout(h, t1 - t0, ridge).numpy()
+    return models.AffineModel(spec, 6, a, b, metadata=_meta(payload_range_kg))
+
+
+def write_synthetic_artifacts(model_dir, hidden=1000, n=8000, param=True) -> list[Path]:
+    """fixed_0kg (+ param) artifacts in model_dir; returns the JSON paths."""
+    d = Path(model_dir)
+    out = [models.save_artifact(d / "fixed_0kg", fixed_model(0.0, n=n, hidden=hidden))[1]]
+    if param:
+        out.append(models.save_artifact(d / "param", param_model(n=n, hidden=hidden))[1])
+    return out

@@ -1,0 +1,1 @@
+"""Hand-guiding experiments: `python -m lab.handling --help`."""

@@ -1,0 +1,1 @@
+"""The trainer: ELM fits, cross-validation, Method I / II, the baselines (docs/learning.md)."""

@@ -1,0 +1,3 @@
+from lab.trainer.main import main
+
+raise SystemExit(main())

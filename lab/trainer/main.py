@@ -1,0 +1,206 @@
+"""CLI: ``python -m lab.trainer {train,cv,report,synth}`` (console script ``ahl-trainer``; docs/learning.md).
+
+The trainer is an offline batch command, not a service: it reads datasets, writes model artifacts
+and opens no Zenoh session. What the services need of its output (the ELM forward pass, the model
+kinds and the artifact format) is in shared/.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from lab.trainer import core
+from shared import dataset as ds
+from shared.models import KINDS, NominalModel, provenance, save_artifact
+
+
+def _bar(desc: str):
+    """A tqdm progress callback (done, total) when tqdm is installed, else a quiet one."""
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover
+        return lambda done, total: None, lambda: None
+    state = {}
+
+    def cb(done, total):
+        if "bar" not in state:
+            state["bar"] = tqdm(total=total, desc=desc, file=sys.stderr)
+        state["bar"].n = done
+        state["bar"].refresh()
+
+    return cb, lambda: state.get("bar") and state["bar"].close()
+
+
+def _floats(s):
+    return tuple(float(v) for v in s.split(","))
+
+
+def _ints(s):
+    return tuple(int(v) for v in s.split(","))
+
+
+def _load_train(paths, split="train"):
+    """Settled rows of the split of every dataset: (q, tau, payload, provenance of each dataset, robot).
+
+    The datasets must come from the same robot (their manifests' robot descriptions agree)."""
+    qs, ts, ps, sources, robots = [], [], [], [], []
+    for p in paths:
+        data = ds.read_dataset(p)
+        manifest = ds.read_manifest(p)
+        data = ds.select(data, data["settled"])  # a row flagged unsettled is no equilibrium
+        d = ds.select(data, data["split"] == split) if split else data
+        qs.append(ds.get_q(d)), ts.append(ds.get_tau(d)), ps.append(np.asarray(d["payload_kg"], float))
+        cogs = np.unique(np.round(ds.get_cog(d), 9), axis=0) if len(d["posture_id"]) else np.zeros((0, 3))
+        sources.append({"path": str(p), "content_hash": ds.content_hash(data), "split": split or "all",
+                        "rows": int(len(d["posture_id"])),
+                        "payload_range_kg": [float(ps[-1].min()), float(ps[-1].max())] if ps[-1].size else None,
+                        "payload_cogs_m": cogs[:16].tolist(), "synthetic": bool(manifest.get("config", {}).get("synthetic"))})
+        robots.append(manifest.get("robot"))
+    hashes = {(r or {}).get("hash") for r in robots}
+    if len(hashes) > 1:
+        raise SystemExit(f"the datasets come from different robots (robot hashes {sorted(map(str, hashes))}); "
+                         "train on data of one robot")
+    return np.concatenate(qs), np.concatenate(ts), np.concatenate(ps), sources, robots[0]
+
+
+def cmd_train(a) -> int:
+    if a.kind == "nominal":
+        model = NominalModel(a.payload_kg, a.payload_cog_m)
+        npz, js = save_artifact(a.out, model, {"provenance": {**model.provenance, "training": {"kind": "nominal"}}})
+        print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": None}))
+        return 0
+    if not a.data:
+        raise SystemExit(f"--kind {a.kind} needs --data")
+    q, tau, p, sources, robot = _load_train(a.data)
+    if a.max_samples and len(q) > a.max_samples:
+        idx = core.subsample(len(q), a.max_samples, a.seed)
+        q, tau, p = q[idx], tau[idx], p[idx]
+    cfg = core.ELMConfig(a.hidden, a.ridge_lambda, a.seed)
+    training = {"kind": a.kind, "R": a.hidden, "lambda": a.ridge_lambda, "seed": a.seed, "n_train": int(len(q)),
+                "max_samples": a.max_samples}
+    if a.kind == "model_space":
+        training.update(generalist_R=a.generalist_hidden, generalist_lambda=a.generalist_lambda)
+    meta = {"n_train": int(len(q)), "provenance": provenance(sources, robot, training)}
+    if a.kind == "fixed":
+        if np.ptp(p) > 0:
+            raise SystemExit("fixed: the training data hold several payloads")
+        model = core.train_fixed(q, tau, float(p[0]), cfg, meta)
+    elif a.kind == "input_extension":
+        model = core.train_input_extension(q, p, tau, cfg, meta)
+    elif a.kind == "payload_predictor":
+        model = core.train_payload_predictor(q, tau, p, cfg, meta)
+    else:
+        gen = core.ELMConfig(a.generalist_hidden, a.generalist_lambda, a.seed)
+        model = core.train_model_space(q, p, tau, cfg, gen, linear=a.kind == "model_space_linear", metadata=meta)
+    if a.eval:
+        qe, te, pe, eval_sources, _ = _load_train([a.eval], split="test" if a.eval_split == "test" else None)
+        if a.kind == "payload_predictor":
+            model.metadata["metrics"] = {"payload_rmse_kg": core.rmse(model.predict_payload(qe, te), pe)}
+        else:
+            model.metadata["metrics"] = {"test_mse_per_joint_nm2": core.mse_per_output(
+                model.predict_torque(qe, pe if a.kind != "fixed" else None), te).tolist()}
+        if a.kind == "model_space_linear":   # it also predicts payload (affine inversion)
+            model.metadata["metrics"]["payload_rmse_kg"] = core.rmse(model.predict_payload(qe, te), pe)
+        model.metadata["eval_datasets"] = eval_sources
+    npz, js = save_artifact(a.out, model)
+    print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": model.metadata.get("metrics")}))
+    return 0
+
+
+def cmd_cv(a) -> int:
+    q, tau, p, _, _ = _load_train(a.data)
+    if a.samples and len(q) > a.samples:
+        idx = core.subsample(len(q), a.samples, a.seed)
+        q, tau, p = q[idx], tau[idx], p[idx]
+    score = (0,) if a.target == "payload" else core.JOINTS_2_5
+    cfg = core.CVConfig(a.hidden_sizes, a.lambdas, a.folds, a.seed, score_outputs=score)
+    if a.target == "torque":
+        x, y = (q, tau) if np.ptp(p) == 0 else (np.concatenate([q, p[:, None]], axis=1), tau)
+    else:
+        x, y = np.concatenate([q, tau], axis=1), p
+    cb, close = _bar(f"cv {a.method}")
+    fn = core.cv_fast if a.method == "fast" else core.cv_reference
+    res = fn(x, y, cfg, progress=cb)
+    close()
+    out = res.to_json()
+    if a.out:
+        Path(a.out).write_text(json.dumps(out, indent=1))
+    print(json.dumps({"best": out["best"], "n_samples": out["n_samples"], "method": out["method"]}))
+    return 0
+
+
+def cmd_report(a) -> int:
+    from lab import report
+    cfg = report.ReportConfig(table_ii_repeats=a.repeats, select=a.select, parameterised_train=a.train_postures,
+                              curve=core.CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials))
+    res = report.generate(a.data, a.out, cfg, progress=lambda s: print(s, file=sys.stderr))
+    print(json.dumps({k: res[k] for k in ("torque_goals_met", "payload_rmse_kg", "synthetic")}, default=str))
+    return 0
+
+
+def cmd_synth(a) -> int:
+    from lab import report
+    report.make_synthetic_presets(a.out, a.noise_std_nm, a.seed, a.values_per_joint)
+    print(f"SYNTHETIC presets written to {a.out}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="python -m lab.trainer", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    t = sub.add_parser("train", help="train one model and write its artifact")
+    t.add_argument("--kind", choices=sorted(KINDS), default="fixed")
+    t.add_argument("--data", nargs="+", default=[], help="dataset dir(s); their train split is used (not for nominal)")
+    t.add_argument("--out", required=True, help="artifact stem, e.g. models/fixed_0kg")
+    t.add_argument("--hidden", type=int, default=750, help="hidden units R")
+    t.add_argument("--ridge-lambda", type=float, default=1e-5)
+    t.add_argument("--generalist-hidden", type=int, default=20)
+    t.add_argument("--generalist-lambda", type=float, default=1e-9)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--max-samples", type=int, default=0, help="subsample the training rows (0: all)")
+    t.add_argument("--eval", help="dataset to compute metrics on")
+    t.add_argument("--eval-split", choices=("test", "all"), default="test")
+    t.add_argument("--payload-kg", type=float, default=0.0, help="nominal: the declared payload [kg]")
+    t.add_argument("--payload-cog-m", type=_floats, default=(0.0, 0.0, 0.05), help="nominal: its CoG x,y,z [m]")
+    t.set_defaults(fn=cmd_train)
+    c = sub.add_parser("cv", help="grid search with K-fold CV")
+    c.add_argument("--data", nargs="+", required=True)
+    c.add_argument("--target", choices=("torque", "payload"), default="torque")
+    c.add_argument("--samples", type=int, default=7500, help="random training rows used (0: all)")
+    c.add_argument("--hidden-sizes", type=_ints, default=core.HIDDEN_GRID)
+    c.add_argument("--lambdas", type=_floats, default=core.LAMBDA_GRID)
+    c.add_argument("--folds", type=int, default=5)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--method", choices=("fast", "reference"), default="fast")
+    c.add_argument("--out", help="write the full CV table as JSON")
+    c.set_defaults(fn=cmd_cv)
+    r = sub.add_parser("report", help="regenerate the learning section of docs/results.md")
+    r.add_argument("--data", default="data", help="root holding the ten preset datasets")
+    r.add_argument("--out", default="docs/results.md")
+    r.add_argument("--repeats", type=int, default=10)
+    r.add_argument("--trials", type=int, default=10)
+    r.add_argument("--sizes", type=_ints, default=core.TRAIN_SIZES)
+    r.add_argument("--select", choices=("table3", "cv"), default="table3")
+    r.add_argument("--train-postures", choices=("uniform", "grid"), default="uniform",
+                   help="training sets of the parameterised learners and payload predictors (Fig 6-9)")
+    r.set_defaults(fn=cmd_report)
+    s = sub.add_parser("synth", help="write SYNTHETIC stand-ins of the ten presets (tests, demos)")
+    s.add_argument("--out", required=True)
+    s.add_argument("--noise-std-nm", type=float, default=0.01)
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--values-per-joint", type=int, default=5, help="grid size n (n^6 postures per set)")
+    s.set_defaults(fn=cmd_synth)
+    return ap
+
+
+def main(argv=None) -> int:
+    a = build_parser().parse_args(argv)
+    return a.fn(a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

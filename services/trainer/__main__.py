@@ -1,3 +1,0 @@
-from services.trainer.main import main
-
-raise SystemExit(main())

@@ -1,0 +1,114 @@
+"""A sampler stack (simulator + PID as real processes) over loopback Zenoh."""
+import time
+
+import numpy as np
+import pytest
+import zenoh
+
+from shared import codec, keys
+from shared.codec import Kind
+from shared.stack_client import StackClient
+from lab.harness import StatsWatch
+from shared.ur5 import dh
+from lab.harness import start_stack
+
+pytestmark = pytest.mark.integration
+Q_A = np.array([0.5, -1.2, 2.0, -1.0, 0.3, 0.2])
+
+
+def _settled(client, after_seq, ticks=400):
+    """Wait past the teleport and then for `ticks` more ticks of standstill."""
+    first = client.wait_state(timeout_s=30, predicate=lambda m: m.seq > after_seq and m["status"][:, 0].min() >= 1)
+    return client.wait_state(timeout_s=30, predicate=lambda m: m.seq > first.seq + ticks and np.abs(m["qd"]).max() < 1e-3)
+
+
+def test_lockstep_reaches_posture_with_static_torque(services, session):
+    start_stack(services, session, "lk", "--arms", "2")
+    c = StackClient(session, "lk")
+    start = c.wait_state()
+    payload = np.array([[0.0, 0, 0, 0.05], [3.0, 0.0, 0.02, 0.06]])
+    c.payload(payload)
+    c.wait_state(predicate=lambda m: m["status"][1, 1] == 3.0)
+    q = np.vstack([Q_A, Q_A + [0.3, 0.2, -0.3, 0.2, 0.1, 0.0]])
+    c.teleport(q)
+    m = _settled(c, start.seq)
+    np.testing.assert_allclose(m["q"], q, atol=1e-4)
+    exact = c.static_torque(q, payload)
+    np.testing.assert_allclose(exact, dh.static_torque(q, payload[:, 0], payload[:, 1:]), atol=1e-6)
+    np.testing.assert_allclose(m["tau"][:, 1:5], exact[:, 1:5], atol=0.05)
+    # The PID holds a new target too (a drive instead of a teleport).
+    c.target(q + 0.05)
+    m = c.wait_state(timeout_s=30, predicate=lambda m: np.abs(m["q"] - (q + 0.05)).max() < 1e-4 and np.abs(m["qd"]).max() < 1e-3)
+    assert m.seq > 0
+
+
+def test_realtime_clock_tracks_wall_clock(services, session):
+    start_stack(services, session, "rt", "--clock-mode", "realtime")
+    watch = StatsWatch(session, keys.sim_stats("rt"))
+    c = StackClient(session, "rt")
+    first = c.wait_state()
+    t0 = time.monotonic()
+    # Run a few seconds of wall time, then compare the simulator's clock with it.
+    last = c.wait_state(timeout_s=20, predicate=lambda m: time.monotonic() - t0 > 3.0)
+    wall = time.monotonic() - t0
+    sim = last.sim_time_s - first.sim_time_s
+    assert abs(sim - wall) < 0.15 * wall, (sim, wall)
+    stats = watch.wait(lambda s: s["tick"] > 1000)
+    assert stats["clock_mode"] == "realtime" and not stats["braked"]
+    assert stats["latency_p50_us"] is not None
+
+
+def _garbage(kind: Kind, n: int, rng) -> list[bytes]:
+    """Malformed messages of every sort, none of which a service may act on."""
+    names, width = codec.FIELDS[kind]
+    good = codec.encode(kind, 1, 0.0, *[np.zeros((1, width))] * len(names))
+    out = []
+    for i in range(n):
+        r = i % 5
+        if r == 0:
+            out.append(rng.integers(0, 256, rng.integers(0, 120), dtype=np.uint8).tobytes())
+        elif r == 1:
+            out.append(good[: len(good) - 1 - i % 8])
+        elif r == 2:
+            out.append(good[:2] + bytes([7]) + good[3:])  # wrong schema version
+        elif r == 3 and kind != Kind.STATIC_REQUEST:
+            out.append(codec.encode(kind, 1, 0.0, *[np.zeros((2, width))] * len(names)))  # wrong K
+        elif r == 3:
+            out.append(good[:3] + bytes([Kind.TORQUE]) + good[4:])  # wrong kind
+        else:
+            out.append(good[:24] + np.full(len(good[24:]) // 8, np.inf).tobytes())
+    return out
+
+
+def test_garbage_on_every_key_is_counted_and_ignored(services, session):
+    sim, pid = start_stack(services, session, "gb")
+    sim_stats = StatsWatch(session, keys.sim_stats("gb"))
+    pid_stats = StatsWatch(session, keys.pid_stats("gb"))
+    c = StackClient(session, "gb")
+    c.teleport(Q_A[None])
+    before = _settled(c, -1, ticks=200)
+    rng = np.random.default_rng(0)
+    n = 1000
+    ports = {keys.pid_torque("gb"): Kind.TORQUE, keys.sim_teleport("gb"): Kind.TELEPORT,
+             keys.sim_payload("gb"): Kind.PAYLOAD, keys.sim_wrench("gb"): Kind.WRENCH,
+             keys.pid_target("gb"): Kind.TARGET, keys.sim_state("gb"): Kind.STATE}
+    for key, kind in ports.items():
+        pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+        for raw in _garbage(kind, n, rng):
+            pub.put(raw)
+        pub.undeclare()
+    errors = 0
+    for raw in _garbage(Kind.STATIC_REQUEST, n, rng):
+        for reply in session.get(keys.sim_static_torque("gb"), payload=raw, timeout=5.0):
+            errors += reply.ok is None
+    assert errors == n
+    s = sim_stats.wait(lambda s: s["rejected_total"] >= 5 * n)
+    assert s["rejected"] == {"torque": n, "teleport": n, "payload": n, "wrench": n, "static_torque": n}
+    p = pid_stats.wait(lambda s: s["rejected_total"] >= 2 * n)
+    assert p["rejected"] == {"target": n, "state": n}
+    assert sim.alive() and pid.alive()
+    # Still running, acting on none of it: same posture, no teleport, no payload, no push.
+    after = c.wait_state(predicate=lambda m: m.seq > before.seq + 200)
+    np.testing.assert_allclose(after["q"], before["q"], atol=1e-4)  # still settling by ~1e-6
+    np.testing.assert_array_equal(after["status"], before["status"])
+    assert s["teleports"] == 1 and s["payload_changes"] == 0 and s["wrench_changes"] == 0
