@@ -1,66 +1,31 @@
-"""Acquisition benchmark: a full fixed-payload dataset through the services vs an in-process loop.
+"""Acquisition benchmark: a full fixed-payload dataset through the services vs the in-process loop.
 
     python -m benchmarks.bench_collect                      # 15625 postures (5^6), K = 64, 1 sampler
+    python -m benchmarks.bench_collect --arms 64,128,256    # one run per K
     python -m benchmarks.bench_collect --values-per-joint 4 --arms 32 --samplers 2
     python -m benchmarks.bench_collect --settle-mode fixed  # the paper's fixed 3.5 s wait
 
 Services: router + N x (sim + PID) + collector as separate processes over loopback Zenoh, wall
-time from the collector's start to its exit (dataset written). In-process: the same Simulator and
-PID cores, the same SettleTracker rule, work queue and K, stepped in one loop without Zenoh or disk.
+time from the collector's start to its exit (dataset written, content hash computed). In-process:
+lab/sampling_reference.py, the same simulator and PID cores and the same episodes and settle rule,
+with N x K arms in one model, in one loop without Zenoh or disk. The two datasets' rows are compared
+bit for bit (they must be equal: docs/data.md).
 """
 import argparse
+import json
 import tempfile
 import time
 
 import numpy as np
 
 from lab.datacheck import check
-from services.collector.core import CollectorConfig, SettleTracker, WorkQueue, plan
-from services.pid.core import PidConfig, PidCore
-from services.sim.core import SimConfig, Simulator
+from lab.sampling_reference import sample_in_process
+from services.collector.core import CollectorConfig
+from shared import dataset as ds
 from shared import keys
 from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import wait_alive
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
-
-
-def in_process(cfg: CollectorConfig, arms: int) -> tuple[float, int]:
-    """Collect every posture of cfg in one process; returns (wall s, samples)."""
-    q_plan, pay_plan = plan(cfg)
-    sim = Simulator(SimConfig(arms=arms))
-    pid = PidCore(PidConfig(), arms)
-    tracker = SettleTracker(arms, cfg)
-    work = WorkQueue(range(len(q_plan)))
-    dt = sim.cfg.control_period_s
-    t0 = time.perf_counter()
-
-    def assign(idx):
-        tele = np.full((arms, 6), np.nan)
-        pay = np.full((arms, 4), np.nan)
-        for a in idx:
-            p = work.take("s", int(a))
-            if p is None:
-                tracker.idle(int(a))
-                continue
-            tele[a], pay[a] = q_plan[p], pay_plan[p]
-            tracker.assign(int(a), p, q_plan[p], sim.teleport_epoch[a] + 1)
-        sim.set_payload(pay)
-        moved = sim.teleport(tele)
-        pid.reset(moved, sim.q)
-
-    assign(np.arange(arms))
-    samples = 0
-    while not work.finished:
-        sim.step(pid.update(sim.q, sim.qd, dt))
-        tau = sim.measured_tau()
-        done, _, _ = tracker.update(sim.sim_time_s, sim.q, sim.qd, tau, sim.status()[:, 0], sim.tick)
-        if done.size:
-            sim.static_torque(sim.q[done], sim.payload[done])  # the services query it too
-            for a in done:
-                work.complete(int(tracker.posture[a]), "s", int(a))
-            samples += done.size
-            assign(done)
-    return time.perf_counter() - t0, samples
 
 
 def services(cfg_args: list[str], arms: int, samplers: int, out: str) -> float:
@@ -92,27 +57,53 @@ def services(cfg_args: list[str], arms: int, samplers: int, out: str) -> float:
             p.stop()
 
 
+def _equal(rows: dict, out: str) -> tuple[int, int]:
+    """(rows equal bit for bit to the in-process reference, rows compared)."""
+    d = ds.read_dataset(out)
+    q, tau, static = ds.get_q(d), ds.get_tau(d), ds.get_tau_static(d)
+    same = 0
+    for n, pid in enumerate(d["posture_id"]):
+        r = rows[int(pid)]
+        same += bool(np.array_equal(q[n], r["q"]) and np.array_equal(tau[n], r["tau"])
+                     and np.array_equal(static[n], r["tau_static"]) and bool(d["settled"][n]) == r["settled"])
+    return same, len(d["posture_id"])
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--values-per-joint", type=int, default=5)
-    p.add_argument("--arms", type=int, default=64)
+    p.add_argument("--arms", default="64", help="arms per sampler; comma-separated: one run per value")
     p.add_argument("--samplers", type=int, default=1)
     p.add_argument("--preset", default="fixed_0kg")
     p.add_argument("--settle-mode", default="detect")
+    p.add_argument("--json", default="", help="write the figures to this file")
     args = p.parse_args()
     cfg_args = ["--preset", args.preset, "--values-per-joint", str(args.values_per_joint), "--settle-mode", args.settle_mode]
-    cfg = CollectorConfig(preset=args.preset, values_per_joint=args.values_per_joint, settle_mode=args.settle_mode).resolved()
+    cfg = CollectorConfig.with_preset(dict(preset=args.preset, values_per_joint=args.values_per_joint,
+                                           settle_mode=args.settle_mode))
     n = args.values_per_joint ** 6
-    print(f"acquisition: {n} postures, preset {args.preset}, settle {args.settle_mode}, "
-          f"K = {args.arms} arms x {args.samplers} sampler(s)", flush=True)
-    base_wall, _ = in_process(cfg, args.arms * args.samplers)
-    print(f"  in-process loop   {base_wall:8.1f} s  {n / base_wall:8.0f} samples/s", flush=True)
-    with tempfile.TemporaryDirectory() as out:
-        wall = services(cfg_args, args.arms, args.samplers, out)
-        report = check(out)
-    print(f"  services (Zenoh)  {wall:8.1f} s  {n / wall:8.0f} samples/s   ratio {base_wall / wall:.2f}"
-          f"   dataset ok={report['ok']} settled={report['settled']}/{report['rows']}")
+    results = []
+    for arms in (int(a) for a in args.arms.split(",")):
+        k = arms * args.samplers
+        print(f"acquisition: {n} postures, preset {args.preset}, settle {args.settle_mode}, "
+              f"K = {arms} arms x {args.samplers} sampler(s)", flush=True)
+        rows, base_wall = sample_in_process(cfg, arms=k)
+        print(f"  in-process loop   {base_wall:8.1f} s  {n / base_wall:8.0f} samples/s  (K = {k} in one model)", flush=True)
+        with tempfile.TemporaryDirectory() as out:
+            wall = services(cfg_args, arms, args.samplers, out)
+            report = check(out)
+            same, compared = _equal(rows, out)
+        ratio = base_wall / wall
+        print(f"  services (Zenoh)  {wall:8.1f} s  {n / wall:8.0f} samples/s   ratio {ratio:.2f}"
+              f"   dataset ok={report['ok']} settled={report['settled']}/{report['rows']}"
+              f"   rows equal to the in-process ones: {same}/{compared}", flush=True)
+        results.append(dict(postures=n, arms=arms, samplers=args.samplers, in_process_s=base_wall, services_s=wall,
+                            ratio=ratio, settled=report["settled"], rows=report["rows"], equal_rows=same,
+                            content_hash=report.get("content_hash")))
     print(f"  paper's rate (one posture per 3.5 s of real time): {n * 3.5 / 3600:.1f} h")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
 # Collect one dataset preset with N sampler stacks of K arms on this machine.
-#   deploy/collect.sh PRESET [SAMPLERS=1] [ARMS=64] [extra collector flags...]
-# e.g. deploy/collect.sh fixed_0kg 1 64    -> data/fixed_0kg (15625 postures)
+#   deploy/collect.sh PRESET [SAMPLERS=1] [ARMS=256] [extra collector flags...]
+# e.g. deploy/collect.sh fixed_0kg 1 256   -> data/fixed_0kg (15625 postures)
 # Resumes when data/PRESET already holds part of the dataset. AHL_RECORD=FILE.rrd records sampler s0.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
 preset="${1:?preset: fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg uniform_0kg uniform_1kg uniform_3kg uniform_5kg}"
-samplers="${2:-1}"; arms="${3:-64}"; shift $(( $# < 3 ? $# : 3 ))
+samplers="${2:-1}"; arms="${3:-256}"; shift $(( $# < 3 ? $# : 3 ))
 export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/collect-$preset}"
 export AHL_HUB_PORT="${AHL_HUB_PORT:-7451}"
 DATA="${AHL_DATA_DIR:-$ROOT/data}"

@@ -14,7 +14,6 @@ coverage feedback (atheris, which also needs the target in-process and is not in
 cost a round trip per example for nothing; the codec itself, where those tools shine, is
 property-tested in-process with hypothesis (tests/unit/test_codec_fuzz.py).
 """
-import argparse
 import threading
 import time
 
@@ -156,19 +155,19 @@ def query_garbage(session, key: str, n: int, seed: int, window: int = 64, timeou
     return errors[0]
 
 
-def fuzz_collector(session, progress_watch, sid: str, n: int, seed: int, batch: int = 15, timeout_s: float = 30.0) -> int:
-    """Malformed STATE messages to a collector that has joined fake sampler sid. The collector reads
-    states through a 16-deep ring (it drops old states by design): send in batches that fit and
-    wait for each to be counted. Returns the collector's rejected_total at the end."""
-    pub = session.declare_publisher(keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK)
+def fuzz_collector(session, progress_watch, sid: str, n: int, seed: int, batch: int = 200, timeout_s: float = 30.0) -> int:
+    """Malformed SAMPLES messages (one sample each: malformed, or well-formed but not of the
+    collector's job) to a collector that has joined fake sampler sid; in batches, each waited for
+    until counted. Returns how many the collector rejected."""
+    pub = session.declare_publisher(keys.sampler_samples(sid), congestion_control=zenoh.CongestionControl.BLOCK)
     deadline = time.monotonic() + timeout_s
     while not pub.matching_status.matching:
         if time.monotonic() > deadline:
-            raise TimeoutError("the collector never subscribed to the fake sampler's state")
+            raise TimeoutError("the collector never subscribed to the fake sampler's samples")
         time.sleep(0.01)
     base = (progress_watch.latest or {}).get("rejected_total", 0)
     sent = 0
-    it = stream(Kind.STATE, 1, n, seed, any_k=True)
+    it = stream(Kind.SAMPLES, 1, n, seed, any_k=True)
     while sent < n:
         for _, raw in (next(it) for _ in range(min(batch, n - sent))):
             pub.put(raw)

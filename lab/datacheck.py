@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 
-from shared.dataset import COLUMNS, get_q, get_tau, get_tau_static, read_dataset, read_manifest
+from shared.dataset import COLUMNS, content_hash, get_q, get_tau, get_tau_static, read_dataset, read_manifest
 from shared.workspace import in_workspace
 
 # Measured postures sit within the settle tolerance of the commanded ones (inside Table I).
@@ -42,11 +42,15 @@ def check(path) -> dict:
         problems.append(f"{int(outside.sum())} postures outside Table I")
     if not np.isin(data["split"].astype(str), ["train", "test"]).all():
         problems.append("rows without a train/test split")
+    digest = content_hash(data)
+    if manifest.get("content_hash") and manifest["content_hash"] != digest:
+        problems.append(f"the rows' content hash {digest[:12]} is not the manifest's {manifest['content_hash'][:12]}")
     settled = data["settled"].astype(bool)
     err = (tau - static)[settled]
     settle = data["settle_s"]
     report = {
         "path": str(path), "rows": int(len(ids)), "total": total, "ok": not problems, "problems": problems,
+        "content_hash": digest, "robot_hash": (manifest.get("robot") or {}).get("hash"),
         "settled": int(settled.sum()), "unsettled": int((~settled).sum()),
         "split": {s: int((data["split"] == s).sum()) for s in ("train", "test")},
         "settle_s": {p: float(np.percentile(settle, p)) for p in (0, 50, 90, 99, 100)} if len(settle) else {},
@@ -62,6 +66,7 @@ def print_report(r: dict) -> None:
     print(f"dataset {r['path']}: {r['rows']} rows of {r['total']}  ->  {'OK' if r['ok'] else 'PROBLEMS'}")
     for p in r["problems"]:
         print(f"  problem: {p}")
+    print(f"  content hash {r['content_hash']}  (robot {str(r['robot_hash'])[:12]})")
     print(f"  settled {r['settled']}, unsettled {r['unsettled']}; split {r['split']}; payload {r['payload_kg']} kg")
     if r["settle_s"]:
         s = r["settle_s"]

@@ -42,6 +42,9 @@ class Kind(enum.IntEnum):
     PREDICT_REQUEST = 9   # query to the model server: postures + parameter row
     PREDICT_REPLY = 10    # reply: predicted torque
     INTERACTION = 11      # interaction service -> recorder/tests: per-tick status of every arm
+    # --- sampling ---
+    ASSIGN = 12           # collector -> sampler stack: postures to sample (one row per posture)
+    SAMPLES = 13          # sampler stack -> collector: finished samples (one row per posture)
 
 
 # Per kind: (field names, width of one arm's row). STATE.status is
@@ -62,6 +65,11 @@ FIELDS = {
     # INTERACTION: tau_hat [Nm], error = tau_hat - tau_measured [Nm], threshold [Nm], active (0/1),
     # target [rad] after this tick, info (INFO_* below).
     Kind.INTERACTION: (("tau_hat", "error", "threshold", "active", "target", "info"), 6),
+    # ASSIGN: the posture [rad], its payload (mass kg, CoG xyz m, 0, 0), meta (posture id, job token, 0 x 4).
+    Kind.ASSIGN: (("q", "payload", "meta"), 6),
+    # SAMPLES: q [rad] and tau [Nm] at equilibrium, the exact static torque of q [Nm], the payload as
+    # assigned, meta (posture id, job token, settle ticks, settled 0/1, 0, 0). K = number of samples.
+    Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta"), 6),
 }
 NAN_ROWS_ALLOWED = frozenset({Kind.TARGET, Kind.TELEPORT, Kind.PAYLOAD})
 STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5), 5
@@ -70,6 +78,8 @@ STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5)
 # estimate of the last inference [kg] (NaN-free: -1 when none), ticks since the last target update, 0.
 PARAM_PAYLOAD_KG, PARAM_HAS_PAYLOAD = 0, 1
 INFO_PAYLOAD_KG, INFO_HOLDING, INFO_MODEL_VERSION, INFO_PAYLOAD_ESTIMATE, INFO_IDLE_TICKS = 0, 1, 2, 3, 4
+# ASSIGN.meta and SAMPLES.meta columns.
+META_POSTURE_ID, META_TOKEN, META_SETTLE_TICKS, META_SETTLED = 0, 1, 2, 3
 
 
 def braked(status: np.ndarray) -> np.ndarray:

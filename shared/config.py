@@ -66,8 +66,8 @@ def load_file(cls, path) -> dict:
     return out
 
 
-def config_from_args(cls, args: argparse.Namespace):
-    """Build cls from defaults, the --settings file and the flags that were given."""
+def explicit_values(cls, args: argparse.Namespace) -> dict:
+    """The fields of cls given explicitly: in the --settings file, overridden by the flags."""
     values = {}
     if getattr(args, "settings", None):
         values.update(load_file(cls, args.settings))
@@ -75,7 +75,12 @@ def config_from_args(cls, args: argparse.Namespace):
         v = getattr(args, f.name, None)
         if v is not None:
             values[f.name] = v
-    return cls(**values)
+    return values
+
+
+def config_from_args(cls, args: argparse.Namespace):
+    """Build cls from defaults, the --settings file and the flags that were given."""
+    return cls(**explicit_values(cls, args))
 
 
 def as_dict(cfg) -> dict:

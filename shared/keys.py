@@ -86,6 +86,27 @@ def pid_stats(sampler_id: str) -> str:
     return _k(sampler_id, "pid", "stats")
 
 
+# --- sampling (the sampler component of a lockstep simulator) -------------------------------------
+def sampler_job(sampler_id: str) -> str:
+    """Queryable of a lockstep simulator: JSON job (token, settle rule) in, JSON acknowledgement out."""
+    return _k(sampler_id, "sampler", "job")
+
+
+def sampler_assign(sampler_id: str) -> str:
+    """ASSIGN messages: postures for the stack to sample, started at its next tick boundaries."""
+    return _k(sampler_id, "sampler", "assign")
+
+
+def sampler_samples(sampler_id: str) -> str:
+    """SAMPLES messages: finished samples, published on the tick they finish."""
+    return _k(sampler_id, "sampler", "samples")
+
+
+def sampler_alive(sampler_id: str) -> str:
+    """Liveliness token of a simulator that samples (lockstep mode)."""
+    return alive(sampler_id, "sampler")
+
+
 # --- collector ---------------------------------------------------------------------------------
 def collector_alive() -> str:
     """Liveliness token of the collector."""

@@ -1,4 +1,4 @@
-"""Collector service."""
-from services.collector.core import PRESETS, CollectorConfig, SettleTracker, WorkQueue, plan
+"""Collector service: postures to sampler stacks, samples into a dataset."""
+from services.collector.core import PRESETS, CollectorConfig, WorkQueue, plan
 
-__all__ = ["PRESETS", "CollectorConfig", "SettleTracker", "WorkQueue", "plan"]
+__all__ = ["PRESETS", "CollectorConfig", "WorkQueue", "plan"]

@@ -1,18 +1,23 @@
-"""Collector logic, pure: postures and payloads per preset, the work queue, equilibrium detection.
+"""Collector logic, pure: the dataset a configuration means, and the work queue. No Zenoh, no clock
+(times are passed in).
 
-No Zenoh and no clock: simulator time is passed in. The service (main.py) feeds it STATE messages
-and sends what it decides (teleports, payloads) to the sampler stacks.
+A dataset is a pure function of its configuration: ``plan(cfg)`` gives every posture and payload
+(row index = posture id), the sampler stacks run each posture as an episode under ``settle_rule(cfg)``
+(services/sim/sampling.py), and the rows they send back do not depend on which stack ran which
+posture, when, or how often (docs/data.md).
 """
+from __future__ import annotations
+
+import dataclasses
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from shared.sampling import SETTLE_MODES, SettleRule
 from shared.config import require
 from shared.workspace import grid_postures, uniform_postures
 
-SETTLE_MODES = ("detect", "fixed")
-TRANSITIONS = ("teleport", "drive")
 GENERATORS = ("grid", "uniform")
 
 # The six datasets of the paper (Sec. IV), each a named preset. Seeds differ so that the random
@@ -32,13 +37,17 @@ PRESETS = {
     "uniform_3kg": dict(payload_kg_min=3.0, payload_kg_max=3.0, seed=113, generator="uniform", count=15625),
     "uniform_5kg": dict(payload_kg_min=5.0, payload_kg_max=5.0, seed=115, generator="uniform", count=15625),
 }
+# What a dataset *is*: a resumed run must agree on these with the manifest it finds.
+IDENTITY_FIELDS = ("generator", "values_per_joint", "count", "seed", "payload_kg_min", "payload_kg_max",
+                   "payload_cog_m", "settle_mode", "fixed_wait_s", "settle_timeout_s", "qd_tol_radps",
+                   "dtau_tol_nm", "window_s", "pos_tol_rad")
 
 
 @dataclass(frozen=True)
 class CollectorConfig:
     SECTION = "collector"
     dataset_dir: str = field(default="data/fixed_0kg", metadata={"help": "output dataset directory"})
-    preset: str = field(default="", metadata={"help": f"named dataset preset: {', '.join(PRESETS)} (sets payload and seed; uniform_*: generator and count too)"})
+    preset: str = field(default="", metadata={"help": f"named dataset preset: {', '.join(PRESETS)} (payload, seed; uniform_*: generator, count); flags given explicitly win over it"})
     generator: str = field(default="grid", metadata={"help": "grid (n^6 Cartesian product, the paper's) | uniform"})
     values_per_joint: int = field(default=5, metadata={"help": "grid: random values per joint (5 -> 15625 postures)"})
     count: int = field(default=1000, metadata={"help": "uniform: number of postures"})
@@ -48,15 +57,14 @@ class CollectorConfig:
     payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "payload CoG in the flange frame"})
     settle_mode: str = field(default="detect", metadata={"help": "detect (equilibrium detector) | fixed (the paper's wait)"})
     fixed_wait_s: float = field(default=3.5, metadata={"help": "fixed mode: simulated wait before recording"})
-    settle_timeout_s: float = field(default=3.0, metadata={"help": "detect mode: record flagged unsettled after this"})
+    settle_timeout_s: float = field(default=3.0, metadata={"help": "detect mode: record flagged unsettled after this much simulated time"})
     qd_tol_radps: float = field(default=1e-3, metadata={"help": "equilibrium: every |qd| below this"})
     dtau_tol_nm: float = field(default=2e-4, metadata={"help": "equilibrium: every torque change per tick below this"})
-    window_s: float = field(default=0.01, metadata={"help": "equilibrium: both tolerances held for this long"})
-    pos_tol_rad: float = field(default=1e-3, metadata={"help": "equilibrium: every |q - target| below this"})
-    transition: str = field(default="teleport", metadata={"help": "teleport (default) | drive (PID moves the arm there)"})
+    window_s: float = field(default=0.01, metadata={"help": "equilibrium: the tolerances held for this long (simulated time)"})
+    pos_tol_rad: float = field(default=1e-3, metadata={"help": "equilibrium: every |q - posture| below this"})
     shard_rows: int = field(default=2048, metadata={"help": "rows per shard written"})
-    static_query_timeout_s: float = field(default=5.0, metadata={"help": "static-torque query timeout"})
-    min_samplers: int = field(default=1, metadata={"help": "wait for this many samplers before starting"})
+    assign_timeout_s: float = field(default=60.0, metadata={"help": "wall time after which an unanswered posture goes back to the queue"})
+    min_samplers: int = field(default=1, metadata={"help": "hand out no work before this many samplers have joined"})
     discovery_timeout_s: float = field(default=60.0, metadata={"help": "give up when no sampler is seen this long"})
     progress_period_s: float = field(default=1.0, metadata={"help": "progress line period (0: off)"})
 
@@ -67,17 +75,27 @@ class CollectorConfig:
         require(0 <= self.payload_kg_min <= self.payload_kg_max, "need 0 <= payload_kg_min <= payload_kg_max")
         require(len(self.payload_cog_m) == 3, "payload_cog_m needs 3 values")
         require(self.settle_mode in SETTLE_MODES, f"settle_mode must be one of {SETTLE_MODES}")
-        require(self.transition in TRANSITIONS, f"transition must be one of {TRANSITIONS}")
-        for name in ("fixed_wait_s", "settle_timeout_s", "qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad", "static_query_timeout_s"):
+        for name in ("fixed_wait_s", "settle_timeout_s", "qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad",
+                     "assign_timeout_s"):
             require(getattr(self, name) > 0, f"{name} must be > 0")
         require(self.shard_rows >= 1 and self.min_samplers >= 1, "shard_rows and min_samplers must be >= 1")
 
-    def resolved(self) -> "CollectorConfig":
-        """The config with its preset's payload and seed filled in."""
-        if not self.preset:
-            return self
-        from dataclasses import replace
-        return replace(self, **PRESETS[self.preset])
+    @classmethod
+    def with_preset(cls, explicit: dict) -> "CollectorConfig":
+        """The config from the values given explicitly (settings file, flags) over the named preset's
+        over the defaults: an explicit flag always wins."""
+        preset = explicit.get("preset", "")
+        require(preset == "" or preset in PRESETS, f"preset must be one of {list(PRESETS)}, got {preset!r}")
+        return cls(**{**PRESETS.get(preset, {}), **explicit})
+
+    def identity(self) -> dict:
+        d = dataclasses.asdict(self)
+        return {k: (list(d[k]) if isinstance(d[k], tuple) else d[k]) for k in IDENTITY_FIELDS}
+
+
+def settle_rule(cfg: CollectorConfig) -> SettleRule:
+    return SettleRule(cfg.settle_mode, cfg.qd_tol_radps, cfg.dtau_tol_nm, cfg.window_s, cfg.pos_tol_rad,
+                      cfg.settle_timeout_s, cfg.fixed_wait_s)
 
 
 def plan(cfg: CollectorConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -93,103 +111,75 @@ def plan(cfg: CollectorConfig) -> tuple[np.ndarray, np.ndarray]:
 
 
 class WorkQueue:
-    """Posture ids to hand out. Each id is in exactly one of pending, in flight (sampler, arm), done."""
+    """Posture ids to hand out. An id is pending, out (assigned to samplers: at least one), or done.
+
+    The first result for an id completes it (every result for it is the same row: any later one is a
+    duplicate). An id out for longer than the timeout goes back to the queue while the sampler that
+    holds it may still answer; each sampler's outstanding ids occupy its capacity until it answers
+    or leaves."""
 
     def __init__(self, ids, done=()):
         self.done = set(int(i) for i in done)
         self.pending = deque(int(i) for i in ids if int(i) not in self.done)
-        self.in_flight: dict[int, tuple[str, int]] = {}
+        self._queued = set(self.pending)
+        self.out: dict[int, float] = {}                 # id -> when it was last handed out
+        self.outstanding: dict[str, set[int]] = {}      # sampler -> ids it holds
 
-    def take(self, sampler: str, arm: int) -> int | None:
-        if not self.pending:
-            return None
-        pid = self.pending.popleft()
-        self.in_flight[pid] = (sampler, arm)
-        return pid
+    def take(self, sampler: str, now: float) -> int | None:
+        while self.pending:
+            pid = self.pending.popleft()
+            self._queued.discard(pid)
+            if pid in self.done:
+                continue
+            self.out[pid] = now
+            self.outstanding.setdefault(sampler, set()).add(pid)
+            return pid
+        return None
 
-    def complete(self, pid: int, sampler: str, arm: int) -> bool:
-        """Accept a result only from the arm that holds the id (late or foreign results are refused)."""
-        if self.in_flight.get(pid) != (sampler, arm):
-            return False
-        del self.in_flight[pid]
+    def held(self, sampler: str) -> int:
+        return len(self.outstanding.get(sampler, ()))
+
+    def answer(self, sampler: str, pid: int) -> str:
+        """A result for pid from sampler: "new" (record it), "duplicate" (done already) or "foreign"
+        (this sampler never held it: ignore)."""
+        held = self.outstanding.get(sampler, set())
+        if pid not in held:
+            return "foreign"
+        held.discard(pid)
+        if pid in self.done:
+            return "duplicate"
         self.done.add(pid)
-        return True
+        self.out.pop(pid, None)
+        if pid in self._queued:          # it had timed out and gone back: no longer wanted
+            self._queued.discard(pid)
+            self.pending.remove(pid)
+        return "new"
 
-    def give_back(self, pid: int) -> None:
-        """Return an in-flight id to the front of the queue (its result was lost)."""
-        if self.in_flight.pop(pid, None) is not None:
+    def _requeue(self, pid: int) -> None:
+        if pid not in self.done and pid not in self._queued:
             self.pending.appendleft(pid)
+            self._queued.add(pid)
 
     def release(self, sampler: str) -> list[int]:
-        """A sampler is gone: its in-flight ids go back to the front of the queue."""
-        lost = sorted(pid for pid, (s, _) in self.in_flight.items() if s == sampler)
+        """A sampler is gone: what it held goes back to the front of the queue."""
+        lost = sorted(self.outstanding.pop(sampler, set()) - self.done)
         for pid in reversed(lost):
-            del self.in_flight[pid]
-            self.pending.appendleft(pid)
+            self.out.pop(pid, None)
+            self._requeue(pid)
         return lost
+
+    def expire(self, now: float, timeout_s: float) -> list[int]:
+        """Ids out for longer than timeout_s go back to the queue (their holders may still answer)."""
+        late = sorted(pid for pid, t in self.out.items() if now - t > timeout_s)
+        for pid in reversed(late):
+            del self.out[pid]
+            self._requeue(pid)
+        return late
 
     @property
     def finished(self) -> bool:
-        return not self.pending and not self.in_flight
+        return not self.pending and not self.out
 
-
-class SettleTracker:
-    """Equilibrium detection for the K arms of one sampler, vectorised.
-
-    An arm is at equilibrium once every |qd| < qd_tol, every per-tick torque change < dtau_tol and
-    every |q - target| < pos_tol (so a drive that has not begun is not mistaken for rest) have held
-    for window_s of simulated time. In 'fixed' mode the sample is taken fixed_wait_s after
-    the arm arrived (the paper's 3.5 s), flagged settled if the detector agrees at that moment. In
-    'detect' mode an arm that has not settled after settle_timeout_s is recorded, flagged unsettled.
-    """
-
-    def __init__(self, arms: int, cfg: CollectorConfig):
-        self.cfg = cfg
-        self.arms = arms
-        self.posture = np.full(arms, -1)          # posture id per arm, -1 idle
-        self.target = np.zeros((arms, 6))
-        self.expected_epoch = np.zeros(arms)      # teleport epoch that marks arrival
-        self.start = np.full(arms, np.nan)        # sim time the arm arrived
-        self.quiet_since = np.full(arms, np.nan)
-        self.prev_tau = np.zeros((arms, 6))
-        self.prev_time = np.full(arms, np.nan)
-        self.prev_seq = np.zeros(arms)
-
-    def assign(self, arm: int, posture_id: int, target_q, expected_epoch: float) -> None:
-        self.posture[arm] = posture_id
-        self.target[arm] = target_q
-        self.expected_epoch[arm] = expected_epoch
-        self.start[arm] = np.nan
-        self.quiet_since[arm] = np.nan
-        self.prev_time[arm] = np.nan
-
-    def idle(self, arm: int) -> None:
-        self.posture[arm] = -1
-
-    def update(self, sim_time_s: float, q, qd, tau, epoch, seq: int):
-        """Feed one state; returns (done arms, settled flags, settle_s) for the arms finished now.
-
-        States may be skipped (the collector reads the newest few): a torque change is divided by
-        the number of ticks between the two states seen (seq difference)."""
-        cfg = self.cfg
-        active = (self.posture >= 0) & (epoch >= self.expected_epoch)
-        arrived = active & np.isnan(self.start)
-        self.start[arrived] = sim_time_s
-        fresh = active & ~np.isnan(self.prev_time)
-        quiet = (np.abs(qd).max(axis=1) < cfg.qd_tol_radps) & fresh & \
-                (np.abs(tau - self.prev_tau).max(axis=1) < cfg.dtau_tol_nm * np.maximum(seq - self.prev_seq, 1)) & \
-                (np.abs(q - self.target).max(axis=1) < cfg.pos_tol_rad)
-        self.prev_tau[active] = tau[active]
-        self.prev_time[active] = sim_time_s
-        self.prev_seq[active] = seq
-        start_quiet = quiet & np.isnan(self.quiet_since)
-        self.quiet_since[start_quiet] = sim_time_s
-        self.quiet_since[~quiet] = np.nan
-        settled = quiet & (sim_time_s - self.quiet_since >= cfg.window_s - 1e-9)
-        waited = sim_time_s - self.start
-        if cfg.settle_mode == "detect":
-            done = active & (settled | (waited >= cfg.settle_timeout_s))
-        else:
-            done = active & (waited >= cfg.fixed_wait_s - 1e-9)
-        arms = np.flatnonzero(done)
-        return arms, settled[arms], waited[arms]
+    @property
+    def in_flight(self) -> int:
+        return len(self.out)

@@ -1,14 +1,23 @@
-"""Collector service: hands postures to sampler stacks, records equilibrium samples into a dataset.
+"""Collector service: hands postures to sampler stacks and writes the samples they return into a dataset.
 
-Samplers are found by liveliness (``ahl/*/alive/sim``): one that joins mid-run gets work at once;
-one that disappears (kill -9 included) has its in-flight postures put back at the front of the
-queue. A sample is written only once the simulator's exact static torque for it has come back;
-shards are written atomically, so after a crash the same command resumes where it stopped.
+Samplers (lockstep simulators, liveliness ``ahl/*/alive/sampler``) are joined when they appear: the
+collector checks that each simulates the dataset's robot, gives it the job (a token and the settle
+rule, acknowledged before any assignment) and keeps it filled up to its capacity. A sampler decides
+equilibrium itself, on every tick, and answers with finished samples (services/sim/sampling.py), so
+nothing here can change a row: not its speed, not a stall, not a restart. A sampler that disappears
+has the postures it held put back at the front of the queue; a posture not answered within
+assign_timeout_s goes back too (the first answer for a posture wins: every answer is the same row).
+Shards are written on a thread of their own, atomically, so after a crash the same command resumes
+where it stopped; a finished dataset's manifest records the content hash of its rows.
 """
+from __future__ import annotations
+
 import json
 import logging
+import os
 import queue
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,53 +25,70 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from services.collector.core import CollectorConfig, SettleTracker, WorkQueue, plan
+from services.collector.core import CollectorConfig, WorkQueue, plan, settle_rule
 from shared import codec, keys
-from shared.codec import STATUS_EPOCH, STATUS_PAYLOAD_KG, CodecError, Kind
-from shared.config import as_dict
-from shared.dataset import ShardWriter, read_dataset, read_manifest, shard_paths, write_manifest
+from shared.codec import CodecError, Kind
+from shared.config import as_dict, explicit_values
+from shared.dataset import ShardWriter, content_hash, read_dataset, read_manifest, shard_paths, write_manifest
 from shared.service import Periodic, Service, parse, serve
+from shared.ur5.description import compatibility
 
 SERVICE = "collector"
-STATE_RING = 16
-IDLE_SLEEP_S = 2e-4  # nothing to read: yield the core to the simulator and the PID
+IDLE_WAIT_S = 0.01
 
 
 @dataclass
-class Sample:
-    """One finished posture, waiting for its exact static torque."""
-    posture_id: int
-    arm: int
-    q: np.ndarray
-    tau: np.ndarray
-    payload: np.ndarray     # mass kg, CoG xyz m
-    sampler: str
-    settle_s: float
-    settled: bool
-    tau_static: np.ndarray | None = None   # filled in by the simulator's answer
-
-
 class Sampler:
     """What the collector knows of one sampler stack."""
-
-    def __init__(self, session, sid: str):
-        self.sid = sid
-        self.arms = None
-        self.tracker = None
-        self.targets = None
-        self.epoch = None
-        self.samples = 0
-        block = zenoh.CongestionControl.BLOCK
-        # A ring buffer in Zenoh, read without a Python callback: a slow collector drops old states
-        # instead of pushing back on the simulator (whose state publisher blocks when congested).
-        self.sub = session.declare_subscriber(keys.sim_state(sid), zenoh.handlers.RingChannel(STATE_RING))
-        self.pubs = {name: session.declare_publisher(fn(sid), congestion_control=block)
-                     for name, fn in (("teleport", keys.sim_teleport), ("payload", keys.sim_payload), ("target", keys.pid_target))}
+    sid: str
+    capacity: int
+    arms: int
+    period_s: float
+    sub: object
+    pub: object
+    samples: int = 0
 
     def close(self):
         self.sub.undeclare()
-        for p in self.pubs.values():
-            p.undeclare()
+        self.pub.undeclare()
+
+
+class ShardThread:
+    """Writes batches of rows as shards on its own thread: the collector's loop never waits on disk."""
+
+    def __init__(self, writer: ShardWriter, log: logging.Logger):
+        self.writer, self.log = writer, log
+        self.queue: queue.Queue = queue.Queue()
+        self.error: Exception | None = None
+        self.thread = threading.Thread(target=self._work, daemon=True, name="shard-writer")
+        self.thread.start()
+
+    def _work(self):
+        while (batch := self.queue.get()) is not None:
+            try:
+                self.writer.write(batch)
+            except Exception as e:  # noqa: BLE001 - any write failure ends the run, reported by the loop
+                self.error = e
+                self.log.error("cannot write a shard: %s", e)
+
+    def put(self, batch: dict) -> None:
+        self.queue.put(batch)
+
+    def close(self) -> None:
+        """Write what is queued and end the thread."""
+        self.queue.put(None)
+        self.thread.join()
+
+
+def _batch(rows: list[dict]) -> dict:
+    q, tau, pay, static = (np.array([r[a] for r in rows]) for a in ("q", "tau", "payload", "tau_static"))
+    batch = {"posture_id": np.array([r["posture_id"] for r in rows], dtype=np.int64), "payload_kg": pay[:, 0],
+             "cog_x_m": pay[:, 1], "cog_y_m": pay[:, 2], "cog_z_m": pay[:, 3],
+             "sampler": np.array([r["sampler"] for r in rows], dtype=object),
+             "settle_s": np.array([r["settle_s"] for r in rows]), "settled": np.array([r["settled"] for r in rows], dtype=bool)}
+    for j in range(6):
+        batch[f"q{j + 1}"], batch[f"tau{j + 1}"], batch[f"tau_static{j + 1}"] = q[:, j], tau[:, j], static[:, j]
+    return batch
 
 
 class Collector(Service):
@@ -72,25 +98,26 @@ class Collector(Service):
         super().__init__(session, cfg, log, keys.collector_alive(), None)
         self.q_plan, self.payload_plan = plan(cfg)
         self.total = len(self.q_plan)
+        self.rule = settle_rule(cfg)
+        self.token = int.from_bytes(os.urandom(6), "little") | 1     # this run's job: 1..2^48
         self.dir = Path(cfg.dataset_dir)
         self.robot = None     # the robot description every sampler must share (the manifest's "robot")
         done = self._resume()
         self.work = WorkQueue(range(self.total), done)
         self.resumed = len(done)
-        self.writer = ShardWriter(self.dir, sampler=SERVICE, split_seed=cfg.seed)
+        self.shards = ShardThread(ShardWriter(self.dir, sampler=SERVICE, split_seed=cfg.seed), log)
         self._write_manifest(complete=False)
-        self.events = queue.SimpleQueue()
+        self.events = queue.SimpleQueue()      # (kind, sid, payload)
         self.samplers: dict[str, Sampler] = {}
-        self.rows: list[Sample] = []
-        self.awaiting: dict[int, tuple] = {}  # query token -> (sid, samples, deadline)
-        self._token_seq = 0
+        self.rows: list[dict] = []
         self.complete = False
-        self.counters.update(samples=0, unsettled=0, requeued=0, static_timeouts=0, refused=0, joins=0, losses=0,
-                             robot_mismatch=0)
+        self._working = False
+        self.counters.update(samples=0, unsettled=0, requeued=0, timed_out=0, duplicates=0, refused=0, joins=0,
+                             losses=0, robot_mismatch=0)
         self.started = time.monotonic()
-        self._done_at_start = len(done)
         self.pub_progress = self.declare(session.declare_publisher(keys.collector_progress()))
-        self.declare(session.liveliness().declare_subscriber(keys.alive_all("sim"), self._on_liveliness, history=True))
+        self.declare(session.liveliness().declare_subscriber(keys.alive_all("sampler"), self._on_liveliness,
+                                                             history=True))
 
     # --- dataset ------------------------------------------------------------------------------
     def manifest_config(self) -> dict:
@@ -105,10 +132,9 @@ class Collector(Service):
             return set()
         manifest = read_manifest(self.dir)
         self.robot = manifest.get("robot")
-        old = manifest.get("config", {})
-        keep = ("generator", "values_per_joint", "count", "seed", "payload_kg_min", "payload_kg_max", "payload_cog_m")
-        mine = self.manifest_config()
-        diff = {k: (old.get(k), mine[k]) for k in keep if old.get(k) != (list(mine[k]) if isinstance(mine[k], tuple) else mine[k])}
+        old = CollectorConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in manifest.get("config", {}).items()
+                                 if k in CollectorConfig.__dataclass_fields__})
+        diff = {k: (v, self.cfg.identity()[k]) for k, v in old.identity().items() if v != self.cfg.identity()[k]}
         if diff:
             raise SystemExit(f"{self.dir} holds another dataset (differs in {diff}); choose another --dataset-dir")
         ids = read_dataset(self.dir, columns=["posture_id"])["posture_id"]
@@ -116,58 +142,67 @@ class Collector(Service):
         return set(ids.tolist())
 
     def flush(self) -> None:
-        if not self.rows:
-            return
-        rows = self.rows
-        q, tau, pay, static = (np.array([getattr(r, a) for r in rows]) for a in ("q", "tau", "payload", "tau_static"))
-        batch = {"posture_id": np.array([r.posture_id for r in rows], dtype=np.int64), "payload_kg": pay[:, 0],
-                 "cog_x_m": pay[:, 1], "cog_y_m": pay[:, 2], "cog_z_m": pay[:, 3],
-                 "sampler": np.array([r.sampler for r in rows], dtype=object),
-                 "settle_s": np.array([r.settle_s for r in rows]), "settled": np.array([r.settled for r in rows], dtype=bool)}
-        for j in range(6):
-            batch[f"q{j + 1}"], batch[f"tau{j + 1}"], batch[f"tau_static{j + 1}"] = q[:, j], tau[:, j], static[:, j]
-        self.writer.write(batch)
-        self.rows = []
+        if self.rows:
+            self.shards.put(_batch(self.rows))
+            self.rows = []
 
-    # --- events ------------------------------------------------------------------------------
+    # --- samplers -----------------------------------------------------------------------------
     def _on_liveliness(self, sample) -> None:
-        self.events.put(("join" if sample.kind == zenoh.SampleKind.PUT else "leave", keys.sampler_of(sample.key_expr), None))
+        self.events.put(("join" if sample.kind == zenoh.SampleKind.PUT else "leave", str(sample.key_expr), None))
 
-    def _query_robot(self, sid: str) -> dict | None:
-        for reply in self.session.get(keys.sim_robot(sid), timeout=5.0):
-            if reply.ok is not None:
-                try:
-                    robot = json.loads(reply.ok.payload.to_bytes())
-                except ValueError:
-                    continue
-                if isinstance(robot, dict) and "hash" in robot:
-                    return robot
+    def _query_json(self, key: str, payload: bytes | None = None, timeout_s: float = 5.0) -> dict | None:
+        for reply in self.session.get(key, payload=payload, timeout=timeout_s):
+            if reply.ok is None:
+                self.log.warning("%s: %s", key, reply.err.payload.to_bytes().decode(errors="replace"))
+                continue
+            try:
+                d = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            if isinstance(d, dict):
+                return d
         return None
 
-    def join(self, sid: str) -> None:
-        if sid in self.samplers:
-            return
+    def join(self, key: str) -> None:
         try:
+            sid = keys.sampler_of(key)
             keys.check_id(sid)
         except ValueError as e:
             self.rejections.reject("liveliness", e)
             return
-        robot = self._query_robot(sid)
-        if robot is None or (self.robot is not None and robot.get("hash") != self.robot.get("hash")):
+        if sid in self.samplers:
+            return
+        robot = self._query_json(keys.sim_robot(sid))
+        problem = "it gave no robot description" if robot is None else None
+        if problem is None and self.robot is not None:
+            problem = compatibility(robot, self.robot)
+        if problem is not None:
             self.counters["robot_mismatch"] += 1
-            self.log.error("sampler %s refused: %s", sid, "it gave no robot description" if robot is None else
-                           f"it simulates robot {robot.get('hash', '')[:12]}, this dataset holds "
-                           f"{self.robot.get('hash', '')[:12]} ({(robot.get('profile') or {}).get('name')!r} vs "
-                           f"{(self.robot.get('profile') or {}).get('name')!r})")
+            self.log.error("sampler %s refused: %s", sid, problem)
+            return
+        ack = self._query_json(keys.sampler_job(sid), json.dumps(
+            {"token": self.token, "settle_rule": as_dict(self.rule)}).encode())
+        if ack is None or ack.get("token") != self.token or not isinstance(ack.get("capacity"), int) \
+                or not 1 <= ack["capacity"] <= codec.MAX_ARMS:
+            self.log.error("sampler %s refused: it did not take the job (%s)", sid, ack)
             return
         if self.robot is None:
             self.robot = robot
             self._write_manifest(complete=False)
-        self.samplers[sid] = Sampler(self.session, sid)
+        sub = self.session.declare_subscriber(keys.sampler_samples(sid), lambda s, sid=sid: self.events.put(
+            ("samples", sid, s.payload.to_bytes())))
+        pub = self.session.declare_publisher(keys.sampler_assign(sid), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.samplers[sid] = Sampler(sid, ack["capacity"], ack.get("arms", 0), float(ack.get("control_period_s", 0.002)),
+                                     sub, pub)
         self.counters["joins"] += 1
-        self.log.info("sampler joined: %s", sid)
+        self.log.info("sampler joined: %s (%s arms, capacity %d)", sid, ack.get("arms"), ack["capacity"])
+        self.feed()
 
-    def leave(self, sid: str) -> None:
+    def leave(self, key: str) -> None:
+        try:
+            sid = keys.sampler_of(key)
+        except ValueError:
+            return
         smp = self.samplers.pop(sid, None)
         if smp is None:
             return
@@ -175,143 +210,86 @@ class Collector(Service):
         lost = self.work.release(sid)
         self.counters["losses"] += 1
         self.counters["requeued"] += len(lost)
-        self.log.warning("sampler lost: %s; %d in-flight postures re-queued", sid, len(lost))
-        self.feed_idle()
+        self.log.warning("sampler lost: %s; %d postures it held re-queued", sid, len(lost))
+        self.feed()
 
-    def on_state(self, sid: str, raw: bytes) -> None:
+    # --- work ---------------------------------------------------------------------------------
+    def feed(self) -> None:
+        """Fill every sampler up to its capacity (once min_samplers have joined: from then on, work
+        goes out whoever is left)."""
+        if not self._working:
+            if len(self.samplers) < self.cfg.min_samplers:
+                return
+            self._working = True
+        now = time.monotonic()
+        for smp in self.samplers.values():
+            ids = []
+            while self.work.held(smp.sid) < smp.capacity and (pid := self.work.take(smp.sid, now)) is not None:
+                ids.append(pid)
+            if not ids:
+                continue
+            ids = np.array(ids)
+            pay = np.zeros((len(ids), 6))
+            pay[:, :4] = self.payload_plan[ids]
+            meta = np.zeros((len(ids), 6))
+            meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = ids, self.token
+            smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], pay, meta))
+
+    def on_samples(self, sid: str, raw: bytes) -> None:
         smp = self.samplers.get(sid)
         if smp is None:
             return
         try:
-            msg = codec.decode(raw, Kind.STATE, smp.arms)
+            msg = codec.decode(raw, Kind.SAMPLES)
         except CodecError as e:
-            self.rejections.reject(f"state/{sid}", e)
+            self.rejections.reject(f"samples/{sid}", e)
             return
-        epoch = msg["status"][:, STATUS_EPOCH]
-        if smp.arms is None:
-            smp.arms = msg.arms
-            smp.tracker = SettleTracker(msg.arms, self.cfg)
-            smp.targets = msg["q"].copy()
-            smp.epoch = epoch.copy()
-            self.log.info("sampler %s simulates %d arm(s)", sid, msg.arms)
-            self.assign(smp, np.arange(msg.arms))
-            return
-        smp.epoch = epoch.copy()
-        arms, settled, waited = smp.tracker.update(msg.sim_time_s, msg["q"], msg["qd"], msg["tau"], epoch, msg.seq)
-        if arms.size == 0:
-            return
-        samples = []
-        for a, ok, w in zip(arms, settled, waited):
-            pid = int(smp.tracker.posture[a])
-            planned = self.payload_plan[pid]
-            if abs(msg["status"][a, STATUS_PAYLOAD_KG] - planned[0]) > 1e-9:
-                self.work.give_back(pid)  # the sim did not carry the payload asked for: redo
+        meta = msg["meta"]
+        for i in range(msg.arms):
+            pid_f, token = meta[i, codec.META_POSTURE_ID], meta[i, codec.META_TOKEN]
+            if token != self.token:
+                self.rejections.reject(f"samples/{sid}", "a sample of another job")
+                continue
+            pid = int(pid_f)
+            if pid != pid_f or not 0 <= pid < self.total or \
+                    not np.array_equal(msg["payload"][i, :4], self.payload_plan[pid]):
+                self.counters["refused"] += 1
+                self.rejections.reject(f"samples/{sid}", f"sample {pid_f} does not match the plan")
+                continue
+            verdict = self.work.answer(sid, pid)
+            if verdict == "foreign":
                 self.counters["refused"] += 1
                 continue
-            samples.append(Sample(pid, int(a), msg["q"][a].copy(), msg["tau"][a].copy(), planned.copy(), sid,
-                                  float(w), bool(ok)))
-        self._query_static(sid, samples)
-        self.assign(smp, arms)
-
-    def _query_static(self, sid: str, samples: list) -> None:
-        if not samples:
-            return
-        self._token_seq += 1
-        token = self._token_seq
-        q = np.array([s.q for s in samples])
-        pay = np.zeros((len(samples), 6))
-        pay[:, :4] = [s.payload for s in samples]
-        self.awaiting[token] = (sid, samples, time.monotonic() + self.cfg.static_query_timeout_s)
-        request = codec.encode(Kind.STATIC_REQUEST, token, 0.0, q, pay)
-
-        def on_reply(reply, token=token):
-            self.events.put(("static", token, reply.ok.payload.to_bytes() if reply.ok is not None else None))
-
-        self.session.get(keys.sim_static_torque(sid), on_reply, payload=request,
-                         timeout=self.cfg.static_query_timeout_s)
-
-    def on_static(self, token: int, raw) -> None:
-        entry = self.awaiting.pop(token, None)
-        if entry is None:
-            return
-        sid, samples, _ = entry
-        try:
-            if raw is None:
-                raise CodecError("the simulator refused the static-torque query")
-            static = codec.decode(raw, Kind.STATIC_REPLY, len(samples))["tau"]
-        except CodecError as e:
-            self.rejections.reject("static_reply", e)
-            for s in samples:
-                self.work.give_back(s.posture_id)
-            self.feed_idle()
-            return
-        for s, tau_static in zip(samples, static):
-            if not self.work.complete(s.posture_id, s.sampler, s.arm):
-                continue  # re-queued meanwhile (its sampler was lost): the new holder records it
-            s.tau_static = tau_static.copy()
-            self.rows.append(s)
+            if verdict == "duplicate":
+                self.counters["duplicates"] += 1
+                continue
+            settled = bool(meta[i, codec.META_SETTLED])
+            self.rows.append({"posture_id": pid, "q": msg["q"][i].copy(), "tau": msg["tau"][i].copy(),
+                              "tau_static": msg["tau_static"][i].copy(), "payload": self.payload_plan[pid],
+                              "sampler": sid, "settled": settled,
+                              "settle_s": meta[i, codec.META_SETTLE_TICKS] * smp.period_s})
             self.counters["samples"] += 1
-            self.counters["unsettled"] += not s.settled
-            if s.sampler in self.samplers:
-                self.samplers[s.sampler].samples += 1
+            self.counters["unsettled"] += not settled
+            smp.samples += 1
         if len(self.rows) >= self.cfg.shard_rows:
             self.flush()
+        self.feed()
 
     def check_timeouts(self) -> None:
-        now = time.monotonic()
-        for token in [t for t, (_, _, deadline) in self.awaiting.items() if deadline < now]:
-            _, samples, _ = self.awaiting.pop(token)
-            self.counters["static_timeouts"] += 1
-            for s in samples:
-                self.work.give_back(s.posture_id)
-            self.log.warning("static-torque query timed out: %d postures re-queued", len(samples))
-        self.feed_idle()
+        late = self.work.expire(time.monotonic(), self.cfg.assign_timeout_s)
+        if late:
+            self.counters["timed_out"] += len(late)
+            self.log.warning("%d postures unanswered for %.0f s: back in the queue", len(late), self.cfg.assign_timeout_s)
+            self.feed()
 
-    # --- handing out work -----------------------------------------------------------------------
-    def assign(self, smp: Sampler, arms) -> None:
-        """Give the next postures to these arms of one sampler (arms left without work go idle)."""
-        teleport = np.full((smp.arms, 6), np.nan)
-        payload = np.full((smp.arms, 4), np.nan)
-        given = False
-        for a in arms:
-            pid = self.work.take(smp.sid, int(a))
-            if pid is None:
-                smp.tracker.idle(int(a))
-                continue
-            q = self.q_plan[pid]
-            payload[a] = self.payload_plan[pid]
-            if self.cfg.transition == "teleport":
-                teleport[a] = q
-                smp.tracker.assign(int(a), pid, q, smp.epoch[a] + 1)
-            else:
-                smp.targets[a] = q
-                smp.tracker.assign(int(a), pid, q, smp.epoch[a])
-            given = True
-        if not given:
-            return
-        smp.pubs["payload"].put(codec.encode(Kind.PAYLOAD, 0, 0.0, payload))  # before the move: same link, in order
-        if self.cfg.transition == "teleport":
-            smp.pubs["teleport"].put(codec.encode(Kind.TELEPORT, 0, 0.0, teleport))
-        else:
-            smp.pubs["target"].put(codec.encode(Kind.TARGET, 0, 0.0, smp.targets))
-
-    def feed_idle(self) -> None:
-        if not self.work.pending:
-            return
-        for smp in self.samplers.values():
-            if smp.tracker is not None:
-                idle = np.flatnonzero(smp.tracker.posture < 0)
-                if idle.size:
-                    self.assign(smp, idle)
-
-    # --- progress ---------------------------------------------------------------------------------
+    # --- progress -----------------------------------------------------------------------------
     def progress(self) -> dict:
         done = len(self.work.done)
         elapsed = time.monotonic() - self.started
-        rate = (done - self._done_at_start) / elapsed if elapsed > 0 else 0.0
+        rate = (done - self.resumed) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - done) / rate if rate > 0 else None
         return dict(**self.base_stats(), done=done, total=self.total, samples_per_s=rate, eta_s=eta,
-                    elapsed_s=elapsed, in_flight=len(self.work.in_flight), pending=len(self.work.pending),
+                    elapsed_s=elapsed, in_flight=self.work.in_flight, pending=len(self.work.pending),
                     per_sampler={s.sid: s.samples for s in self.samplers.values()}, complete=self.complete)
 
     def stats(self) -> dict:
@@ -327,35 +305,24 @@ class Collector(Service):
               f"ETA {eta} | {per}   ", end="", file=sys.stderr, flush=True)
         self.pub_progress.put(json.dumps(p, sort_keys=True).encode())
 
-    # --- loop ---------------------------------------------------------------------------------------
+    # --- loop ---------------------------------------------------------------------------------
     def run(self, stop) -> bool:
         """Collect until every posture is recorded (self.complete) or stop is set."""
-        tick = Periodic(0.05)
+        tick = Periodic(0.25)
         show = Periodic(self.cfg.progress_period_s) if self.cfg.progress_period_s > 0 else None
         last_seen = time.monotonic()
         self.log.info("collecting %d postures (%d already recorded) into %s", self.total, self.resumed, self.dir)
-        while not stop.is_set():
-            if self.work.finished and not self.awaiting:
-                break
-            busy = False
-            for smp in list(self.samplers.values()):
-                while (sample := smp.sub.try_recv()) is not None:
-                    self.on_state(smp.sid, sample.payload.to_bytes())
-                    busy = True
-            while True:
-                try:
-                    ev, a, b = self.events.get_nowait()
-                except queue.Empty:
-                    break
-                busy = True
-                if ev == "static":
-                    self.on_static(a, b)
-                elif ev == "join":
-                    self.join(a)
-                elif ev == "leave":
-                    self.leave(a)
-            if not busy:
-                time.sleep(IDLE_SLEEP_S)
+        while not stop.is_set() and not self.work.finished and self.shards.error is None:
+            try:
+                kind, a, b = self.events.get(timeout=IDLE_WAIT_S)
+            except queue.Empty:
+                kind = None
+            if kind == "samples":
+                self.on_samples(a, b)
+            elif kind == "join":
+                self.join(a)
+            elif kind == "leave":
+                self.leave(a)
             if self.samplers:
                 last_seen = time.monotonic()
             elif time.monotonic() - last_seen > self.cfg.discovery_timeout_s:
@@ -366,8 +333,14 @@ class Collector(Service):
             if show is not None and show.due():
                 self.print_progress()
         self.flush()
-        self.complete = self.work.finished and not self.awaiting
-        self._write_manifest(self.complete, collector=self.progress())
+        self.shards.close()
+        if self.shards.error is not None:
+            raise SystemExit(f"{self.dir}: writing a shard failed: {self.shards.error}")
+        self.complete = self.work.finished
+        extra = {"collector": self.progress()}
+        if self.complete:
+            extra["content_hash"] = content_hash(read_dataset(self.dir))
+        self._write_manifest(self.complete, **extra)
         if show is not None:
             self.print_progress()
             print(file=sys.stderr)
@@ -388,10 +361,10 @@ def run(conf: zenoh.Config, cfg: CollectorConfig, stop, log) -> dict:
 
 
 def main(argv=None) -> None:
-    _, cfg, conf, log, stop = parse("ahl-collect", __doc__.splitlines()[0], CollectorConfig, argv,
-                                    logger=lambda a: SERVICE,
-                                    epilog="`ahl-data check DATASET` verifies a dataset.")
-    summary = run(conf, cfg.resolved(), stop, log)
+    args, _, conf, log, stop = parse("ahl-collect", __doc__.splitlines()[0], CollectorConfig, argv,
+                                     logger=lambda a: SERVICE, epilog="`ahl-data check DATASET` verifies a dataset.")
+    cfg = CollectorConfig.with_preset(explicit_values(CollectorConfig, args))
+    summary = run(conf, cfg, stop, log)
     sys.exit(0 if summary["complete"] else 3)
 
 

@@ -31,6 +31,7 @@ class PidConfig:
     ki_nm_per_rad_s: tuple[float, ...] = field(default=DEFAULT_KI, metadata={"help": "integral gains"})
     kd_nms_per_rad: tuple[float, ...] = field(default=DEFAULT_KD, metadata={"help": "derivative gains (on measurement)"})
     torque_limit_nm: tuple[float, ...] = field(default=tuple(TORQUE_LIMIT_NM), metadata={"help": "saturation"})
+    control_period_s: float = field(default=0.002, metadata={"help": "the simulator's control period: dt of one tick (must match the simulator's)"})
     watchdog_timeout_s: float = field(default=0.05, metadata={"help": "state older than this in sim time or wall time is stale"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     nice: int = field(default=-10, metadata={"help": "nice increment of the process: the loop must not starve (0: leave)"})
@@ -44,6 +45,7 @@ class PidConfig:
         require(all(np.asarray(self.torque_limit_nm) <= TORQUE_LIMIT_NM + 1e-9),
                 f"torque_limit_nm may not exceed the UR5 limits {tuple(TORQUE_LIMIT_NM)}")
         require(self.watchdog_timeout_s > 0, f"watchdog_timeout_s must be > 0, got {self.watchdog_timeout_s}")
+        require(self.control_period_s > 0, f"control_period_s must be > 0, got {self.control_period_s}")
         require(self.stats_period_s > 0, "stats_period_s must be > 0")
 
 
@@ -85,6 +87,14 @@ class PidCore:
         self.target[ok] = target[ok]
         self._holding = self._holding or bool(np.isnan(target[ok]).any())
         return ok
+
+    def on_state(self, q: np.ndarray, qd: np.ndarray, moved: np.ndarray, dt_s: float) -> np.ndarray:
+        """One tick from a state: arms that moved (their teleport epoch changed) restart their loop at
+        the posture they were put in (integral zero, target = that posture), then update. The
+        service does the same, with the targets due at that state set between the two."""
+        if moved.any():
+            self.reset(moved, q)
+        return self.update(q, qd, dt_s)
 
     def update(self, q: np.ndarray, qd: np.ndarray, dt_s: float) -> np.ndarray:
         """One control step; returns the torque command (K, 6)."""

@@ -1,11 +1,14 @@
 """PID controller service: STATE + TARGET in, TORQUE out, for all K arms of one sampler stack.
 
-Every STATE message is answered by one TORQUE message with the same seq. A teleport (the state's
-teleport epoch changed) resets that arm's integrator and makes the teleported posture its target.
-Stale state: no STATE for watchdog_timeout_s of wall time -> the PID says so and, having no state,
-sends nothing. A gap of more than watchdog_timeout_s in simulator time between two states (this
-process was starved) -> that step is not integrated. Simulator time going back (a new simulator)
--> the integrators reset and every arm holds the posture it is found in.
+Every STATE message is answered by one TORQUE message with the same seq. The integration step is
+the configured control period times the ticks since the last state handled (seq difference): never a
+difference of floating-point times. A teleport (the state's teleport epoch changed) resets that
+arm's integrator and makes the teleported posture its target. A TARGET applies at the state whose
+seq reaches the target's seq (0: the next state). Stale state: no valid STATE for
+watchdog_timeout_s of wall time -> the PID says so and, having no state, sends nothing. A gap of
+more than watchdog_timeout_s between two states (this process was starved) -> that step is not
+integrated. seq going back (a new simulator) -> the integrators reset and every arm holds the
+posture it is found in.
 """
 import logging
 import queue
@@ -14,12 +17,14 @@ import time
 import numpy as np
 import zenoh
 
-from services.pid.core import PidConfig, PidCore
+from services.pid.core import PidConfig, PidCore, target_in_limits
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, CodecError, Kind
 from shared.service import Service, parse, serve
 
 SERVICE = "pid"
+TARGET_HORIZON_TICKS = 500_000   # a target for a later tick may name one at most this far ahead
+MAX_PENDING_TARGETS = 64
 
 
 class PidService(Service):
@@ -29,7 +34,8 @@ class PidService(Service):
         sid = cfg.sampler_id
         super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.pid_stats(sid), cfg.stats_period_s)
         self.core: PidCore | None = None
-        self.counters.update(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0)
+        self.counters.update(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0, period_mismatch=0)
+        self._pending_targets: list[codec.Message] = []
         self.stale = False
         self._last_sim_time = None
         self._last_seq = None
@@ -49,21 +55,27 @@ class PidService(Service):
         self.counters["dropped_states"] += got.skipped  # a real-time loop acts on the freshest only
         return got.msg
 
-    def _apply_targets(self) -> None:
+    def _apply_targets(self, seq: int) -> None:
+        """Targets due at this state (their seq <= seq), in the order they came; later ones wait."""
         while True:
             try:
                 raw = self.targets.get_nowait()
             except queue.Empty:
-                return
+                break
             try:
                 msg = codec.decode(raw, Kind.TARGET, self.core.arms)
+                if not target_in_limits(msg["q"]).all():
+                    raise CodecError(f"arms {np.flatnonzero(~target_in_limits(msg['q'])).tolist()} outside the joint limits")
+                if msg.seq > seq + TARGET_HORIZON_TICKS or len(self._pending_targets) >= MAX_PENDING_TARGETS:
+                    raise CodecError(f"seq {msg.seq} is too far ahead of tick {seq} (or too many targets waiting)")
+                self._pending_targets.append(msg)
             except CodecError as e:
                 self.rejections.reject("target", e)
-                continue
-            ok = self.core.set_target(msg["q"])
+        due = [m for m in self._pending_targets if m.seq <= seq]
+        self._pending_targets = [m for m in self._pending_targets if m.seq > seq]
+        for msg in due:
+            self.core.set_target(msg["q"])
             self.counters["targets"] += 1
-            if not ok.all():
-                self.rejections.reject("target", f"arms {np.flatnonzero(~ok).tolist()} outside the joint limits")
 
     def handle_state(self, msg: codec.Message) -> None:
         q, qd, epochs = msg["q"], msg["qd"], msg["status"][:, STATUS_EPOCH]
@@ -75,13 +87,17 @@ class PidService(Service):
             # The simulator offered the same state again: answer the same command, integrate nothing.
             self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, self._last_tau))
             return
-        # Simulator time is the truth (in lockstep the wall clock says nothing about the arm).
-        dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
-        if self._last_sim_time is not None and dt <= 0:
-            # Time went back: a new simulator. Nothing of the old loop state applies.
+        # Simulator ticks are the truth (in lockstep the wall clock says nothing about the arm).
+        period = self.cfg.control_period_s
+        ticks = 0 if self._last_seq is None else msg.seq - self._last_seq
+        dt = ticks * period
+        if self._last_seq is not None and ticks <= 0:
+            # seq went back: a new simulator. Nothing of the old loop state applies.
             self.counters["stale_events"] += 1
-            self.log.warning("simulator time went back (dt %.4f s): integrators reset, holding postures", dt)
+            self.log.warning("simulator seq went back (%d -> %d): integrators reset, holding postures",
+                             self._last_seq, msg.seq)
             self.core.reset(q=q)
+            self._pending_targets = []
             dt = 0.0
         elif dt > self.cfg.watchdog_timeout_s:
             # States were missed (this process was starved): the integral is still right, but one
@@ -89,12 +105,17 @@ class PidService(Service):
             self.counters["stale_events"] += 1
             self.log.warning("state gap of %.0f ms in simulator time: not integrated", dt * 1e3)
             dt = 0.0
+        elif ticks and abs((msg.sim_time_s - self._last_sim_time) - dt) > 1e-6 * max(1, ticks):
+            self.counters["period_mismatch"] += 1
+            if self.counters["period_mismatch"] == 1:
+                self.log.error("the simulator's control period is not control_period_s = %g s (%.6g s per tick): "
+                               "set the same period on both", period, (msg.sim_time_s - self._last_sim_time) / ticks)
         moved = epochs != self._epochs
         if moved.any():
-            self.core.reset(moved, q)
+            self.core.reset(moved, q)      # as PidCore.on_state does; targets due now come after
             self.counters["teleport_resets"] += int(moved.sum())
             self._epochs = epochs.copy()
-        self._apply_targets()
+        self._apply_targets(msg.seq)
         tau = self.core.update(q, qd, dt)
         self.pub_torque.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, tau))
         self.counters["states"] += 1

@@ -25,7 +25,7 @@ from shared.config import require
 from services.recorder.entities import (
     GLOBAL_EVENTS, body_path, events_path, signal_path, stats_path, world_path, wrench_arrow_path,
 )
-from shared.ur5.mjcf import arm_prefix, build_mjcf
+from shared.ur5.mjcf import DISPLAY_ARM_SPACING_M, arm_prefix, build_mjcf
 
 SAMPLER_SPACING_M = 2.0   # samplers' 3D worlds are offset along x so that they do not overlap
 
@@ -198,7 +198,7 @@ class PoseModel:
     """Forward kinematics of a sampler's K-arm model (our MJCF): body poses from q."""
 
     def __init__(self, arms: int, max_arms: int):
-        self.model = mujoco.MjModel.from_xml_string(build_mjcf(arms))
+        self.model = mujoco.MjModel.from_xml_string(build_mjcf(arms, arm_spacing_m=DISPLAY_ARM_SPACING_M))
         self.data = mujoco.MjData(self.model)
         m = self.model
         shown = min(arms, max_arms)

@@ -2,7 +2,9 @@
 
 One control tick applies a torque command (saturated at the UR5 limits) and advances
 control_period_s / physics_step_s physics steps. Teleports, payload changes and wrenches are
-applied between ticks. The reported torque is the applied one plus optional Gaussian sensor noise.
+applied between ticks. The reported torque is the applied one plus optional Gaussian sensor noise,
+drawn from a counter-based stream per arm (``keyed_normal``): an arm's noise depends on nothing the
+other arms do.
 """
 from dataclasses import dataclass, field
 
@@ -18,6 +20,30 @@ from shared.ur5.params import N_JOINTS, Q_UPRIGHT, TORQUE_LIMIT_NM
 from shared.ur5.statics import StaticTorque
 
 CLOCK_MODES = ("lockstep", "realtime")
+_U64 = np.uint64
+
+
+def _mix64(z: np.ndarray) -> np.ndarray:
+    """splitmix64's finaliser on uint64 arrays (wrapping arithmetic)."""
+    z = (z ^ (z >> _U64(30))) * _U64(0xBF58476D1CE4E5B9)
+    z = (z ^ (z >> _U64(27))) * _U64(0x94D049BB133111EB)
+    return z ^ (z >> _U64(31))
+
+
+def keyed_normal(seed: int, keys: np.ndarray, counts: np.ndarray, width: int = 6) -> np.ndarray:
+    """Standard normal numbers (K, width), a pure function of (seed, key, count, column): counter-
+    based, so an arm's noise depends on its own stream (e.g. its posture and the tick of its
+    episode) and on nothing else. Box-Muller on two splitmix64 uniforms."""
+    with np.errstate(over="ignore"):
+        k = np.asarray(keys).astype(np.int64).astype(_U64)[:, None]
+        c = np.asarray(counts).astype(np.int64).astype(_U64)[:, None]
+        j = np.arange(2 * width, dtype=_U64)[None, :]
+        z = (_U64(seed & 0xFFFFFFFFFFFFFFFF) * _U64(0x9E3779B97F4A7C15) + k * _U64(0xD1B54A32D192ED03)
+             + c * _U64(0x8CB92BA72F3D8DD7) + j * _U64(0xF1357AEA2E62A9C5))
+        z = _mix64(_mix64(z))
+    u = ((z >> _U64(11)).astype(np.float64) + 1.0) * (1.0 / 9007199254740992.0)   # (0, 1]
+    u1, u2 = u[:, :width], u[:, width:]
+    return np.sqrt(-2.0 * np.log(u1)) * np.cos(2.0 * np.pi * u2)
 
 
 @dataclass(frozen=True)
@@ -42,6 +68,9 @@ class SimConfig:
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     realtime_nice: int = field(default=-10, metadata={"help": "realtime mode: nice increment of the process (0: leave)"})
     scenario: str = field(default="", metadata={"help": f"unmodelled attachment on every arm: {', '.join(SCENARIOS) or 'none yet'}"})
+    sampling_queue_depth: int = field(default=0, metadata={"help": "lockstep sampling: assignments queued beyond one per arm (0: as many as arms)"})
+    static_query_max_postures: int = field(default=1024, metadata={"help": "static-torque query: most postures answered per query"})
+    static_query_queue: int = field(default=8, metadata={"help": "static-torque queries waiting at most (more get an error reply)"})
 
     def __post_init__(self):
         require(1 <= self.arms <= 4096, f"arms must be in 1..4096, got {self.arms}")
@@ -60,6 +89,9 @@ class SimConfig:
                 f"scenario must be one of {sorted(SCENARIOS)} (or empty), got {self.scenario!r}")
         require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
                 "timeouts and stats_period_s must be > 0")
+        require(self.sampling_queue_depth >= 0, "sampling_queue_depth must be >= 0")
+        require(1 <= self.static_query_max_postures <= 4096 and 1 <= self.static_query_queue <= 1024,
+                "static_query_max_postures must be in 1..4096 and static_query_queue in 1..1024")
 
     @property
     def substeps(self) -> int:
@@ -101,7 +133,10 @@ class Simulator:
         self._flange_body = self._payload_body  # the payload body's frame is the flange frame
         self._flange_site = np.array([mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, f"{arm_prefix(i)}flange")
                                       for i in range(k)])
-        self._rng = np.random.default_rng(cfg.noise_seed)
+        # Sensor noise streams, one per arm: (key, count). Outside sampling episodes an arm's key is
+        # -(arm + 1); an episode makes it its posture id, counted from its start (see keyed_normal).
+        self.noise_key = -(np.arange(k, dtype=np.int64) + 1)
+        self.noise_count = np.zeros(k, dtype=np.int64)
         self.tick = 0
         self.teleport_epoch = np.zeros(k)
         self.payload = np.tile(np.r_[cfg.payload_kg, cfg.payload_cog_m], (k, 1))
@@ -115,11 +150,11 @@ class Simulator:
         self.data.qpos[:] = np.tile(cfg.initial_q_rad, k)
         self._last_good_q = self.q.copy()
         self._bad_qacc_seen = 0
+        self._last_data_time = -1.0     # MuJoCo resets data.time when it resets an unstable step
+        self._no_arm = np.zeros(k, bool)
         mujoco.mj_forward(self.model, self.data)
-        # A single-arm model of the same settings answers static-torque queries for any posture.
-        extra = (lambda m, d: self.attachment.joint_forces(m, d, arm_prefix(0))) if self._has_forces else None
-        self._static = StaticTorque(build_mjcf(1, cfg.physics_step_s, cfg.joints, cfg.payload_kg, cfg.payload_cog_m,
-                                               self.attachment), extra_forces=extra)
+        # A single-arm model of the same settings gives the exact static torque of any posture.
+        self._static = self.make_static()
 
     def _body(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -140,9 +175,11 @@ class Simulator:
         return self.data.qvel.reshape(self.arms, N_JOINTS)
 
     def measured_tau(self) -> np.ndarray:
-        """The torque a UR5 reports: applied torque plus sensor noise."""
+        """The torque a UR5 reports: applied torque plus sensor noise (call once per tick)."""
         if self.cfg.torque_noise_std_nm > 0:
-            return self.applied_tau + self._rng.normal(0.0, self.cfg.torque_noise_std_nm, self.applied_tau.shape)
+            noise = keyed_normal(self.cfg.noise_seed, self.noise_key, self.noise_count) * self.cfg.torque_noise_std_nm
+            self.noise_count += 1
+            return self.applied_tau + noise
         return self.applied_tau.copy()
 
     def status(self) -> np.ndarray:
@@ -155,6 +192,11 @@ class Simulator:
 
     def diverged(self) -> np.ndarray:
         """Per arm: the state is no longer finite (or MuJoCo flagged the step unstable)."""
+        if self.data.time > self._last_data_time and np.isfinite(self.data.qpos).all() and \
+                np.isfinite(self.data.qvel).all():
+            self._last_data_time = self.data.time   # the common case, in two calls (every tick)
+            return self._no_arm
+        self._last_data_time = self.data.time
         finite = np.isfinite(self.q).all(axis=1) & np.isfinite(self.qd).all(axis=1)
         resets = self.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number
         if resets != self._bad_qacc_seen:  # MuJoCo reset the whole data after an unstable step
@@ -222,23 +264,43 @@ class Simulator:
         mask = np.isfinite(q).all(axis=1)
         self.q[mask] = q[mask]
         self.qd[mask] = 0.0
-        self.data.qacc_warmstart[:] = 0.0
+        # Only the moved arms' solver warm start: another arm's next step must not change.
+        self.data.qacc_warmstart.reshape(self.arms, N_JOINTS)[mask] = 0.0
         self.teleport_epoch[mask] += 1
+        # No mj_forward here: the next step's mj_step1 computes everything from qpos and qvel (a
+        # forward pass of all K arms at every teleport cost as much as a step).
         self._prepared = False
         self._refresh_status()
-        mujoco.mj_forward(self.model, self.data)
         return mask
 
     def set_payload(self, payload: np.ndarray) -> np.ndarray:
         """Rows (mass kg, CoG xyz m); NaN rows are left alone. Returns the mask of arms changed."""
         payload = np.asarray(payload, dtype=float).reshape(self.arms, 4)
         mask = np.isfinite(payload).all(axis=1)
-        self._prepared = False
-        for i in np.flatnonzero(mask):
-            set_payload(self.model, int(self._payload_body[i]), payload[i])
-        self.payload[mask] = payload[mask]
+        self._set_payload_rows(np.flatnonzero(mask), payload[mask])
         self._refresh_status()
         return mask
+
+    def _set_payload_rows(self, arms, rows) -> None:
+        self._prepared = False
+        for i, row in zip(arms, rows):
+            set_payload(self.model, int(self._payload_body[i]), row)
+        self.payload[arms] = rows
+
+    def start_episodes(self, arms, q_rows, payload_rows, noise_keys) -> None:
+        """Put arms at postures at rest with payloads, at this tick boundary, and restart their
+        sensor-noise streams under the given keys (sampling episodes, services/sim/sampling.py).
+        The same as set_payload and teleport of those rows, without the NaN rows of the others."""
+        arms = np.asarray(arms, dtype=int)
+        self._set_payload_rows(arms, np.asarray(payload_rows, dtype=float))
+        q, qd = self.q, self.qd
+        q[arms] = q_rows
+        qd[arms] = 0.0
+        self.data.qacc_warmstart.reshape(self.arms, N_JOINTS)[arms] = 0.0
+        self.teleport_epoch[arms] += 1
+        self._refresh_status()
+        self.noise_key[arms] = noise_keys
+        self.noise_count[arms] = 0
 
     def set_wrench(self, wrench: np.ndarray) -> None:
         self.wrench = np.asarray(wrench, dtype=float).reshape(self.arms, 6).copy()
@@ -246,6 +308,12 @@ class Simulator:
         if not self._pushed.size:
             self.data.qfrc_applied[:] = 0.0
         self._refresh_status()
+
+    def make_static(self) -> StaticTorque:
+        """A static-torque model of this simulator's arm (attachment included): one per thread."""
+        extra = (lambda m, d: self.attachment.joint_forces(m, d, arm_prefix(0))) if self._has_forces else None
+        return StaticTorque(build_mjcf(1, self.cfg.physics_step_s, self.cfg.joints, self.cfg.payload_kg,
+                                       self.cfg.payload_cog_m, self.attachment), extra_forces=extra)
 
     def static_torque(self, q: np.ndarray, payload: np.ndarray) -> np.ndarray:
         """Exact static torque (qvel = qacc = 0) of postures q (N, 6) with payload rows (N, >=4)."""

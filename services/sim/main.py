@@ -4,16 +4,25 @@ Clock modes: ``lockstep`` (a tick advances only once that tick's TORQUE has arri
 and as fast as the machine allows) and ``realtime`` (paced to the wall clock, zero-order hold of the
 last command; late commands and missed deadlines counted; no command for command_timeout_s -> the
 brakes hold the arm and an alarm is raised).
+
+A lockstep simulator is also a sampler: it takes a collector's job and assignments, runs each
+posture as an episode of ticks with the equilibrium rule evaluated on every tick
+(services/sim/sampling.py) and publishes the finished samples with their exact static torque.
+TELEPORT, PAYLOAD and WRENCH take effect at a tick boundary: the next one, or the tick their header
+seq names when that is later.
 """
 import json
 import logging
 import queue
+import threading
 import time
 
 import numpy as np
 import zenoh
 
 from services.sim.core import SimConfig, Simulator, brake
+from services.sim.sampling import Assignment, Episodes
+from shared.sampling import SettleRule
 from shared import codec, keys
 from shared.codec import CodecError, Kind
 from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
@@ -21,10 +30,55 @@ from shared.service import Service, parse, serve
 
 SERVICE = "sim"
 LATENCY_WINDOW = 65536  # 131 s at 500 Hz
+COMMAND_HORIZON_TICKS = 500_000   # a command for a later tick may name one at most this far ahead
+MAX_SCHEDULED = 64
+
+
+class StaticWorker:
+    """Static-torque queries, answered on a thread of their own with a model of their own, so an
+    expensive query never delays a tick. At most cfg.static_query_queue wait (more get an error
+    reply at once); at most cfg.static_query_max_postures postures per query."""
+
+    def __init__(self, static, cfg: SimConfig, rejections, counters, log):
+        self.static, self.cfg, self.rejections, self.counters, self.log = static, cfg, rejections, counters, log
+        self.queue = queue.Queue(cfg.static_query_queue)
+        threading.Thread(target=self._work, daemon=True, name="static-torque").start()
+
+    def submit(self, query: zenoh.Query) -> None:   # Zenoh's thread: enqueue or refuse, no work
+        try:
+            self.queue.put_nowait(query)
+        except queue.Full:
+            self.rejections.reject("static_torque", "too many static-torque queries waiting")
+            query.reply_err(b"busy: too many static-torque queries waiting")
+            query.drop()
+
+    def _work(self) -> None:
+        while True:
+            query = self.queue.get()
+            try:
+                if query.payload is None:
+                    raise CodecError("static_torque query carries no payload")
+                msg = codec.decode(query.payload.to_bytes(), Kind.STATIC_REQUEST)
+                if msg.arms > self.cfg.static_query_max_postures:
+                    raise CodecError(f"{msg.arms} postures: at most {self.cfg.static_query_max_postures} per query")
+                if not rows_in_joint_limits(msg["q"]).all():
+                    raise CodecError("posture outside the joint limits")
+                if (problem := payload_problem(msg["payload"][:, :4])) is not None:
+                    raise CodecError(problem)
+                tau = self.static(msg["q"], msg["payload"])
+                query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, msg.sim_time_s, tau))
+                self.counters["static_queries"] += 1
+            except CodecError as e:
+                self.rejections.reject("static_torque", e)
+                query.reply_err(str(e).encode())
+            except Exception as e:  # noqa: BLE001 - a closing session: the worker ends with the process
+                self.log.debug("static-torque reply failed: %s", e)
+            finally:
+                query.drop()
 
 
 class SimService(Service):
-    """Ports of one simulator, wired to a Simulator core."""
+    """Ports of one simulator, wired to a Simulator core (and, in lockstep, its sampler)."""
     name = SERVICE
 
     def __init__(self, session: zenoh.Session, cfg: SimConfig, log: logging.Logger):
@@ -34,10 +88,13 @@ class SimService(Service):
         self.robot_json = json.dumps(cfg.robot_description(), sort_keys=True).encode()
         self.counters.update(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
                              teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0,
-                             diverged=0, robot_queries=0)
+                             diverged=0, robot_queries=0, scheduled_commands=0, jobs=0, assigned=0, samples=0,
+                             aborted=0)
         self.braked = False
         self._latency_us = np.zeros(LATENCY_WINDOW)
         self._latency_n = 0
+        self._last_state = None
+        self._scheduled: list[tuple[int, str, codec.Message]] = []   # commands for a later tick
         self.commands = queue.SimpleQueue()  # (port, payload bytes | Query)
         self.pub_state = self.declare(session.declare_publisher(
             keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK,
@@ -47,10 +104,28 @@ class SimService(Service):
         for port, key in (("teleport", keys.sim_teleport(sid)), ("payload", keys.sim_payload(sid)),
                           ("wrench", keys.sim_wrench(sid))):
             self.declare(session.declare_subscriber(key, lambda s, p=port: self.commands.put((p, s.payload.to_bytes()))))
-        self.declare(session.declare_queryable(keys.sim_static_torque(sid), lambda q: self.commands.put(("static", q))))
+        self.static = StaticWorker(self.sim.make_static(), cfg, self.rejections, self.counters, log)
+        self.declare(session.declare_queryable(keys.sim_static_torque(sid), self.static.submit))
         self.declare(session.declare_queryable(keys.sim_robot(sid), self._on_robot))
+        # Sampling: lockstep only (there a posture's row is a function of the configuration alone).
+        self.episodes = None
+        if cfg.clock_mode == "lockstep":
+            self.episodes = Episodes(cfg.arms, cfg.control_period_s, cfg.sampling_queue_depth)
+            self.declare(session.declare_queryable(keys.sampler_job(sid), lambda q: self.commands.put(("job", q))))
+            self.declare(session.declare_subscriber(keys.sampler_assign(sid),
+                                                    lambda s: self.commands.put(("assign", s.payload.to_bytes()))))
+            self.pub_samples = self.declare(session.declare_publisher(
+                keys.sampler_samples(sid), congestion_control=zenoh.CongestionControl.BLOCK))
+            self.declare(session.liveliness().declare_subscriber(
+                keys.collector_alive(), lambda s: self.commands.put(("collector", s.kind == zenoh.SampleKind.PUT))))
         self.seq = 0
+        self._samples_seq = 0
         self._published_at = time.monotonic()
+
+    def announce(self) -> None:
+        super().announce()
+        if self.episodes is not None:
+            self.declare(self.session.liveliness().declare_token(keys.sampler_alive(self.cfg.sampler_id)))
 
     def _on_robot(self, query: zenoh.Query) -> None:
         # A constant answer: replied from Zenoh's thread.
@@ -67,59 +142,154 @@ class SimService(Service):
             self.log.error("physics diverged on arms %s: reset to their last finite posture, braked", np.flatnonzero(bad).tolist())
             self.sim.recover(bad)
 
-    def publish_state(self) -> None:
+    def publish_state(self, tau_meas: np.ndarray | None = None) -> None:
+        """Publish this tick's STATE (tau_meas: the measured torque, drawn once per tick)."""
         s = self.sim
-        self.pub_state.put(codec.encode(Kind.STATE, self.seq, s.sim_time_s, s.q, s.qd, s.measured_tau(), s.status()))
+        tau = s.measured_tau() if tau_meas is None else tau_meas
+        self._last_state = codec.encode(Kind.STATE, self.seq, s.sim_time_s, s.q, s.qd, tau, s.status())
+        self.pub_state.put(self._last_state)
         self._published_at = time.monotonic()
 
+    def republish_state(self) -> None:
+        """The same STATE again, byte for byte (lockstep, no torque came): nothing is drawn anew."""
+        self.pub_state.put(self._last_state)
+        self._published_at = time.monotonic()
+
+    def _busy_rows(self, rows: np.ndarray, port: str) -> np.ndarray:
+        """Rows for arms in a sampling episode are not applied: that arm's sample must not change."""
+        if self.episodes is None:
+            return rows
+        hit = self.episodes.busy & np.isfinite(rows).all(axis=1)
+        if hit.any():
+            self.rejections.reject(port, f"arms {np.flatnonzero(hit).tolist()} are sampling a posture")
+            rows = rows.copy()
+            rows[hit] = np.nan
+        return rows
+
+    def _apply(self, port: str, msg: codec.Message) -> None:
+        if port == "teleport":
+            self.counters["teleports"] += int(self.sim.teleport(self._busy_rows(msg["q"], port)).sum())
+        elif port == "payload":
+            self.sim.set_payload(self._busy_rows(msg["payload"], port))
+            self.counters["payload_changes"] += 1
+        elif port == "wrench":
+            w = msg["wrench"]
+            if self.episodes is not None and (self.episodes.busy & (w != 0).any(axis=1)).any():
+                self.rejections.reject(port, "a wrench on arms that are sampling a posture")
+                w = np.where(self.episodes.busy[:, None], 0.0, w)
+            self.sim.set_wrench(w)
+            self.counters["wrench_changes"] += 1
+
     def apply_commands(self) -> None:
+        """Commands that came since the last tick take effect now, at this tick boundary; one whose
+        header seq names a later tick waits for it (at most COMMAND_HORIZON_TICKS ahead)."""
         k = self.sim.arms
         while True:
             try:
                 port, item = self.commands.get_nowait()
             except queue.Empty:
-                return
-            if port == "static":
-                self._answer_static(item)
-                continue
+                break
             try:
-                if port == "teleport":
-                    msg = codec.decode(item, Kind.TELEPORT, k)
-                    if not rows_in_joint_limits(msg["q"]).all():
+                if port == "job":
+                    self._answer_job(item)
+                elif port == "assign":
+                    self._take_assignments(item)
+                elif port == "collector":
+                    if not item and self.episodes is not None:
+                        n = self.episodes.abort()
+                        self.episodes.token = 0
+                        self.counters["aborted"] += n
+                        self.log.info("the collector is gone at tick %d: %d assigned postures dropped", self.seq, n)
+                else:
+                    kind, problem = {"teleport": (Kind.TELEPORT, None), "payload": (Kind.PAYLOAD, payload_problem),
+                                     "wrench": (Kind.WRENCH, wrench_problem)}[port]
+                    msg = codec.decode(item, kind, k)
+                    field = codec.FIELDS[kind][0][0]
+                    if port == "teleport" and not rows_in_joint_limits(msg[field]).all():
                         raise CodecError("teleport posture outside the joint limits")
-                    self.counters["teleports"] += int(self.sim.teleport(msg["q"]).sum())
-                elif port == "payload":
-                    msg = codec.decode(item, Kind.PAYLOAD, k)
-                    if (problem := payload_problem(msg["payload"])) is not None:
-                        raise CodecError(problem)
-                    self.sim.set_payload(msg["payload"])
-                    self.counters["payload_changes"] += 1
-                elif port == "wrench":
-                    msg = codec.decode(item, Kind.WRENCH, k)
-                    if (problem := wrench_problem(msg["wrench"])) is not None:
-                        raise CodecError(problem)
-                    self.sim.set_wrench(msg["wrench"])
-                    self.counters["wrench_changes"] += 1
+                    if problem is not None and (why := problem(msg[field])) is not None:
+                        raise CodecError(why)
+                    if msg.seq > self.seq:
+                        if msg.seq > self.seq + COMMAND_HORIZON_TICKS or len(self._scheduled) >= MAX_SCHEDULED:
+                            raise CodecError(f"seq {msg.seq} is too far ahead of tick {self.seq} (or too many waiting)")
+                        self._scheduled.append((msg.seq, port, msg))
+                        self.counters["scheduled_commands"] += 1
+                    else:
+                        self._apply(port, msg)
             except CodecError as e:
                 self.rejections.reject(port, e)
+        if self._scheduled:
+            due = [c for c in self._scheduled if c[0] <= self.seq]
+            self._scheduled = [c for c in self._scheduled if c[0] > self.seq]
+            for _, port, msg in sorted(due, key=lambda c: c[0]):
+                self._apply(port, msg)
 
-    def _answer_static(self, query: zenoh.Query) -> None:
+    # --- sampling ---------------------------------------------------------------------------
+    def _answer_job(self, query: zenoh.Query) -> None:
+        """A collector's job: {"token": int > 0, "settle_rule": {...}} -> acknowledgement JSON."""
         try:
-            if query.payload is None:
-                raise CodecError("static_torque query carries no payload")
-            msg = codec.decode(query.payload.to_bytes(), Kind.STATIC_REQUEST)
-            if not rows_in_joint_limits(msg["q"]).all():
-                raise CodecError("posture outside the joint limits")
-            if (problem := payload_problem(msg["payload"][:, :4])) is not None:
-                raise CodecError(problem)
-            tau = self.sim.static_torque(msg["q"], msg["payload"])
-            query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, self.sim.sim_time_s, tau))
-            self.counters["static_queries"] += 1
-        except CodecError as e:
-            self.rejections.reject("static_torque", e)
+            job = json.loads(query.payload.to_bytes()) if query.payload is not None else None
+            if not isinstance(job, dict):
+                raise ValueError("the job is not a JSON object")
+            token = job.get("token")
+            if not isinstance(token, int) or isinstance(token, bool) or not 0 < token < 2 ** 52:
+                raise ValueError(f"token must be an integer in 1..2^52, got {token!r}")
+            rule = SettleRule.from_json(job.get("settle_rule", {}))
+            if self.episodes.set_job(token, rule):
+                self.counters["jobs"] += 1
+                self.log.info("sampling job %d at tick %d: %s", token, self.seq, rule)
+            ack = {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
+                   "control_period_s": self.cfg.control_period_s, "robot_hash": json.loads(self.robot_json)["hash"]}
+            query.reply(query.key_expr, json.dumps(ack).encode())
+        except (ValueError, TypeError) as e:
+            self.rejections.reject("job", e)
             query.reply_err(str(e).encode())
         finally:
             query.drop()
+
+    def _take_assignments(self, raw: bytes) -> None:
+        msg = codec.decode(raw, Kind.ASSIGN)
+        meta = msg["meta"]
+        pid, token = meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN]
+        if not (np.all(pid == np.round(pid)) and np.all(pid >= 0) and np.all(pid < 2 ** 52)):
+            raise CodecError("posture ids must be integers in 0..2^52")
+        if not rows_in_joint_limits(msg["q"]).all() or np.isnan(msg["q"]).any():
+            raise CodecError("assigned posture outside the joint limits")
+        if (problem := payload_problem(msg["payload"][:, :4])) is not None:
+            raise CodecError(problem)
+        taken = 0
+        for i in range(msg.arms):
+            taken += self.episodes.add(Assignment(int(pid[i]), msg["q"][i].copy(), msg["payload"][i, :4].copy(),
+                                                  int(token[i])))
+        self.counters["assigned"] += taken
+        if taken < msg.arms:
+            raise CodecError(f"{msg.arms - taken} of {msg.arms} assignments not taken (another job's token, "
+                             f"or more than the stack's capacity {self.episodes.capacity})")
+
+    def start_due(self) -> None:
+        """At a tick boundary, before its state is published: start the assignments due on idle arms."""
+        due = self.episodes.due()
+        if due:
+            arms = [a for a, _ in due]
+            self.sim.start_episodes(arms, np.array([x.q for _, x in due]), np.array([x.payload for _, x in due]),
+                                    np.array([x.posture_id for _, x in due]))
+
+    def observe(self, tau_meas: np.ndarray) -> None:
+        """After the boundary's state is published (the PID is computing): observe it, and publish
+        the samples that end with it."""
+        ep = self.episodes
+        fin = ep.observe(self.sim.q, self.sim.qd, tau_meas)
+        if len(fin):
+            static = self.sim.static_torque(fin.q, fin.payload)
+            pay = np.zeros((len(fin), 6))
+            pay[:, :4] = fin.payload
+            meta = np.zeros((len(fin), 6))
+            meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = fin.posture_id, fin.token
+            meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
+            self._samples_seq += 1
+            self.pub_samples.put(codec.encode(Kind.SAMPLES, self._samples_seq, self.sim.sim_time_s, fin.q, fin.tau,
+                                              static, pay, meta))
+            self.counters["samples"] += len(fin)
 
     def take_torque(self, block_s: float | None):
         """Next valid TORQUE message (arrival time, Message), or None when none came in block_s."""
@@ -148,13 +318,14 @@ class SimService(Service):
 
     # --- loops ------------------------------------------------------------------------------
     def run_lockstep(self, stop) -> None:
+        self.apply_commands()
         self.publish_state()
         while not stop.is_set():
             got = self.take_torque(self.cfg.lockstep_timeout_s)
             if got is None:
-                # No answer (PID not up yet, or a message lost): offer the same state again.
-                self.apply_commands()
-                self.publish_state()
+                # No answer (PID not up yet, or a message lost): offer the same state again. The
+                # tick does not advance, so commands wait for its boundary.
+                self.republish_state()
                 self.counters["republished"] += 1
             elif got[1].seq != self.seq:
                 self.counters["stale_torque"] += 1
@@ -163,9 +334,12 @@ class SimService(Service):
                 self.sim.step(got[1]["tau"])
                 self.guard()
                 self.seq += 1
+                tau_meas = self.sim.measured_tau()
+                self.start_due()
                 self.apply_commands()
-                self.publish_state()
+                self.publish_state(tau_meas)
                 self.sim.prepare()  # overlaps the physics with the round trip to the PID
+                self.observe(tau_meas)
             self.publish_stats_if_due()
 
     def run_realtime(self, stop) -> None:

@@ -4,7 +4,11 @@ Each body ``a{k}_link{i}`` has its origin at DH frame i-1 turned by q_i (the joi
 axis); its child sits at (a_i, 0, d_i) turned by Rx(alpha_i), so child frames are the DH frames and
 UR's joint conventions hold: q = 0 stretched out, (0, -pi/2, 0, -pi/2, 0, 0) upright. A payload body
 ``a{k}_payload`` sits at the flange (DH frame 6) with settable mass and CoG. K arms share one model
-(one mj_step for all), their bases ARM_SPACING_M apart along y. Contacts are off; geoms are visual.
+(one mj_step for all). Contacts are off and geoms are visual, so the arms do not interact; by default
+they all stand at the same base position: an arm's floating-point arithmetic is then the same in every
+slot of every model (with bases apart, world coordinates round differently: torques differed by
+1e-14 Nm between slot 0 and slot 6, measured), so a posture's trajectory does not depend on which arm
+of which simulator ran it. A display may spread them out (``arm_spacing_m``, the recorder does).
 """
 from dataclasses import dataclass
 
@@ -15,7 +19,8 @@ from shared.ur5.params import (
     N_JOINTS, TORQUE_LIMIT_NM,
 )
 
-ARM_SPACING_M = 1.5
+ARM_SPACING_M = 0.0          # the physics: every arm at the same base (see the module docstring)
+DISPLAY_ARM_SPACING_M = 1.5  # the recorder's 3D view: arms side by side along y
 BASE_MASS_KG = 4.0
 LINK_RADIUS_M = (0.06, 0.054, 0.04, 0.035, 0.035, 0.03)
 # Payload inertia: a solid sphere of this radius (no effect on static torque).
@@ -88,14 +93,15 @@ def _rx(alpha):
     return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
 
 
-def base_position(k: int) -> tuple:
-    return (0.0, k * ARM_SPACING_M, 0.0)
+def base_position(k: int, arm_spacing_m: float = ARM_SPACING_M) -> tuple:
+    return (0.0, k * arm_spacing_m, 0.0)
 
 
-def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, attachment: Attachment) -> tuple[str, str]:
+def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, attachment: Attachment,
+             arm_spacing_m: float) -> tuple[str, str]:
     p = arm_prefix(k)
     extras = attachment.frame_xml(p)
-    body = [f'<body name="{p}base" pos="0 {k * ARM_SPACING_M:.6g} 0">',
+    body = [f'<body name="{p}base" pos="0 {k * arm_spacing_m:.6g} 0">',
             f'<inertial pos="0 0 0.03" mass="{BASE_MASS_KG}" diaginertia="0.0072 0.0072 0.0072"/>',
             '<geom type="cylinder" size="0.075 0.045" pos="0 0 0.045" rgba="0.3 0.3 0.35 1"/>']
     closing = ["</body>"]
@@ -132,12 +138,13 @@ def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, at
 
 
 def build_mjcf(arms: int = 1, timestep_s: float = 0.002, joints: JointSettings = JointSettings(),
-               payload_kg: float = 0.0, payload_cog_m=(0.0, 0.0, 0.05), attachment: Attachment = NO_ATTACHMENT) -> str:
+               payload_kg: float = 0.0, payload_cog_m=(0.0, 0.0, 0.05), attachment: Attachment = NO_ATTACHMENT,
+               arm_spacing_m: float = ARM_SPACING_M) -> str:
     """MJCF text of K UR5 arms, each carrying the same attachment (none by default)."""
     if arms < 1:
         raise ValueError(f"arms must be >= 1, got {arms}")
-    bodies, acts = zip(*(_arm_xml(k, joints, payload_kg, payload_cog_m, attachment) for k in range(arms)))
-    extra_worldbody = "\n".join(attachment.world_xml(arm_prefix(k), base_position(k)) for k in range(arms))
+    bodies, acts = zip(*(_arm_xml(k, joints, payload_kg, payload_cog_m, attachment, arm_spacing_m) for k in range(arms)))
+    extra_worldbody = "\n".join(attachment.world_xml(arm_prefix(k), base_position(k, arm_spacing_m)) for k in range(arms))
     extra_model = "\n".join(attachment.model_xml(arm_prefix(k)) for k in range(arms))
     return f"""<mujoco model="ur5_x{arms}">
   <compiler angle="radian" inertiafromgeom="false" autolimits="true"/>
@@ -147,7 +154,7 @@ def build_mjcf(arms: int = 1, timestep_s: float = 0.002, joints: JointSettings =
   <default><geom contype="0" conaffinity="0" group="1"/></default>
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1"/>
-    <geom name="floor" type="plane" size="{2 + arms * ARM_SPACING_M} {2 + arms * ARM_SPACING_M} 0.01" rgba="0.9 0.9 0.9 1" group="0"/>
+    <geom name="floor" type="plane" size="{2 + arms * arm_spacing_m} {2 + arms * arm_spacing_m} 0.01" rgba="0.9 0.9 0.9 1" group="0"/>
 {chr(10).join(bodies)}
 {extra_worldbody}
   </worldbody>

@@ -1,15 +1,33 @@
-"""The collector with real sampler stacks over loopback Zenoh: completeness under failures."""
+"""The collector with real sampler stacks over loopback Zenoh: a dataset is a pure function of its
+configuration. The rows equal, bit for bit, those of the in-process reference (lab/sampling_reference.py)
+whatever the number of stacks and arms, a stalled collector, a collector killed and resumed, or a
+sampler killed mid-run."""
+import os
+import signal
+
 import numpy as np
 import pytest
 
 from lab.datacheck import check
-from shared import keys
-from shared.dataset import get_tau, get_tau_static, read_dataset
-from shared.stack_client import wait_alive
 from lab.harness import StatsWatch
+from lab.sampling_reference import sample_in_process
+from services.collector.core import CollectorConfig
+from shared import dataset as ds
+from shared import keys
+from shared.stack_client import wait_alive
 
 pytestmark = pytest.mark.integration
-SMALL = ("--values-per-joint", "3")  # 3^6 = 729 postures
+PERIOD_S = 0.002
+
+
+@pytest.fixture(scope="module")
+def reference():
+    """In-process rows of the two configurations used here, keyed by (preset, values per joint)."""
+    out = {}
+    for preset, n in (("fixed_3kg", 3), ("random_0_5kg", 3), ("fixed_1kg", 2)):
+        out[(preset, n)] = sample_in_process(CollectorConfig.with_preset({"preset": preset, "values_per_joint": n}),
+                                             arms=16)[0]
+    return out
 
 
 def _stacks(services, session, ids, arms=8):
@@ -18,14 +36,14 @@ def _stacks(services, session, ids, arms=8):
         procs[sid] = (services("services.sim", "--sampler-id", sid, "--arms", str(arms), name=f"sim-{sid}"),
                       services("services.pid", "--sampler-id", sid, name=f"pid-{sid}"))
     for sid in ids:
-        wait_alive(session, keys.alive(sid, "sim"))
+        wait_alive(session, keys.sampler_alive(sid))
         wait_alive(session, keys.alive(sid, "pid"))
     return procs
 
 
-def _collector(services, out, *extra):
-    return services("services.collector", "--dataset-dir", str(out), *SMALL, "--progress-period-s", "0.2",
-                    "--shard-rows", "64", *extra, name="collector")
+def _collector(services, out, preset, n, *extra):
+    return services("services.collector", "--dataset-dir", str(out), "--preset", preset, "--values-per-joint", str(n),
+                    "--progress-period-s", "0.2", "--shard-rows", "64", *extra, name="collector")
 
 
 def _wait_exit(proc, timeout_s=240):
@@ -33,53 +51,90 @@ def _wait_exit(proc, timeout_s=240):
     return proc.proc.returncode
 
 
-def test_two_samplers_make_a_complete_dataset(services, session, tmp_path):
-    _stacks(services, session, ["a", "b"])
-    out = tmp_path / "ds"
-    col = _collector(services, out, "--preset", "fixed_3kg", "--min-samplers", "2")
-    assert _wait_exit(col) == 0, col.output()[-2000:]
+def assert_equal_to_reference(out, ref: dict) -> dict:
+    """Every row of the dataset equals the reference's row of its posture id, bit for bit."""
     report = check(out)
     assert report["ok"], report["problems"]
-    # Every posture is recorded; the few slow ones (3 s timeout at 3 kg) are kept and flagged.
-    assert report["rows"] == 729 and report["settled"] >= 0.98 * 729, report
-    data = read_dataset(out)
+    data = ds.read_dataset(out)
+    assert report["rows"] == len(ref) and sorted(data["posture_id"].tolist()) == sorted(ref)
+    q, tau, static, cog = ds.get_q(data), ds.get_tau(data), ds.get_tau_static(data), ds.get_cog(data)
+    for n, pid in enumerate(data["posture_id"]):
+        r = ref[int(pid)]
+        np.testing.assert_array_equal(q[n], r["q"])
+        np.testing.assert_array_equal(tau[n], r["tau"])
+        np.testing.assert_array_equal(static[n], r["tau_static"])
+        np.testing.assert_array_equal(np.r_[data["payload_kg"][n], cog[n]], r["payload"])
+        assert data["settle_s"][n] == r["settle_ticks"] * PERIOD_S and bool(data["settled"][n]) == r["settled"]
+    assert ds.read_manifest(out)["content_hash"] == report["content_hash"]
+    return report
+
+
+def test_two_samplers_make_the_reference_dataset(services, session, tmp_path, reference):
+    """Beside a CPU hog on both cores."""
+    services("lab.hog", "--workers", "2", name="hog")
+    _stacks(services, session, ["a", "b"])
+    out = tmp_path / "ds"
+    col = _collector(services, out, "fixed_3kg", 3, "--min-samplers", "2")
+    assert _wait_exit(col) == 0, col.output()[-2000:]
+    report = assert_equal_to_reference(out, reference[("fixed_3kg", 3)])
+    assert report["settled"] == 729, report          # equilibrium decided on every tick: none missed
+    data = ds.read_dataset(out)
     assert set(data["sampler"]) == {"a", "b"}
-    assert (data["payload_kg"] == 3.0).all()
-    settled = data["settled"]
-    err = np.abs(get_tau(data) - get_tau_static(data))[settled][:, 1:5]
+    err = np.abs(ds.get_tau(data) - ds.get_tau_static(data))[:, 1:5]
     assert err.max() < 0.05, err.max(axis=0)
 
 
-def test_sampler_killed_mid_run_loses_nothing(services, session, tmp_path):
+@pytest.mark.parametrize("layout", [(1, 16), (3, 3)])
+def test_any_number_of_stacks_and_arms_gives_the_same_rows(services, session, tmp_path, reference, layout):
+    n_stacks, arms = layout
+    ids = [f"s{i}" for i in range(n_stacks)]
+    out = tmp_path / "ds"
+    progress = StatsWatch(session, keys.collector_progress())
+    col = _collector(services, out, "fixed_1kg", 2, "--min-samplers", str(n_stacks))
+    for n, sid in enumerate(ids):
+        _stacks(services, session, [sid], arms=arms)
+        p = progress.wait(lambda p: p["joins"] == n + 1, timeout_s=30)
+        if n + 1 < n_stacks:
+            assert p["done"] == 0 and p["in_flight"] == 0, p   # --min-samplers: no work before all joined
+    assert _wait_exit(col) == 0, col.output()[-2000:]
+    assert_equal_to_reference(out, reference[("fixed_1kg", 2)])
+
+
+def test_a_stalled_collector_and_a_killed_sampler_change_no_row(services, session, tmp_path, reference):
     procs = _stacks(services, session, ["a", "b"])
     out = tmp_path / "ds"
     progress = StatsWatch(session, keys.collector_progress())
-    col = _collector(services, out, "--preset", "random_0_5kg", "--min-samplers", "2")
-    before = progress.wait(lambda p: p["done"] > 150 and p["per_sampler"].get("b", 0) > 20, timeout_s=120)
+    col = _collector(services, out, "random_0_5kg", 3, "--min-samplers", "2")
+    progress.wait(lambda p: p["done"] > 100, timeout_s=120)
+    os.kill(col.pid, signal.SIGSTOP)           # 2 s without the collector: the stacks wait, no row changes
+    try:
+        progress.wait(lambda p: False, timeout_s=2.0)
+    except TimeoutError:
+        pass
+    os.kill(col.pid, signal.SIGCONT)
+    before = progress.wait(lambda p: p["done"] > 250 and p["per_sampler"].get("b", 0) > 20, timeout_s=120)
     for p in procs["b"]:
         p.kill9()
-    # Its in-flight postures go back to the queue as soon as its liveliness token vanishes.
-    lost = progress.wait(lambda p: p["losses"] == 1, timeout_s=2.0)
+    # What b held goes back to the queue as soon as its liveliness token vanishes.
+    lost = progress.wait(lambda p: p["losses"] == 1, timeout_s=5.0)
     assert lost["requeued"] > 0 and "b" not in lost["per_sampler"]
     assert _wait_exit(col) == 0, col.output()[-2000:]
-    report = check(out)
-    assert report["ok"], report["problems"]
-    assert report["rows"] == 729
     assert before["done"] < 729
+    assert_equal_to_reference(out, reference[("random_0_5kg", 3)])
 
 
-def test_collector_killed_and_resumed_gives_the_same_ids(services, session, tmp_path):
+def test_collector_killed_and_resumed_gives_the_same_rows(services, session, tmp_path, reference):
     _stacks(services, session, ["a"], arms=16)
     out = tmp_path / "ds"
     progress = StatsWatch(session, keys.collector_progress())
-    col = _collector(services, out, "--preset", "fixed_0kg")
+    col = _collector(services, out, "fixed_3kg", 3)
     progress.wait(lambda p: p["done"] > 200, timeout_s=120)
     col.kill9()
-    partial = read_dataset(out, columns=["posture_id"])["posture_id"]
+    partial = ds.read_dataset(out, columns=["posture_id"])["posture_id"]
     assert 0 < len(partial) < 729
-    col2 = _collector(services, out, "--preset", "fixed_0kg")
+    col2 = _collector(services, out, "fixed_3kg", 3)
     assert _wait_exit(col2) == 0, col2.output()[-2000:]
     assert "resuming" in col2.output()
-    ids = read_dataset(out, columns=["posture_id"])["posture_id"]
+    ids = ds.read_dataset(out, columns=["posture_id"])["posture_id"]
     np.testing.assert_array_equal(ids, np.arange(729))  # sorted, complete, no duplicates
-    assert check(out)["ok"]
+    assert_equal_to_reference(out, reference[("fixed_3kg", 3)])

@@ -56,13 +56,22 @@ def test_sim_and_pid_reject_every_malformed_message(services, session):
 @pytest.mark.integration
 def test_collector_rejects_every_malformed_state(services, session, tmp_path):
     sid = "fzc"
-    token = session.liveliness().declare_token(keys.alive(sid, "sim"))  # a fake sampler it will join
+    token = session.liveliness().declare_token(keys.sampler_alive(sid))  # a fake sampler it will join
     actions, queries = [], []
     subs = [session.declare_subscriber(k(sid), lambda s: actions.append(str(s.key_expr)))
             for k in (keys.sim_teleport, keys.sim_payload, keys.pid_target, keys.sim_wrench)]
+    assigned = []
+    subs.append(session.declare_subscriber(keys.sampler_assign(sid), lambda s: assigned.append(s.payload.to_bytes())))
     qbl = session.declare_queryable(keys.sim_static_torque(sid), lambda q: queries.append(q.key_expr))
     robot = json.dumps(ideal_robot()).encode()
     robot_qbl = session.declare_queryable(keys.sim_robot(sid), lambda q: q.reply(q.key_expr, robot))
+    jobs = []
+
+    def on_job(q):
+        job = json.loads(q.payload.to_bytes())
+        jobs.append(job)
+        q.reply(q.key_expr, json.dumps({"token": job["token"], "arms": 1, "capacity": 1, "control_period_s": 0.002}).encode())
+    job_qbl = session.declare_queryable(keys.sampler_job(sid), on_job)
     progress = StatsWatch(session, keys.collector_progress())
     col = services("services.collector", "--dataset-dir", str(tmp_path / "ds"), "--generator", "uniform",
                    "--count", "10", "--progress-period-s", "0.05", "--log-level", "ERROR", name="collector")
@@ -72,8 +81,9 @@ def test_collector_rejects_every_malformed_state(services, session, tmp_path):
     print(f"fuzz: collector rejected {rejected} of {COUNT} malformed states")
     assert rejected == COUNT and final["rejected_total"] == COUNT
     assert col.alive() and not actions and not queries and final["done"] == 0
+    assert len(jobs) == 1 and len(assigned) == 1          # one posture handed out, never answered
     token.undeclare()
-    qbl.undeclare()
-    robot_qbl.undeclare()
+    for q in (qbl, robot_qbl, job_qbl):
+        q.undeclare()
     for s in subs:
         s.undeclare()

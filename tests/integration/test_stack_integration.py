@@ -112,3 +112,26 @@ def test_garbage_on_every_key_is_counted_and_ignored(services, session):
     np.testing.assert_allclose(after["q"], before["q"], atol=1e-4)  # still settling by ~1e-6
     np.testing.assert_array_equal(after["status"], before["status"])
     assert s["teleports"] == 1 and s["payload_changes"] == 0 and s["wrench_changes"] == 0
+
+
+def test_commands_take_effect_at_the_tick_they_name(services, session):
+    """A TELEPORT, a PAYLOAD and a TARGET whose header seq names a later tick apply exactly there."""
+    start_stack(services, session, "tb")
+    c = StackClient(session, "tb", keep_states=True)
+    now = c.wait_state()
+    at = now.seq + 400
+    c.payload(np.array([[1.5, 0.0, 0.0, 0.05]]), seq=at)
+    c.teleport(Q_A[None], seq=at)
+    c.target((Q_A + 0.02)[None], seq=at + 200)
+    c.wait_state(timeout_s=30, predicate=lambda m: m.seq > at + 600)
+    states = []
+    while not c.kept.empty():
+        states.append(codec.decode(c.kept.get()))
+    by_seq = {m.seq: m for m in states}
+    assert at - 1 in by_seq and at in by_seq and at + 199 in by_seq
+    assert by_seq[at - 1]["status"][0, 0] == 0 and by_seq[at]["status"][0, 0] == 1      # the epoch: teleported at `at`
+    np.testing.assert_array_equal(by_seq[at]["q"][0], Q_A)
+    assert by_seq[at - 1]["status"][0, 1] == 0.0 and by_seq[at]["status"][0, 1] == 1.5   # the payload too
+    # The target applies at the PID's state at + 200: the arm moves towards it only from then on.
+    moving = [m.seq for m in states if m.seq > at + 1 and np.abs(m["q"][0] - Q_A).max() > 5e-3]
+    assert moving and min(moving) > at + 200

@@ -8,7 +8,6 @@ from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.attachments import SCENARIOS, Cable, Hose, Shield, attachment_for
 from shared.ur5 import dh
-from shared.ur5.mjcf import ARM_SPACING_M
 from shared.ur5.params import GRAVITY_MPS2, TORQUE_LIMIT_NM
 from shared.workspace import uniform_postures
 
@@ -124,5 +123,4 @@ def test_pid_settles_to_the_exact_static_torque(name):
     np.testing.assert_allclose(sim.q, qs, atol=1e-5)
     exact = sim.static_torque(sim.q, sim.payload)
     np.testing.assert_allclose(sim.applied_tau, exact, atol=0.05)
-    # The anchors of further arms sit ARM_SPACING_M apart: arm k feels the same as arm 0 would.
-    assert ARM_SPACING_M > 1.0
+    # Every arm's anchor sits at its own base: arm k feels the same as arm 0 would.

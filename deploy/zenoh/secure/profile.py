@@ -34,17 +34,21 @@ def _rule(rid, flow, messages, key_exprs):
 
 
 def sampler_rules(sid: str) -> list[dict]:
-    inputs = [keys.sim_teleport(sid), keys.sim_payload(sid), keys.sim_wrench(sid), keys.pid_torque(sid)]
-    served = [keys.sim_static_torque(sid), keys.sim_robot(sid)]
+    inputs = [keys.sim_teleport(sid), keys.sim_payload(sid), keys.sim_wrench(sid), keys.pid_torque(sid),
+              keys.sampler_assign(sid)]
+    served = [keys.sim_static_torque(sid), keys.sim_robot(sid), keys.sampler_job(sid)]
+    outputs = [keys.sim_state(sid), keys.sim_stats(sid), keys.sampler_samples(sid)]
     return [
-        _rule(f"sim-{sid}-out", "ingress", ["put"], [keys.sim_state(sid), keys.sim_stats(sid)]),
-        _rule(f"sim-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "sim")]),
+        _rule(f"sim-{sid}-out", "ingress", ["put"], outputs),
+        _rule(f"sim-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "sim"), keys.sampler_alive(sid)]),
         _rule(f"sim-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
+        _rule(f"sim-{sid}-watch", "ingress", ["declare_liveliness_subscriber"], [keys.collector_alive()]),
+        _rule(f"sim-{sid}-collector", "egress", ["liveliness_token"], [keys.collector_alive()]),
         _rule(f"sim-{sid}-serve", "ingress", ["declare_queryable", "reply"], served),
         _rule(f"sim-{sid}-in", "egress", ["put"], inputs),
         _rule(f"sim-{sid}-queries", "egress", ["query"], served),
         # A declared publisher sends only where the router has told it of a matching subscriber.
-        _rule(f"sim-{sid}-readers", "egress", ["declare_subscriber"], [keys.sim_state(sid), keys.sim_stats(sid)]),
+        _rule(f"sim-{sid}-readers", "egress", ["declare_subscriber"], outputs),
     ]
 
 
@@ -61,8 +65,9 @@ def controller_rules(sid: str) -> list[dict]:
 
 def collector_rules() -> list[dict]:
     every = keys.any_sampler
-    commands = [every(keys.sim_teleport), every(keys.sim_payload), every(keys.sim_wrench), every(keys.pid_target)]
-    served = [every(keys.sim_static_torque), every(keys.sim_robot)]
+    commands = [every(keys.sim_teleport), every(keys.sim_payload), every(keys.sim_wrench), every(keys.pid_target),
+                every(keys.sampler_assign)]
+    served = [every(keys.sim_static_torque), every(keys.sim_robot), every(keys.sampler_job)]
     return [
         _rule("collector-commands", "ingress", ["put"], commands + [keys.collector_progress()]),
         _rule("collector-token", "ingress", ["liveliness_token"], [keys.collector_alive()]),
