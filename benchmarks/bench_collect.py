@@ -4,6 +4,7 @@
     python -m benchmarks.bench_collect --arms 64,128,256    # one run per K
     python -m benchmarks.bench_collect --values-per-joint 4 --arms 32 --samplers 2
     python -m benchmarks.bench_collect --settle-mode fixed  # the paper's fixed 3.5 s wait
+    python -m benchmarks.bench_collect --profiles ideal ur5 --arms 256   # each robot profile, and ur5 / ideal
 
 Services: router + N x (sim + PID) + collector as separate processes over loopback Zenoh, wall
 time from the collector's start to its exit (dataset written, content hash computed). In-process:
@@ -13,6 +14,7 @@ bit for bit (they must be equal: docs/data.md).
 """
 import argparse
 import json
+import os
 import tempfile
 import time
 
@@ -21,6 +23,7 @@ import numpy as np
 from lab.datacheck import check
 from lab.sampling_reference import sample_in_process
 from services.collector.core import CollectorConfig
+from services.sim.core import SimConfig
 from shared import dataset as ds
 from shared import keys
 from lab.harness import ServiceProcess, free_port, wait_port
@@ -28,7 +31,7 @@ from shared.stack_client import wait_alive
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
 
-def services(cfg_args: list[str], arms: int, samplers: int, out: str) -> float:
+def services(cfg_args: list[str], arms: int, samplers: int, out: str, profile: str = "ideal") -> float:
     port = free_port()
     hub = f"tcp/127.0.0.1:{port}"
     procs = [ServiceProcess("services.router", "--listen", hub)]
@@ -36,8 +39,8 @@ def services(cfg_args: list[str], arms: int, samplers: int, out: str) -> float:
         wait_port(port)
         for n in range(samplers):
             common = ("--connect", hub, "--sampler-id", f"s{n}", "--log-level", "WARNING")
-            procs.append(ServiceProcess("services.sim", *common, "--arms", str(arms)))
-            procs.append(ServiceProcess("services.pid", *common))
+            procs.append(ServiceProcess("services.sim", *common, "--arms", str(arms), "--profile", profile))
+            procs.append(ServiceProcess("services.pid", *common, "--profile", profile))
         import zenoh
         with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
             for n in range(samplers):
@@ -76,6 +79,7 @@ def main():
     p.add_argument("--samplers", type=int, default=1)
     p.add_argument("--preset", default="fixed_0kg")
     p.add_argument("--settle-mode", default="detect")
+    p.add_argument("--profiles", nargs="+", default=["ideal"], help="robot profiles, each in turn")
     p.add_argument("--json", default="", help="write the figures to this file")
     args = p.parse_args()
     cfg_args = ["--preset", args.preset, "--values-per-joint", str(args.values_per_joint), "--settle-mode", args.settle_mode]
@@ -83,23 +87,30 @@ def main():
                                            settle_mode=args.settle_mode))
     n = args.values_per_joint ** 6
     results = []
-    for arms in (int(a) for a in args.arms.split(",")):
-        k = arms * args.samplers
-        print(f"acquisition: {n} postures, preset {args.preset}, settle {args.settle_mode}, "
-              f"K = {arms} arms x {args.samplers} sampler(s)", flush=True)
-        rows, base_wall = sample_in_process(cfg, arms=k)
-        print(f"  in-process loop   {base_wall:8.1f} s  {n / base_wall:8.0f} samples/s  (K = {k} in one model)", flush=True)
-        with tempfile.TemporaryDirectory() as out:
-            wall = services(cfg_args, arms, args.samplers, out)
-            report = check(out)
-            same, compared = _equal(rows, out)
-        ratio = base_wall / wall
-        print(f"  services (Zenoh)  {wall:8.1f} s  {n / wall:8.0f} samples/s   ratio {ratio:.2f}"
-              f"   dataset ok={report['ok']} settled={report['settled']}/{report['rows']}"
-              f"   rows equal to the in-process ones: {same}/{compared}", flush=True)
-        results.append(dict(postures=n, arms=arms, samplers=args.samplers, in_process_s=base_wall, services_s=wall,
-                            ratio=ratio, settled=report["settled"], rows=report["rows"], equal_rows=same,
-                            content_hash=report.get("content_hash")))
+    for profile in args.profiles:
+        for arms in (int(a) for a in args.arms.split(",")):
+            k = arms * args.samplers
+            print(f"acquisition, profile {profile}: {n} postures, preset {args.preset}, settle {args.settle_mode}, "
+                  f"K = {arms} arms x {args.samplers} sampler(s); load average {os.getloadavg()[0]:.1f}", flush=True)
+            rows, base_wall = sample_in_process(cfg, SimConfig(profile=profile), arms=k)
+            print(f"  in-process loop   {base_wall:8.1f} s  {n / base_wall:8.0f} samples/s  (K = {k} in one model)", flush=True)
+            with tempfile.TemporaryDirectory() as out:
+                wall = services(cfg_args, arms, args.samplers, out, profile)
+                report = check(out)
+                same, compared = _equal(rows, out)
+            ratio = base_wall / wall
+            print(f"  services (Zenoh)  {wall:8.1f} s  {n / wall:8.0f} samples/s   ratio {ratio:.2f}"
+                  f"   dataset ok={report['ok']} settled={report['settled']}/{report['rows']}"
+                  f"   rows equal to the in-process ones: {same}/{compared}", flush=True)
+            results.append(dict(profile=profile, postures=n, arms=arms, samplers=args.samplers, in_process_s=base_wall,
+                                services_s=wall, ratio=ratio, settled=report["settled"], rows=report["rows"],
+                                equal_rows=same, content_hash=report.get("content_hash")))
+    first = [r for r in results if r["profile"] == args.profiles[0]]
+    for r in results:
+        if r["profile"] != args.profiles[0]:
+            b = next(x for x in first if x["arms"] == r["arms"])
+            print(f"  K = {r['arms']}: {r['profile']} / {b['profile']} wall: in-process {r['in_process_s'] / b['in_process_s']:.2f}, "
+                  f"services {r['services_s'] / b['services_s']:.2f}")
     print(f"  paper's rate (one posture per 3.5 s of real time): {n * 3.5 / 3600:.1f} h")
     if args.json:
         with open(args.json, "w") as f:

@@ -3,11 +3,14 @@
     python -m benchmarks.bench_foundation            # both, B2 for 60 s
     python -m benchmarks.bench_foundation --b1 --arms 1 64
     python -m benchmarks.bench_foundation --b2 --seconds 60
+    python -m benchmarks.bench_foundation --profiles ideal ur5   # each profile, and ur5 / ideal
 
 B1: robot-steps/s of separate sim and PID processes over Zenoh (lockstep) against the same PID core
 and physics stepped in one process without Zenoh, in the same run; prints the ratio.
 B2: a real-time stack at 500 Hz: achieved rate, state-to-torque latency p50/p99 and missed
-deadlines, beside a raw Zenoh ping-pong round trip of the same message size.
+deadlines, beside a raw Zenoh ping-pong round trip of the same message size (and their ratio).
+With several robot profiles each runs in turn; the cost of one profile's physics and sensing is the
+ratio of its figures to the first profile's, in the same run.
 """
 import argparse
 import os
@@ -30,16 +33,22 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def in_process_steps_per_s(arms: int, seconds: float) -> float:
-    sim = Simulator(SimConfig(arms=arms))
-    pid = PidCore(PidConfig(), arms)
+def in_process_steps_per_s(arms: int, seconds: float, profile: str = "ideal") -> float:
+    """What the services do per tick, in one process: measure (encoders, torque sensing), control, step."""
+    sim = Simulator(SimConfig(arms=arms, profile=profile))
+    pid = PidCore(PidConfig(profile=profile), arms)
     dt = sim.cfg.control_period_s
+
+    def tick():
+        sim.measured_tau()
+        sim.step(pid.update(sim.measured_q(), sim.qd, dt))
+
     for _ in range(50):
-        sim.step(pid.update(sim.q, sim.qd, dt))
+        tick()
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         for _ in range(100):
-            sim.step(pid.update(sim.q, sim.qd, dt))
+            tick()
         n += 100
     return arms * n / (time.perf_counter() - t0)
 
@@ -47,7 +56,7 @@ def in_process_steps_per_s(arms: int, seconds: float) -> float:
 class Stack:
     """Router + sim + PID as processes on loopback, and a session of our own."""
 
-    def __init__(self, sid: str, *sim_args: str):
+    def __init__(self, sid: str, *sim_args: str, profile: str = "ideal"):
         port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{port}"
         self.procs = [ServiceProcess("services.router", "--listen", self.endpoint)]
@@ -55,8 +64,8 @@ class Stack:
         common = ("--connect", self.endpoint, "--sampler-id", sid, "--log-level", "WARNING")
         self.session = None
         try:
-            self.procs.append(ServiceProcess("services.sim", *common, *sim_args))
-            self.procs.append(ServiceProcess("services.pid", *common))
+            self.procs.append(ServiceProcess("services.sim", *common, "--profile", profile, *sim_args))
+            self.procs.append(ServiceProcess("services.pid", *common, "--profile", profile))
             self.session = zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[self.endpoint]))
             wait_alive(self.session, keys.alive(sid, "sim"))
             wait_alive(self.session, keys.alive(sid, "pid"))
@@ -72,9 +81,9 @@ class Stack:
             p.stop()
 
 
-def zenoh_steps_per_s(arms: int, seconds: float) -> tuple[float, float, float]:
+def zenoh_steps_per_s(arms: int, seconds: float, profile: str = "ideal") -> tuple[float, float, float]:
     """(robot-steps/s, sim CPU us per tick, PID CPU us per tick)."""
-    stack = Stack("b1", "--arms", str(arms), "--stats-period-s", "0.25")
+    stack = Stack("b1", "--arms", str(arms), "--stats-period-s", "0.25", profile=profile)
     sim, pid = stack.procs[1].pid, stack.procs[2].pid
     try:
         a = stack.stats.wait(lambda s: s["tick"] > 200)
@@ -88,35 +97,36 @@ def zenoh_steps_per_s(arms: int, seconds: float) -> tuple[float, float, float]:
         stack.close()
 
 
-def b1(arm_counts, seconds):
-    print(f"B1 lockstep: robot-steps/s (K arms x ticks/s); load average {os.getloadavg()[0]:.1f}")
+def b1(arm_counts, seconds, profile="ideal"):
+    print(f"B1 lockstep, profile {profile}: robot-steps/s (K arms x ticks/s); load average {os.getloadavg()[0]:.1f}")
     print(f"{'K':>4} {'in-process':>12} {'over Zenoh':>12} {'ratio':>7}   CPU us/tick: {'in-proc':>8} {'sim':>7} {'PID':>7}")
     rows = []
     for k in arm_counts:
         t0 = time.process_time()
-        base = in_process_steps_per_s(k, seconds)
+        base = in_process_steps_per_s(k, seconds, profile)
         base_cpu = 1e6 * (time.process_time() - t0) / (base / k * seconds)
-        over, sim_cpu, pid_cpu = zenoh_steps_per_s(k, seconds)
+        over, sim_cpu, pid_cpu = zenoh_steps_per_s(k, seconds, profile)
         rows.append((k, base, over, over / base))
         print(f"{k:>4} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}   {'':>12} {base_cpu:>8.0f} {sim_cpu:>7.0f} {pid_cpu:>7.0f}",
               flush=True)
     return rows
 
 
-def pingpong(endpoint: str, size: int, count: int = 5000) -> str:
+def pingpong(endpoint: str, size: int, count: int = 5000) -> dict:
     echo = ServiceProcess("benchmarks.pingpong", "echo", "--connect", endpoint)
     try:
         ping = ServiceProcess("benchmarks.pingpong", "ping", "--connect", endpoint, "--size", str(size),
                               "--count", str(count))
         ping.proc.wait(120)
-        return ping.output().strip().splitlines()[-1]
+        line = ping.output().strip().splitlines()[-1]          # "p50_us=... p99_us=..."
+        return {k: float(v) for k, v in (kv.split("=") for kv in line.split())}
     finally:
         echo.stop()
 
 
-def b2(seconds: float, arms: int = 1):
-    print(f"B2 real time: {seconds:.0f} s at 500 Hz, K = {arms}")
-    stack = Stack("b2", "--arms", str(arms), "--clock-mode", "realtime")
+def b2(seconds: float, arms: int = 1, profile: str = "ideal") -> dict:
+    print(f"B2 real time, profile {profile}: {seconds:.0f} s at 500 Hz, K = {arms}; load average {os.getloadavg()[0]:.1f}")
+    stack = Stack("b2", "--arms", str(arms), "--clock-mode", "realtime", profile=profile)
     try:
         a = stack.stats.wait(lambda s: s["tick"] > 500)
         b = stack.stats.wait(lambda s: s["wall_s"] > a["wall_s"] + seconds, timeout_s=seconds + 30)
@@ -130,7 +140,11 @@ def b2(seconds: float, arms: int = 1):
         print(f"  missed deadlines   {missed} of {ticks} ({100 * missed / max(ticks, 1):.3f} %, goal <= 0.1 %)")
         print(f"  late commands      {late} ({100 * late / max(ticks, 1):.3f} %)")
         size = codec.message_size(codec.Kind.STATE, arms)
-        print(f"  raw Zenoh ping-pong, {size} B: {pingpong(stack.endpoint, size)}")
+        ping = pingpong(stack.endpoint, size)
+        print(f"  raw Zenoh ping-pong, {size} B: p50 {ping['p50_us']:.0f} us, p99 {ping['p99_us']:.0f} us")
+        print(f"  state-to-torque p50 / raw ping-pong p50: {b['latency_p50_us'] / ping['p50_us']:.2f} (goal <= 1.3)")
+        return dict(rate_hz=rate, p50_us=b["latency_p50_us"], p99_us=b["latency_p99_us"], missed=missed, ticks=ticks,
+                    ping_p50_us=ping["p50_us"])
     finally:
         stack.close()
 
@@ -142,12 +156,23 @@ def main():
     p.add_argument("--arms", type=int, nargs="+", default=[1, 64])
     p.add_argument("--b1-seconds", type=float, default=5.0)
     p.add_argument("--seconds", type=float, default=60.0, help="B2 duration")
+    p.add_argument("--profiles", nargs="+", default=["ideal"], help="robot profiles, each in turn (shared/ur5/profiles.py)")
     args = p.parse_args()
     both = not (args.b1 or args.b2)
-    if args.b1 or both:
-        b1(args.arms, args.b1_seconds)
-    if args.b2 or both:
-        b2(args.seconds)
+    rows, rt = {}, {}
+    for profile in args.profiles:
+        if args.b1 or both:
+            rows[profile] = b1(args.arms, args.b1_seconds, profile)
+        if args.b2 or both:
+            rt[profile] = b2(args.seconds, profile=profile)
+    if len(args.profiles) > 1:
+        first = args.profiles[0]
+        for profile in args.profiles[1:]:
+            for (k, base, over, _), (_, base0, over0, _) in zip(rows.get(profile, []), rows.get(first, [])):
+                print(f"B1 K = {k}: {profile} / {first}: in-process {base / base0:.2f}, over Zenoh {over / over0:.2f}")
+            if profile in rt and first in rt:
+                print(f"B2: {profile} / {first}: rate {rt[profile]['rate_hz'] / rt[first]['rate_hz']:.3f}, "
+                      f"latency p50 {rt[profile]['p50_us'] / rt[first]['p50_us']:.2f}")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,8 @@
 #   payload            (only with AHL_WITH_PREDICTOR=1) payload predictor (q, tau) -> kg, Method I,
 #                      on 3000 uniform postures with payloads uniform in 0..5 kg
 # Re-running reuses collected data (the collector resumes); set AHL_REBUILD=1 to start over.
+# Every model is signed with OUT_DIR/model.key (created when missing, mode 600, git-ignored): the
+# interaction service loads only models a key it trusts signed (docs/security.md, "Model keys").
 #   deploy/build_default_model.sh [OUT_DIR=models/default]
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -23,15 +25,17 @@ echo "== collect fixed_0kg (8000 uniform postures)"
 AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixed_0kg 1 256 --generator uniform --count 8000
 echo "== collect fixed_3kg (8000 uniform postures at 3 kg)"
 AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg 1 256 --generator uniform --count 8000
-echo "== train"
+echo "== train (signed with $OUT/model.key)"
+KEY="$OUT/model.key"
+"$PY" -m lab.trainer keygen --key "$KEY" --if-missing
 "$PY" -m lab.trainer train --kind fixed --data "$DATA/fixed_0kg" --out "$OUT/fixed_0kg" \
-  --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_0kg"
+  --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_0kg" --sign-key "$KEY"
 "$PY" -m lab.trainer train --kind model_space_linear --data "$DATA/fixed_0kg" "$DATA/fixed_3kg" --out "$OUT/param" \
-  --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_3kg"
+  --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_3kg" --sign-key "$KEY"
 if [ "${AHL_WITH_PREDICTOR:-0}" = 1 ]; then
   AHL_RUN_DIR="$ROOT/runs/build-default-random" bash "$ROOT/deploy/collect.sh" random_0_5kg 1 256 --generator uniform --count 3000
   "$PY" -m lab.trainer train --kind payload_predictor --data "$DATA/random_0_5kg" --out "$OUT/payload" \
-    --hidden 500 --ridge-lambda 1e-6 --eval "$DATA/random_0_5kg"
+    --hidden 500 --ridge-lambda 1e-6 --eval "$DATA/random_0_5kg" --sign-key "$KEY"
 fi
 echo "== models in $OUT ($((SECONDS - t0)) s):"
 ls "$OUT"/*.json

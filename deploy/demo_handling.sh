@@ -7,17 +7,28 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
 export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/demo-handling}" AHL_HUB_PORT="${AHL_HUB_PORT:-7463}"
-export AHL_SETTINGS="$ROOT/deploy/config/handling.toml"
+# The robot profile (AHL_PROFILE, default ur5) picks the settings and the default models.
+PROFILE="${AHL_PROFILE:-ur5}"
+if [ "$PROFILE" = ur5 ]; then DEFAULT_MODELS="$ROOT/models/default"; SETTINGS_FILE=handling.toml
+else DEFAULT_MODELS="$ROOT/models/default-$PROFILE"; SETTINGS_FILE="handling-$PROFILE.toml"; fi
+export AHL_SETTINGS="${AHL_SETTINGS:-$ROOT/deploy/config/$SETTINGS_FILE}"
+[ -f "$AHL_SETTINGS" ] || { echo "no settings $AHL_SETTINGS for profile $PROFILE" >&2; exit 2; }
 HUB="tcp/127.0.0.1:$AHL_HUB_PORT"
 SID=demo
-MODELS="${AHL_MODEL_DIR:-$ROOT/models/default}"
+MODELS="${AHL_MODEL_DIR:-$DEFAULT_MODELS}"
 [ -f "$MODELS/fixed_0kg.json" ] || bash "$ROOT/deploy/build_default_model.sh" "$MODELS"
+# The interaction service loads only signed models: models built before signing existed are signed
+# now with the directory's key (made when missing; re-signing with the same key changes nothing).
+KEY="$MODELS/model.key"
+"$PY" -m lab.trainer keygen --key "$KEY" --if-missing >/dev/null
+"$PY" -m lab.trainer sign --key "$KEY" "$MODELS"/*.json >/dev/null
 AHL="$ROOT/deploy/ahl"
 trap '"$AHL" stop-all >/dev/null' EXIT
 "$AHL" hub start >/dev/null
 "$AHL" stack start "$SID" >/dev/null
 "$AHL" start model_server services.model_server --settings "$AHL_SETTINGS" --model-dir "$MODELS" >/dev/null
-"$AHL" start "interaction-$SID" services.interaction --settings "$AHL_SETTINGS" --sampler-id "$SID" >/dev/null
+"$AHL" start "interaction-$SID" services.interaction --settings "$AHL_SETTINGS" --sampler-id "$SID" \
+  --trust-key-file "$KEY" >/dev/null
 # Recorded by default (AHL_RECORD=FILE.rrd to choose the file, AHL_RECORD=0 for none).
 RECORD="${AHL_RECORD:-$AHL_RUN_DIR/handling.rrd}"
 if [ "$RECORD" != 0 ]; then "$AHL" record "$SID" "$RECORD" >/dev/null; echo "recording to $RECORD"; fi

@@ -9,6 +9,7 @@ import zenoh
 
 from shared import keys
 from shared.stack_client import StackClient, wait_alive
+from shared.ur5.profiles import RobotProfile
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 TARGET = np.array([1.0, -1.3, 2.2, -1.2, 0.4, 0.0])
@@ -42,11 +43,16 @@ def main():
               f"incl. 1 s of holding), "
               f"max joint error {err * 1e3:.3f} mrad")
         static = c.static_torque(TARGET[None], payload)[0]
-        print("joint   measured [Nm]   static [Nm]   diff")
+        # How far the measured torque may lie from the static one: the robot profile's friction band
+        # and sensing errors (0.05 Nm on the ideal arm, whose J1 and J6 carry no torque here).
+        prof = RobotProfile.from_json(c.robot()["profile"])
+        band = np.maximum(prof.rest_band_nm(static), 0.05)
+        print(f"robot profile {prof.name}")
+        print("joint   measured [Nm]   static [Nm]   diff     allowed")
         for j in range(6):
-            print(f"  {j + 1}   {m['tau'][0, j]:12.3f}  {static[j]:12.3f}  {m['tau'][0, j] - static[j]:+.3f}")
-        ok = np.abs(m["tau"][0, 1:5] - static[1:5]).max() < 0.05
-        print("OK: the arm got there and holds it" if ok else "FAILED: torques differ")
+            print(f"  {j + 1}   {m['tau'][0, j]:12.3f}  {static[j]:12.3f}  {m['tau'][0, j] - static[j]:+7.3f}  +-{band[j]:.3f}")
+        ok = bool(np.all(np.abs(m["tau"][0] - static) <= band))
+        print("OK: the arm got there and holds it" if ok else "FAILED: torques differ beyond the profile's band")
         sys.exit(0 if ok else 1)
 
 

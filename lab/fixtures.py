@@ -5,6 +5,9 @@ exact static torque for the ideal robot (tests/unit/test_model.py), plus optiona
 Seconds to build; the real datasets and models come from the simulator (deploy/datasets.sh,
 deploy/build_default_model.sh). Everything made here says so: datasets carry ``"synthetic": true`` in
 their manifest's config, models in their metadata, and both carry the ideal robot's description.
+``write_synthetic_artifacts`` signs its models with a key it keeps beside them (``<model_dir>/model.key``,
+``trust_key(model_dir)``), as deploy/build_default_model.sh does: give that file to the interaction
+service (``--trust-key-file``).
 """
 from __future__ import annotations
 
@@ -14,15 +17,20 @@ import numpy as np
 
 from lab.trainer.solver import fit_readout, ridge_readout
 from shared import dataset as ds
-from shared import elm, models
+from shared import elm, models, trust
 from shared.ur5 import dh
 from shared.workspace import uniform_postures
 
 
 def ideal_robot() -> dict:
     """The robot description of the simulator's default (ideal) settings."""
+    return robot_of("ideal")
+
+
+def robot_of(profile: str) -> dict:
+    """The robot description of the simulator on a robot profile (what an artifact made for it records)."""
     from services.sim.core import SimConfig
-    return SimConfig().robot_description()
+    return SimConfig(profile=profile).robot_description()
 
 
 def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed: int,
@@ -71,18 +79,19 @@ def _postures(n, seed, margin_rad=0.15):
     return q + rng.uniform(-margin_rad, margin_rad, q.shape)
 
 
-def _meta(payload_range_kg) -> dict:
+def _meta(payload_range_kg, profile: str = "ideal") -> dict:
     return {"synthetic": True, "provenance": models.provenance(
-        [], ideal_robot(), {"source": "lab.fixtures (nominal static torque, no noise)"}) | {
+        [], robot_of(profile), {"source": "lab.fixtures (nominal static torque, no noise)"}) | {
         "payload_range_kg": list(payload_range_kg), "payload_cogs_m": [list(dh.DEFAULT_PAYLOAD_COG_M)]}}
 
 
-def fixed_model(payload_kg=0.0, n=8000, hidden=1000, seed=0, ridge=1e-10) -> models.FixedPayloadModel:
-    """Max error ~0.2 Nm over Table I with the defaults (~2 s)."""
+def fixed_model(payload_kg=0.0, n=8000, hidden=1000, seed=0, ridge=1e-10, profile="ideal") -> models.FixedPayloadModel:
+    """Max error ~0.2 Nm over Table I with the defaults (~2 s); made for the robot profile given (its
+    torque is the nominal static torque whatever the profile: on ur5 it ignores gain and friction)."""
     q = _postures(n, seed)
     tau = dh.static_torque(q, payload_kg)
     e = fit_readout(elm.ELM.create(6, hidden, seed, elm.InputScaling.from_data(q)), q, tau, ridge)
-    return models.FixedPayloadModel(e, payload_kg, _meta((payload_kg, payload_kg)))
+    return models.FixedPayloadModel(e, payload_kg, _meta((payload_kg, payload_kg), profile))
 
 
 def param_model(payload_range_kg=(0.0, 5.0), n=8000, hidden=1000, seed=0, ridge=1e-10) -> models.AffineModel:
@@ -98,10 +107,33 @@ def param_model(payload_range_kg=(0.0, 5.0), n=8000, hidden=1000, seed=0, ridge=
     return models.AffineModel(spec, 6, a, b, metadata=_meta(payload_range_kg))
 
 
-def write_synthetic_artifacts(model_dir, hidden=1000, n=8000, param=True) -> list[Path]:
-    """fixed_0kg (+ param) artifacts in model_dir; returns the JSON paths."""
+def trust_key(model_dir) -> Path:
+    """The signing key file write_synthetic_artifacts keeps in model_dir."""
+    return Path(model_dir) / trust.DEFAULT_KEY_NAME
+
+
+def write_synthetic_artifacts(model_dir, hidden=1000, n=8000, param=True, sign=True, profile="ideal") -> list[Path]:
+    """fixed_0kg (+ param) artifacts in model_dir for a robot profile, signed with trust_key(model_dir)
+    (made when missing; sign=False: unsigned); returns the JSON paths."""
     d = Path(model_dir)
-    out = [models.save_artifact(d / "fixed_0kg", fixed_model(0.0, n=n, hidden=hidden))[1]]
+    out = [models.save_artifact(d / "fixed_0kg", fixed_model(0.0, n=n, hidden=hidden, profile=profile))[1]]
     if param:
         out.append(models.save_artifact(d / "param", param_model(n=n, hidden=hidden))[1])
+    if sign:
+        if not trust_key(d).exists():
+            trust.generate_key(trust_key(d), "synthetic")
+        for js in out:
+            trust.sign_artifact(js, trust_key(d))
     return out
+
+
+def rogue_artifact(model_dir, name="fixed_0kg", readout_scale=1.5, hidden=200, n=1500, key_file=None) -> Path:
+    """An artifact an attacker would serve: a fixed-payload model whose readout is scaled (its
+    torque off by that factor: a model that moves the arm with nobody pushing), unsigned unless
+    key_file is given (e.g. a key of the attacker's own). Returns its JSON path."""
+    m = fixed_model(0.0, n=n, hidden=hidden)
+    m.elm.set_readout(m.elm.w_out * readout_scale)
+    js = models.save_artifact(Path(model_dir) / name, m)[1]
+    if key_file is not None:
+        trust.sign_artifact(js, key_file)
+    return js

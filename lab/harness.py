@@ -95,11 +95,12 @@ class ServiceProcess:
         self.proc.wait(10)
 
 
-def start_stack(start, session, sid, *sim_args):
-    """A sampler stack (simulator + PID) under sid, started with start(module, *args, name=...) (the
-    tests' ``services`` fixture); returns (sim, pid) once both liveliness tokens are seen."""
-    sim = start("services.sim", "--sampler-id", sid, *sim_args, name=f"sim-{sid}")
-    pid = start("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
+def start_stack(start, session, sid, *sim_args, profile="ideal"):
+    """A sampler stack (simulator + PID, both on the robot profile) under sid, started with
+    start(module, *args, name=...) (the tests' ``services`` fixture); returns (sim, pid) once both
+    liveliness tokens are seen."""
+    sim = start("services.sim", "--sampler-id", sid, "--profile", profile, *sim_args, name=f"sim-{sid}")
+    pid = start("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}")
     wait_alive(session, keys.alive(sid, "sim"))
     wait_alive(session, keys.alive(sid, "pid"))
     return sim, pid
@@ -176,22 +177,25 @@ class Tap:
 
 
 class Stack:
-    """A hub, one sim + PID (any clock), optionally a model server; interaction services on demand."""
+    """A hub, one sim + PID (any clock, on a robot profile), optionally a model server; interaction
+    services on demand."""
 
     def __init__(self, arms=1, scenario="", payload_kg=0.0, model_dir=None, realtime=True, sid="x0",
-                 log_dir=None, sim_args=()):
-        self.arms, self.sid = arms, sid
+                 log_dir=None, sim_args=(), profile="ideal"):
+        self.arms, self.sid, self.profile = arms, sid, profile
+        self.model_dir = None if model_dir is None else Path(model_dir)
         self.log_dir = Path(log_dir or REPO_ROOT / "runs" / "harness")
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.procs, self.session, self.client, self.hub, self.interaction = [], None, None, None, None
         try:
             self.hub = Hub(self.log_dir)
             settings = REALTIME_SETTINGS if realtime else SAMPLER_SETTINGS
-            sim = ["--settings", settings, "--sampler-id", sid, "--arms", arms, "--payload-kg", payload_kg, *sim_args]
+            sim = ["--settings", settings, "--sampler-id", sid, "--profile", profile, "--arms", arms,
+                   "--payload-kg", payload_kg, *sim_args]
             if scenario:
                 sim += ["--scenario", scenario]
             self.procs.append(self.start("services.sim", *sim))
-            self.procs.append(self.start("services.pid", "--settings", settings, "--sampler-id", sid))
+            self.procs.append(self.start("services.pid", "--settings", settings, "--sampler-id", sid, "--profile", profile))
             if model_dir is not None:
                 self.procs.append(self.start("services.model_server", "--model-dir", model_dir))
             self.session = self.hub.session()
@@ -215,6 +219,8 @@ class Stack:
             common += ["--model-source", "nominal", "--declared-payload-kg", nominal_payload_kg]
         else:
             common += ["--torque-model", model]
+            if self.model_dir is not None:     # the key the models of this directory are signed with
+                common += ["--trust-key-file", self.model_dir / "model.key"]
         self.interaction = self.start("services.interaction", *common)
         wait_alive(self.session, keys.interaction_alive(self.sid), 90)
         return self.interaction

@@ -16,7 +16,7 @@ import numpy as np
 from services.collector.core import CollectorConfig, plan, settle_rule
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
-from services.sim.sampling import Assignment, Episodes
+from services.sim.sampling import Assignment, Episodes, start_due
 
 TOKEN = 1
 
@@ -24,16 +24,25 @@ TOKEN = 1
 def sample_in_process(cfg: CollectorConfig, sim_cfg: SimConfig = SimConfig(), arms: int = 64,
                       pid_cfg: PidConfig | None = None, ids=None) -> tuple[dict, float]:
     """(rows, wall s of the loop, models built): rows maps posture id -> dict(q, tau, tau_static,
-    settle_ticks, settled, payload) for every posture of cfg's plan (or the ids given), sampled by
-    `arms` arms of one simulator."""
+    settle_ticks, settled, payload, approach) for every posture of cfg's plan (or the ids given),
+    sampled by `arms` arms of one simulator."""
+    q_plan, pay_plan, approach = plan(cfg)
+    todo = list(range(len(q_plan)) if ids is None else ids)
+    return sample_assignments(q_plan, pay_plan, approach, settle_rule(cfg), sim_cfg, arms, pid_cfg, todo)
+
+
+def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig = SimConfig(), arms: int = 64,
+                       pid_cfg: PidConfig | None = None, ids=None) -> tuple[dict, float]:
+    """As sample_in_process, for explicit rows: posture id i is (q_rows[i], payload_rows[i],
+    approach[i]) under the settle rule (shared.sampling.SettleRule); its id is also its noise key."""
     from dataclasses import replace
     sim_cfg = replace(sim_cfg, arms=arms, clock_mode="lockstep")
-    pid_cfg = pid_cfg or PidConfig(control_period_s=sim_cfg.control_period_s)
-    q_plan, pay_plan = plan(cfg)
+    pid_cfg = pid_cfg or PidConfig(profile=sim_cfg.profile)
+    q_plan, pay_plan = np.asarray(q_rows, float), np.asarray(payload_rows, float)
     todo = list(range(len(q_plan)) if ids is None else ids)
     sim, pid = Simulator(sim_cfg), PidCore(pid_cfg, arms)
     ep = Episodes(arms, sim_cfg.control_period_s, sim_cfg.sampling_queue_depth)
-    ep.set_job(TOKEN, settle_rule(cfg))
+    ep.set_job(TOKEN, rule)
     period = sim_cfg.control_period_s
     rows, nxt = {}, 0
 
@@ -41,32 +50,30 @@ def sample_in_process(cfg: CollectorConfig, sim_cfg: SimConfig = SimConfig(), ar
         nonlocal nxt
         while nxt < len(todo) and ep.free_slots() > 0:
             i = todo[nxt]
-            ep.add(Assignment(i, q_plan[i], pay_plan[i], TOKEN))
+            ep.add(Assignment(i, q_plan[i], pay_plan[i], TOKEN, int(approach[i])))
             nxt += 1
 
     refill()
     epochs = sim.teleport_epoch.copy()
     tau_meas = sim.measured_tau()   # the state of tick 0, as the service publishes it
-    tau = pid.on_state(sim.q.copy(), sim.qd.copy(), np.zeros(arms, bool), 0.0)
+    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(arms, bool), 0.0)
     t0 = time.perf_counter()        # the loop only (the models are built)
     while len(rows) < len(todo):
         sim.step(tau)
         tau_meas = sim.measured_tau()
         # The service's order: start due episodes at the boundary, publish (here: the PID's turn),
         # then observe the published state.
-        due = ep.due()
-        if due:
-            sim.start_episodes([a for a, _ in due], np.array([x.q for _, x in due]),
-                               np.array([x.payload for _, x in due]), np.array([x.posture_id for _, x in due]))
+        start_due(sim, ep)
         moved = sim.teleport_epoch != epochs
         epochs = sim.teleport_epoch.copy()
-        tau = pid.on_state(sim.q.copy(), sim.qd.copy(), moved, period)
-        fin = ep.observe(sim.q, sim.qd, tau_meas)
+        q_meas = sim.measured_q()
+        tau = pid.on_state(q_meas, sim.qd.copy(), moved, period)
+        fin = ep.observe(q_meas, sim.qd, tau_meas, sim.applied_tau)
         if len(fin):
             static = sim.static_torque(fin.q, fin.payload)
             for j in range(len(fin)):
                 rows[int(fin.posture_id[j])] = dict(q=fin.q[j], tau=fin.tau[j], tau_static=static[j],
                                                     settle_ticks=int(fin.ticks[j]), settled=bool(fin.settled[j]),
-                                                    payload=fin.payload[j])
+                                                    payload=fin.payload[j], approach=int(fin.approach[j]))
         refill()
     return rows, time.perf_counter() - t0

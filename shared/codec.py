@@ -65,10 +65,11 @@ FIELDS = {
     # INTERACTION: tau_hat [Nm], error = tau_hat - tau_measured [Nm], threshold [Nm], active (0/1),
     # target [rad] after this tick, info (INFO_* below).
     Kind.INTERACTION: (("tau_hat", "error", "threshold", "active", "target", "info"), 6),
-    # ASSIGN: the posture [rad], its payload (mass kg, CoG xyz m, 0, 0), meta (posture id, job token, 0 x 4).
+    # ASSIGN: the posture [rad], its payload (mass kg, CoG xyz m, 0, 0), meta (posture id, job token,
+    # approach mask (-1: at rest; bit j: joint j arrives moving +, else -), 0 x 3).
     Kind.ASSIGN: (("q", "payload", "meta"), 6),
     # SAMPLES: q [rad] and tau [Nm] at equilibrium, the exact static torque of q [Nm], the payload as
-    # assigned, meta (posture id, job token, settle ticks, settled 0/1, 0, 0). K = number of samples.
+    # assigned, meta (posture id, job token, settle ticks, settled 0/1, approach mask, 0). K = samples.
     Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta"), 6),
 }
 NAN_ROWS_ALLOWED = frozenset({Kind.TARGET, Kind.TELEPORT, Kind.PAYLOAD})
@@ -80,6 +81,7 @@ PARAM_PAYLOAD_KG, PARAM_HAS_PAYLOAD = 0, 1
 INFO_PAYLOAD_KG, INFO_HOLDING, INFO_MODEL_VERSION, INFO_PAYLOAD_ESTIMATE, INFO_IDLE_TICKS = 0, 1, 2, 3, 4
 # ASSIGN.meta and SAMPLES.meta columns.
 META_POSTURE_ID, META_TOKEN, META_SETTLE_TICKS, META_SETTLED = 0, 1, 2, 3
+META_ASSIGN_APPROACH, META_SAMPLE_APPROACH = 2, 4
 
 
 def braked(status: np.ndarray) -> np.ndarray:

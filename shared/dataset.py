@@ -16,6 +16,9 @@ Columns (``COLUMNS``; one row per posture):
                                    config["generator"]); lab.fixtures' synthetic datasets write "synthetic"
     settle_s              float64  simulated time waited before recording [s]
     settled               bool     whether the settle criterion was met
+    approach              int64    how the arm entered the posture: -1 at rest; else a 6-bit mask,
+                                   bit j set = joint j arrived moving +, clear = moving - (with joint
+                                   friction it decides where in the friction band the arm stopped)
     split                 string   "train" or "test" (see assign_split)
     tau_static1..6        float64  exact simulator static torque at q [Nm]: for analysis (noise floor)
                                    only, NEVER a training input
@@ -29,7 +32,8 @@ Writing (the collector's API)::
 ``ShardWriter.write`` validates the batch (all columns, equal lengths, dtypes), writes a temp file in
 ``shards/`` and ``os.replace``s it to ``shard-<sampler>-<uuid8>-<n>.parquet``: readers never see a
 partial shard; names are unique per writer. ``split`` may be omitted from the batch when the writer was
-given ``split_seed``: it is then filled in by ``assign_split``.
+given ``split_seed``: it is then filled in by ``assign_split``; ``approach`` may be omitted (-1: at rest).
+Shards of schema version 1 (no ``approach`` column) read with approach -1.
 
 Reading::
 
@@ -55,7 +59,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_SCHEMA_VERSIONS = (1, 2)    # 1: before the approach column
 N_JOINTS = 6
 Q_COLUMNS = tuple(f"q{i}" for i in range(1, N_JOINTS + 1))
 TAU_COLUMNS = tuple(f"tau{i}" for i in range(1, N_JOINTS + 1))
@@ -70,7 +75,8 @@ _SCHEMA = (
     + [(c, pa.float64()) for c in TAU_COLUMNS]
     + [("payload_kg", pa.float64())]
     + [(c, pa.float64()) for c in COG_COLUMNS]
-    + [("sampler", pa.string()), ("settle_s", pa.float64()), ("settled", pa.bool_()), ("split", pa.string())]
+    + [("sampler", pa.string()), ("settle_s", pa.float64()), ("settled", pa.bool_()), ("split", pa.string()),
+       ("approach", pa.int64())]
     + [(c, pa.float64()) for c in TAU_STATIC_COLUMNS]
 )
 COLUMNS = tuple(name for name, _ in _SCHEMA)
@@ -136,6 +142,8 @@ class ShardWriter:
             batch["sampler"] = np.full(len(np.asarray(batch["posture_id"])), self.sampler, dtype=object)
         if "split" not in batch and self.split_seed is not None and "posture_id" in batch:
             batch["split"] = assign_split(batch["posture_id"], self.split_seed)
+        if "approach" not in batch and "posture_id" in batch:
+            batch["approach"] = np.full(len(np.asarray(batch["posture_id"])), -1, dtype=np.int64)
         n = _validate_batch(batch)
         if n == 0:
             return None
@@ -174,7 +182,7 @@ def read_dataset(dataset_dir, columns=None) -> dict[str, np.ndarray]:
     cols = list(COLUMNS if columns is None else columns)
     if "posture_id" not in cols:
         cols = ["posture_id"] + cols
-    tables = [pq.read_table(p, columns=cols) for p in paths]
+    tables = [_read_shard(p, cols) for p in paths]
     table = pa.concat_tables(tables)
     out = {}
     for c in cols:
@@ -182,6 +190,16 @@ def read_dataset(dataset_dir, columns=None) -> dict[str, np.ndarray]:
         out[c] = arr.astype(object) if arr.dtype.kind in "OUS" else arr
     order = np.argsort(out["posture_id"], kind="stable")
     return {c: v[order] for c, v in out.items()}
+
+
+def _read_shard(path: Path, cols: list[str]) -> pa.Table:
+    """One shard's columns; a schema-1 shard (no approach column) reads with approach = -1."""
+    names = pq.read_schema(path).names
+    if "approach" in cols and "approach" not in names:
+        table = pq.read_table(path, columns=[c for c in cols if c != "approach"])
+        table = table.append_column("approach", pa.array(np.full(table.num_rows, -1, dtype=np.int64)))
+        return table.select(cols)
+    return pq.read_table(path, columns=cols)
 
 
 def select(data: dict, mask) -> dict[str, np.ndarray]:
@@ -239,8 +257,8 @@ def write_manifest(dataset_dir, config: dict, seed: int, code_version_str: str |
 
 def read_manifest(dataset_dir) -> dict:
     m = json.loads((Path(dataset_dir) / MANIFEST_NAME).read_text())
-    if m.get("schema_version") != SCHEMA_VERSION:
-        raise ValueError(f"{dataset_dir}: schema_version {m.get('schema_version')} != {SCHEMA_VERSION}")
+    if m.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
+        raise ValueError(f"{dataset_dir}: schema_version {m.get('schema_version')} is not one of {READABLE_SCHEMA_VERSIONS}")
     return m
 
 

@@ -27,12 +27,16 @@ class SettleRule:
     pos_tol_rad: float = 1e-3
     settle_timeout_s: float = 3.0
     fixed_wait_s: float = 3.5
+    approach_speed_radps: float = 0.0     # 0: each posture is entered at rest
 
     def __post_init__(self):
         require(self.mode in SETTLE_MODES, f"mode must be one of {SETTLE_MODES}, got {self.mode!r}")
         for name in ("qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad", "settle_timeout_s", "fixed_wait_s"):
             v = getattr(self, name)
             require(isinstance(v, (int, float)) and np.isfinite(v) and v > 0, f"{name} must be finite and > 0, got {v!r}")
+        v = self.approach_speed_radps
+        require(isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 1.0,
+                f"approach_speed_radps must be in 0..1 rad/s, got {v!r}")
 
     def ticks(self, period_s: float) -> tuple[int, int, int]:
         """(window, timeout, fixed wait) in ticks of period_s."""

@@ -171,6 +171,8 @@ class Service:
         self._pub_stats = self.declare(session.declare_publisher(stats_key)) if stats_key else None
         self._alive_key = alive_key
         self._token = None
+        self._receivers: list = []      # receive(): subscribers drained by a thread, freed by the session
+        self.closing = False
 
     def announce(self) -> None:
         """Declare the liveliness token: the others may now talk to this service. Called by serve()
@@ -192,6 +194,36 @@ class Service:
         else:
             self.declare(self.session.declare_subscriber(key, lambda s: q.put(s.payload.to_bytes())))
         return q
+
+    def receive(self, key: str, handle, capacity: int = 4096) -> None:
+        """A hot input: a subscriber drained by a thread of its own that blocks inside Zenoh (no Python
+        callback on Zenoh's receive thread, no hand-over through a queue). handle(payloads) runs on that
+        thread with every payload that arrived since the last call (oldest first, at least one); a FIFO
+        of `capacity` messages: none is lost unseen (each one is validated and counted), a flood
+        beyond it waits in Zenoh. Used where the latency of
+        one exchange matters (the PID's states, the simulator's torques): what the handler touches is
+        this thread's; the main thread only reads it (stats, watchdog)."""
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._receivers.append(sub)
+
+        def drain():
+            while True:
+                try:
+                    batch = [sub.recv().payload.to_bytes()]
+                    while (more := sub.try_recv()) is not None:
+                        batch.append(more.payload.to_bytes())
+                except zenoh.ZError:
+                    return                       # the session closed: the service is ending
+                if self.closing:
+                    return
+                try:
+                    handle(batch)
+                except Exception:                # noqa: BLE001 - a handler bug must not end the input silently
+                    if self.closing:
+                        return
+                    self.log.exception("input %s: handler failed", key)
+
+        threading.Thread(target=drain, name=f"receive {key}", daemon=True).start()
 
     def newest(self, q: "queue.SimpleQueue", decode, port: str, timeout_s: float) -> Newest:
         return newest_valid(q, decode, self.rejections, port, timeout_s)
@@ -219,7 +251,9 @@ class Service:
     # shutdown ---------------------------------------------------------------------------------
     def close(self) -> None:
         """Undeclare the token first (the others see this process go), publish the final stats,
-        then undeclare every other entity."""
+        then undeclare every other entity (receive() subscribers end with the session: their threads
+        are blocked in them)."""
+        self.closing = True
         if self._token is not None:
             self._token.undeclare()
             self._token = None

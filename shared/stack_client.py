@@ -78,6 +78,15 @@ class StackClient:
             return codec.decode(reply.ok.payload.to_bytes(), Kind.STATIC_REPLY).fields["tau"].copy()
         raise TimeoutError(f"no static torque reply from sampler {self.sampler_id!r}")
 
+    def robot(self, timeout_s: float = 5.0) -> dict:
+        """The simulator's robot description (shared.ur5.description), from its queryable."""
+        import json
+        for reply in self.session.get(keys.sim_robot(self.sampler_id), timeout=timeout_s):
+            if reply.ok is None:
+                raise RuntimeError(f"robot query refused: {reply.err.payload.to_bytes().decode()}")
+            return json.loads(reply.ok.payload.to_bytes())
+        raise TimeoutError(f"no robot description from sampler {self.sampler_id!r}")
+
     def close(self) -> None:
         self._sub.undeclare()
         for p in self._pubs.values():

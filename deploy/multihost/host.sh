@@ -57,10 +57,11 @@ case "${1:-}" in
     start router services.router --config "$conf" --listen "$(proto)/$ip:$PORT" ;;
   sampler)
     ep="$(endpoint "${2:?router IP}")"; sid="${3:?sampler id}"; shift 3
+    profile=(); [ -n "${AHL_PROFILE:-}" ] && profile=(--profile "$AHL_PROFILE")   # sim and PID alike
     start "sim-$sid" services.sim --mode client --config "$(client_conf "sim-$sid")" --connect "$ep" \
-      --settings "$SETTINGS" --sampler-id "$sid" "$@"
+      --settings "$SETTINGS" --sampler-id "$sid" "${profile[@]}" "$@"
     start "pid-$sid" services.pid --mode client --config "$(client_conf "pid-$sid")" --connect "$ep" \
-      --settings "$SETTINGS" --sampler-id "$sid" ;;
+      --settings "$SETTINGS" --sampler-id "$sid" "${profile[@]}" ;;
   collector)
     ep="$(endpoint "${2:?router IP}")"; shift 2
     cd "$ROOT" && exec "$PY" -m services.collector --mode client --config "$(client_conf collector)" --connect "$ep" "$@" ;;

@@ -16,6 +16,7 @@ import numpy as np
 
 from shared.sampling import SETTLE_MODES, SettleRule
 from shared.config import require
+from shared.limits import MAX_COG_OFFSET_M
 from shared.workspace import grid_postures, uniform_postures
 
 GENERATORS = ("grid", "uniform")
@@ -36,11 +37,30 @@ PRESETS = {
     "uniform_1kg": dict(payload_kg_min=1.0, payload_kg_max=1.0, seed=111, generator="uniform", count=15625),
     "uniform_3kg": dict(payload_kg_min=3.0, payload_kg_max=3.0, seed=113, generator="uniform", count=15625),
     "uniform_5kg": dict(payload_kg_min=5.0, payload_kg_max=5.0, seed=115, generator="uniform", count=15625),
+    # Mass and CoG. random_cog_0_5kg: mass uniform in 0..5 kg and the CoG uniform in the ball |c| <= 0.15 m
+    # around the flange origin (a real tool's range; centred on the flange, not on the default
+    # (0, 0, 0.05), so that |c| itself is bounded as the tools' specifications state it; c_z < 0 lies
+    # inside the wrist, harmless for a model that is affine in (m, m c)).
+    "random_cog_0_5kg": dict(payload_kg_min=0.0, payload_kg_max=5.0, payload_cog_m=(0.0, 0.0, 0.0),
+                             payload_cog_max_m=0.15, seed=210, generator="uniform", count=15625),
+    # Fixed (mass, CoG) conditions: with uniform_0kg and uniform_5kg, five conditions whose (1, m, m c)
+    # are affinely independent (each moment direction moved by 5 kg x 0.1 m): what the kind
+    # inertial_affine needs (lab.trainer: --kind inertial_affine --data <these five>).
+    "cond_5kg_x": dict(payload_kg_min=5.0, payload_kg_max=5.0, payload_cog_m=(0.1, 0.0, 0.05), seed=121,
+                       generator="uniform", count=15625),
+    "cond_5kg_y": dict(payload_kg_min=5.0, payload_kg_max=5.0, payload_cog_m=(0.0, 0.1, 0.05), seed=122,
+                       generator="uniform", count=15625),
+    "cond_5kg_z": dict(payload_kg_min=5.0, payload_kg_max=5.0, payload_cog_m=(0.0, 0.0, 0.15), seed=123,
+                       generator="uniform", count=15625),
 }
+# The condition design of the inertial models: (mass, CoG) conditions as collector presets.
+INERTIAL_CONDITIONS = ("uniform_0kg", "uniform_5kg", "cond_5kg_x", "cond_5kg_y", "cond_5kg_z")
+# Stream of the random CoGs: its own generator, so that a config without them plans what it always did.
+COG_STREAM = 0xC06
 # What a dataset *is*: a resumed run must agree on these with the manifest it finds.
 IDENTITY_FIELDS = ("generator", "values_per_joint", "count", "seed", "payload_kg_min", "payload_kg_max",
-                   "payload_cog_m", "settle_mode", "fixed_wait_s", "settle_timeout_s", "qd_tol_radps",
-                   "dtau_tol_nm", "window_s", "pos_tol_rad")
+                   "payload_cog_m", "payload_cog_max_m", "settle_mode", "fixed_wait_s", "settle_timeout_s",
+                   "qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad", "approach_speed_radps")
 
 
 @dataclass(frozen=True)
@@ -54,7 +74,8 @@ class CollectorConfig:
     seed: int = field(default=0, metadata={"help": "seed of postures, payloads and split"})
     payload_kg_min: float = field(default=0.0, metadata={"help": "payload drawn uniformly per posture in [min, max]"})
     payload_kg_max: float = field(default=0.0, metadata={"help": "payload upper bound (= min: fixed payload)"})
-    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "payload CoG in the flange frame"})
+    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "payload CoG in the flange frame [m] (with payload_cog_max_m: the centre of the CoGs drawn)"})
+    payload_cog_max_m: float = field(default=0.0, metadata={"help": "CoG drawn per posture uniformly in the ball of this radius around payload_cog_m [m] (0: every posture at payload_cog_m)"})
     settle_mode: str = field(default="detect", metadata={"help": "detect (equilibrium detector) | fixed (the paper's wait)"})
     fixed_wait_s: float = field(default=3.5, metadata={"help": "fixed mode: simulated wait before recording"})
     settle_timeout_s: float = field(default=3.0, metadata={"help": "detect mode: record flagged unsettled after this much simulated time"})
@@ -62,6 +83,7 @@ class CollectorConfig:
     dtau_tol_nm: float = field(default=2e-4, metadata={"help": "equilibrium: every torque change per tick below this"})
     window_s: float = field(default=0.01, metadata={"help": "equilibrium: the tolerances held for this long (simulated time)"})
     pos_tol_rad: float = field(default=1e-3, metadata={"help": "equilibrium: every |q - posture| below this"})
+    approach_speed_radps: float = field(default=0.05, metadata={"help": "each posture is entered moving at this speed per joint, directions drawn from the seed (0: at rest); with joint friction the approach decides where in the friction band the arm stops"})
     shard_rows: int = field(default=2048, metadata={"help": "rows per shard written"})
     assign_timeout_s: float = field(default=60.0, metadata={"help": "wall time after which an unanswered posture goes back to the queue"})
     min_samplers: int = field(default=1, metadata={"help": "hand out no work before this many samplers have joined"})
@@ -74,10 +96,14 @@ class CollectorConfig:
         require(self.values_per_joint >= 1 and self.count >= 1, "values_per_joint and count must be >= 1")
         require(0 <= self.payload_kg_min <= self.payload_kg_max, "need 0 <= payload_kg_min <= payload_kg_max")
         require(len(self.payload_cog_m) == 3, "payload_cog_m needs 3 values")
+        require(0.0 <= self.payload_cog_max_m <= 0.5, f"payload_cog_max_m must be in 0..0.5 m, got {self.payload_cog_max_m}")
+        require(float(np.linalg.norm(self.payload_cog_m)) + self.payload_cog_max_m <= MAX_COG_OFFSET_M,
+                f"payload CoGs must stay within {MAX_COG_OFFSET_M:g} m of the flange")
         require(self.settle_mode in SETTLE_MODES, f"settle_mode must be one of {SETTLE_MODES}")
         for name in ("fixed_wait_s", "settle_timeout_s", "qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad",
                      "assign_timeout_s"):
             require(getattr(self, name) > 0, f"{name} must be > 0")
+        require(0 <= self.approach_speed_radps <= 1.0, "approach_speed_radps must be in 0..1 rad/s")
         require(self.shard_rows >= 1 and self.min_samplers >= 1, "shard_rows and min_samplers must be >= 1")
 
     @classmethod
@@ -95,11 +121,24 @@ class CollectorConfig:
 
 def settle_rule(cfg: CollectorConfig) -> SettleRule:
     return SettleRule(cfg.settle_mode, cfg.qd_tol_radps, cfg.dtau_tol_nm, cfg.window_s, cfg.pos_tol_rad,
-                      cfg.settle_timeout_s, cfg.fixed_wait_s)
+                      cfg.settle_timeout_s, cfg.fixed_wait_s, cfg.approach_speed_radps)
 
 
-def plan(cfg: CollectorConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Postures (N, 6) and payload rows (N, 4: kg, CoG xyz) of a dataset; row index = posture id."""
+def random_cogs(n: int, radius_m: float, seed: int) -> np.ndarray:
+    """n CoG offsets (n, 3) [m] uniform in the ball of radius_m: r u, u uniform on the unit sphere (a
+    normalised Gaussian 3-vector), r = radius_m v^(1/3), v ~ U(0, 1); from the stream
+    SeedSequence([seed, COG_STREAM]), apart from the postures' and masses' streams (a config
+    without random CoGs plans what it always did)."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), COG_STREAM]))
+    u = rng.standard_normal((n, 3))
+    u /= np.maximum(np.linalg.norm(u, axis=1, keepdims=True), 1e-300)
+    return u * (radius_m * rng.uniform(0.0, 1.0, (n, 1)) ** (1.0 / 3.0))
+
+
+def plan(cfg: CollectorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Postures (N, 6), payload rows (N, 4: kg, CoG xyz) and approach masks (N,) of a dataset; row
+    index = posture id. Approach mask: bit j set = joint j enters its posture moving +, clear = -
+    (uniform over the 64 patterns, from seed + 2); -1 for all when approach_speed_radps is 0."""
     if cfg.generator == "grid":
         q = grid_postures(cfg.values_per_joint, cfg.seed)
     else:
@@ -107,7 +146,13 @@ def plan(cfg: CollectorConfig) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(cfg.seed + 1)
     mass = rng.uniform(cfg.payload_kg_min, cfg.payload_kg_max, len(q))
     payload = np.column_stack([mass, np.tile(cfg.payload_cog_m, (len(q), 1))])
-    return q, payload
+    if cfg.payload_cog_max_m > 0:
+        payload[:, 1:] += random_cogs(len(q), cfg.payload_cog_max_m, cfg.seed)
+    if cfg.approach_speed_radps > 0:
+        approach = np.random.default_rng(cfg.seed + 2).integers(0, 64, len(q))
+    else:
+        approach = np.full(len(q), -1, dtype=np.int64)
+    return q, payload, approach
 
 
 class WorkQueue:
@@ -126,15 +171,26 @@ class WorkQueue:
         self.outstanding: dict[str, set[int]] = {}      # sampler -> ids it holds
 
     def take(self, sampler: str, now: float) -> int | None:
-        while self.pending:
-            pid = self.pending.popleft()
-            self._queued.discard(pid)
-            if pid in self.done:
-                continue
-            self.out[pid] = now
-            self.outstanding.setdefault(sampler, set()).add(pid)
-            return pid
-        return None
+        """The next pending id for this sampler, or None. An id that timed out while this sampler
+        holds it is another sampler's turn: handing it back would let one silent sampler take the
+        whole queue again and again."""
+        held = self.outstanding.setdefault(sampler, set())
+        skipped = []
+        try:
+            while self.pending:
+                pid = self.pending.popleft()
+                if pid in held:
+                    skipped.append(pid)
+                    continue
+                self._queued.discard(pid)
+                if pid in self.done:
+                    continue
+                self.out[pid] = now
+                held.add(pid)
+                return pid
+            return None
+        finally:
+            self.pending.extendleft(reversed(skipped))
 
     def held(self, sampler: str) -> int:
         return len(self.outstanding.get(sampler, ()))

@@ -85,7 +85,8 @@ def _batch(rows: list[dict]) -> dict:
     batch = {"posture_id": np.array([r["posture_id"] for r in rows], dtype=np.int64), "payload_kg": pay[:, 0],
              "cog_x_m": pay[:, 1], "cog_y_m": pay[:, 2], "cog_z_m": pay[:, 3],
              "sampler": np.array([r["sampler"] for r in rows], dtype=object),
-             "settle_s": np.array([r["settle_s"] for r in rows]), "settled": np.array([r["settled"] for r in rows], dtype=bool)}
+             "settle_s": np.array([r["settle_s"] for r in rows]), "settled": np.array([r["settled"] for r in rows], dtype=bool),
+             "approach": np.array([r["approach"] for r in rows], dtype=np.int64)}
     for j in range(6):
         batch[f"q{j + 1}"], batch[f"tau{j + 1}"], batch[f"tau_static{j + 1}"] = q[:, j], tau[:, j], static[:, j]
     return batch
@@ -96,7 +97,7 @@ class Collector(Service):
 
     def __init__(self, session: zenoh.Session, cfg: CollectorConfig, log: logging.Logger):
         super().__init__(session, cfg, log, keys.collector_alive(), None)
-        self.q_plan, self.payload_plan = plan(cfg)
+        self.q_plan, self.payload_plan, self.approach_plan = plan(cfg)
         self.total = len(self.q_plan)
         self.rule = settle_rule(cfg)
         self.token = int.from_bytes(os.urandom(6), "little") | 1     # this run's job: 1..2^48
@@ -233,6 +234,7 @@ class Collector(Service):
             pay[:, :4] = self.payload_plan[ids]
             meta = np.zeros((len(ids), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = ids, self.token
+            meta[:, codec.META_ASSIGN_APPROACH] = self.approach_plan[ids]
             smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], pay, meta))
 
     def on_samples(self, sid: str, raw: bytes) -> None:
@@ -252,7 +254,8 @@ class Collector(Service):
                 continue
             pid = int(pid_f)
             if pid != pid_f or not 0 <= pid < self.total or \
-                    not np.array_equal(msg["payload"][i, :4], self.payload_plan[pid]):
+                    not np.array_equal(msg["payload"][i, :4], self.payload_plan[pid]) or \
+                    meta[i, codec.META_SAMPLE_APPROACH] != self.approach_plan[pid]:
                 self.counters["refused"] += 1
                 self.rejections.reject(f"samples/{sid}", f"sample {pid_f} does not match the plan")
                 continue
@@ -266,7 +269,7 @@ class Collector(Service):
             settled = bool(meta[i, codec.META_SETTLED])
             self.rows.append({"posture_id": pid, "q": msg["q"][i].copy(), "tau": msg["tau"][i].copy(),
                               "tau_static": msg["tau_static"][i].copy(), "payload": self.payload_plan[pid],
-                              "sampler": sid, "settled": settled,
+                              "sampler": sid, "settled": settled, "approach": int(self.approach_plan[pid]),
                               "settle_s": meta[i, codec.META_SETTLE_TICKS] * smp.period_s})
             self.counters["samples"] += 1
             self.counters["unsettled"] += not settled

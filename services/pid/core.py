@@ -3,7 +3,13 @@
 tau = Kp e + Ki integral(e) - Kd qd  (derivative on measurement: no kick when the target jumps),
 saturated at the UR5 limits. No gravity feed-forward: as in the paper, the integrator carries the
 load. Anti-windup: the integral only grows while the output is unsaturated (or the error unwinds
-it), and it is clamped so Ki * integral alone never exceeds the torque limit.
+it), and it is clamped so Ki * integral alone never exceeds the torque limit. An integral deadband
+(|e| below it: nothing integrated) stops the hunting an integrator and joint stiction cause together
+(the arm sticks a little off its target; the integral would ramp until it breaks away, again and
+again); 0 (the ideal profile) integrates everything.
+
+Gains: a triple pole at omega on the robot profile's nominal joint inertias (armature included),
+Kp = 3 I w^2, Ki = I w^3, Kd = 3 I w (shared/ur5/profiles.py); each can be set instead.
 """
 from dataclasses import dataclass, field
 
@@ -12,31 +18,41 @@ import numpy as np
 from shared.config import require
 from shared.limits import rows_in_joint_limits
 from shared.ur5.params import N_JOINTS, TORQUE_LIMIT_NM
+from shared.ur5.profiles import PROFILE_NAMES, profile
 
-# Triple pole at omega = 40 rad/s on nominal joint inertias I incl. armature 0.1 kg m^2
-# (Kp = 3 I w^2, Kd = 3 I w, Ki = I w^3): stable over 300 random postures at a 2 ms step
-# (ur5.md); omega >= 60 went unstable for some.
-NOMINAL_INERTIA_KGM2 = np.array([1.0, 2.5, 0.65, 0.11, 0.10, 0.10])
-OMEGA_RADPS = 40.0
-DEFAULT_KP = tuple(3 * NOMINAL_INERTIA_KGM2 * OMEGA_RADPS ** 2)
-DEFAULT_KI = tuple(NOMINAL_INERTIA_KGM2 * OMEGA_RADPS ** 3)
-DEFAULT_KD = tuple(3 * NOMINAL_INERTIA_KGM2 * OMEGA_RADPS)
+# The ideal profile's tuning: a triple pole at 40 rad/s on nominal inertias with armature 0.1 kg m^2
+# was stable over 300 random postures at a 2 ms step (ur5.md); omega >= 60 went unstable for some.
+DEFAULT_KP, DEFAULT_KI, DEFAULT_KD = profile("ideal").pid_gains()
 
 
 @dataclass(frozen=True)
 class PidConfig:
     SECTION = "pid"
     sampler_id: str = field(default="s0", metadata={"help": "sampler stack id"})
-    kp_nm_per_rad: tuple[float, ...] = field(default=DEFAULT_KP, metadata={"help": "proportional gains"})
-    ki_nm_per_rad_s: tuple[float, ...] = field(default=DEFAULT_KI, metadata={"help": "integral gains"})
-    kd_nms_per_rad: tuple[float, ...] = field(default=DEFAULT_KD, metadata={"help": "derivative gains (on measurement)"})
+    profile: str = field(default="ideal", metadata={"help": f"robot profile whose tuning and period to use: {' | '.join(PROFILE_NAMES)}"})
+    kp_nm_per_rad: tuple[float, ...] = field(default=(), metadata={"help": "proportional gains (empty: the profile's)"})
+    ki_nm_per_rad_s: tuple[float, ...] = field(default=(), metadata={"help": "integral gains (empty: the profile's)"})
+    kd_nms_per_rad: tuple[float, ...] = field(default=(), metadata={"help": "derivative gains, on measurement (empty: the profile's)"})
+    integral_deadband_rad: tuple[float, ...] = field(default=(), metadata={"help": "per joint: no integration while |error| is below this (empty: the profile's)"})
     torque_limit_nm: tuple[float, ...] = field(default=tuple(TORQUE_LIMIT_NM), metadata={"help": "saturation"})
-    control_period_s: float = field(default=0.002, metadata={"help": "the simulator's control period: dt of one tick (must match the simulator's)"})
+    control_period_s: float | None = field(default=None, metadata={"help": "the simulator's control period: dt of one tick, must match the simulator's (empty: the profile's)"})
     watchdog_timeout_s: float = field(default=0.05, metadata={"help": "state older than this in sim time or wall time is stale"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     nice: int = field(default=-10, metadata={"help": "nice increment of the process: the loop must not starve (0: leave)"})
 
     def __post_init__(self):
+        require(self.profile in PROFILE_NAMES, f"profile must be one of {PROFILE_NAMES}, got {self.profile!r}")
+        prof = profile(self.profile)
+        kp, ki, kd = prof.pid_gains()
+        for name, value in (("kp_nm_per_rad", kp), ("ki_nm_per_rad_s", ki), ("kd_nms_per_rad", kd)):
+            if not getattr(self, name):
+                object.__setattr__(self, name, tuple(float(x) for x in value))
+        deadband = self.integral_deadband_rad or prof.pid_integral_deadband_rad
+        object.__setattr__(self, "integral_deadband_rad",
+                           tuple(float(x) for x in np.broadcast_to(np.asarray(deadband, float), (N_JOINTS,))))
+        if self.control_period_s is None:
+            object.__setattr__(self, "control_period_s", prof.control_period_s)
+        require(min(self.integral_deadband_rad) >= 0, "integral_deadband_rad must be >= 0")
         require(-20 <= self.nice <= 0, f"nice must be in -20..0, got {self.nice}")
         for name in ("kp_nm_per_rad", "ki_nm_per_rad_s", "kd_nms_per_rad", "torque_limit_nm"):
             v = getattr(self, name)
@@ -64,6 +80,8 @@ class PidCore:
         self.ki = np.asarray(cfg.ki_nm_per_rad_s)
         self.kd = np.asarray(cfg.kd_nms_per_rad)
         self.limit = np.asarray(cfg.torque_limit_nm)
+        self.deadband = np.asarray(cfg.integral_deadband_rad)
+        self._no_deadband = not self.deadband.any()
         # Integral clamp: Ki * integral within the limit (joints with Ki = 0 keep no integral).
         with np.errstate(divide="ignore"):
             self.integral_max = np.where(self.ki > 0, self.limit / np.where(self.ki > 0, self.ki, 1), 0.0)
@@ -104,7 +122,8 @@ class PidCore:
             self._holding = False
         error = self.target - q
         pd = self.kp * error - self.kd * qd
-        candidate = np.clip(self.integral + error * dt_s, -self.integral_max, self.integral_max)
+        integrated = error if self._no_deadband else np.where(np.abs(error) > self.deadband, error, 0.0)
+        candidate = np.clip(self.integral + integrated * dt_s, -self.integral_max, self.integral_max)
         unsat = pd + self.ki * candidate
         # Anti-windup: keep the old integral where the output saturates and the error pushes further.
         winding = (np.abs(unsat) > self.limit) & (error * unsat > 0)

@@ -45,15 +45,26 @@ class PidService(Service):
         self.pub_torque = self.declare(session.declare_publisher(
             keys.pid_torque(sid), congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME, express=True))
-        self.states = self.inbox(keys.sim_state(sid))
         self.targets = self.inbox(keys.pid_target(sid))
+        # States are handled on their own receive thread, as they arrive: the state-to-torque path
+        # has no hand-over between threads (the main loop only watches for silence and publishes stats).
+        self.receive(keys.sim_state(sid), self._on_states)
 
-    def _newest_state(self, timeout_s: float) -> codec.Message | None:
-        """The freshest valid STATE; every message queued is validated (and rejections counted)."""
+    def _on_states(self, batch: list[bytes]) -> None:
+        """The freshest valid STATE of what arrived is handled; every message is validated (and
+        rejections counted); older valid ones are dropped (a real-time loop acts on the freshest)."""
         arms = self.core.arms if self.core else None
-        got = self.newest(self.states, lambda raw: codec.decode(raw, Kind.STATE, arms), "state", timeout_s)
-        self.counters["dropped_states"] += got.skipped  # a real-time loop acts on the freshest only
-        return got.msg
+        newest = None
+        for raw in batch:
+            try:
+                msg = codec.decode(raw, Kind.STATE, arms)
+            except CodecError as e:
+                self.rejections.reject("state", e)
+                continue
+            self.counters["dropped_states"] += newest is not None
+            newest = msg
+        if newest is not None:
+            self.handle_state(newest)
 
     def _apply_targets(self, seq: int) -> None:
         """Targets due at this state (their seq <= seq), in the order they came; later ones wait."""
@@ -130,12 +141,12 @@ class PidService(Service):
                     arms=self.core.arms if self.core else None)
 
     def run(self, stop) -> None:
-        while not stop.is_set():
-            msg = self._newest_state(self.cfg.watchdog_timeout_s)
-            if msg is not None:
-                self.handle_state(msg)
-            elif self.core is not None and not self.stale and self._last_state_wall is not None and \
-                    time.monotonic() - self._last_state_wall > self.cfg.watchdog_timeout_s:
+        """The watchdog and the stats; states are handled by their receive thread (_on_states)."""
+        check_s = min(0.01, self.cfg.watchdog_timeout_s / 4)
+        while not stop.wait(check_s):
+            last = self._last_state_wall
+            if self.core is not None and not self.stale and last is not None and \
+                    time.monotonic() - last > self.cfg.watchdog_timeout_s:
                 # No *valid* state for the watchdog period (malformed traffic does not count).
                 self.stale = True
                 self.log.warning("no state for %.0f ms: sending no torque", self.cfg.watchdog_timeout_s * 1e3)

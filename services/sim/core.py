@@ -17,9 +17,14 @@ from shared.ur5 import description
 from shared.ur5.dh import DEFAULT_PAYLOAD_COG_M
 from shared.ur5.mjcf import Attachment, JointSettings, arm_prefix, build_mjcf, set_payload
 from shared.ur5.params import N_JOINTS, Q_UPRIGHT, TORQUE_LIMIT_NM
+from shared.ur5.profiles import PROFILE_NAMES, RobotProfile, profile
 from shared.ur5.statics import StaticTorque
 
 CLOCK_MODES = ("lockstep", "realtime")
+# SimConfig fields that override the robot profile's.
+_PROFILE_FIELDS = ("physics_step_s", "control_period_s", "command_latency_s", "armature_kgm2", "viscous_nms_per_rad",
+                   "coulomb_nm", "stiction_nm", "stribeck_radps", "torque_gain_error", "torque_offset_nm",
+                   "torque_noise_std_nm", "torque_quantum_nm", "torque_filter_hz", "encoder_counts_per_rev")
 _U64 = np.uint64
 
 
@@ -51,13 +56,22 @@ class SimConfig:
     SECTION = "sim"
     sampler_id: str = field(default="s0", metadata={"help": "sampler stack id (one key chunk)"})
     arms: int = field(default=1, metadata={"help": "number of arms K simulated in this process"})
-    physics_step_s: float = field(default=0.002, metadata={"help": "MuJoCo time step"})
-    control_period_s: float = field(default=0.002, metadata={"help": "one tick: state out, torque in"})
+    profile: str = field(default="ideal", metadata={"help": f"robot profile: {' | '.join(PROFILE_NAMES)} (shared/ur5/profiles.py); the fields below left empty take its values"})
+    physics_step_s: float | None = field(default=None, metadata={"help": "MuJoCo time step [s]"})
+    control_period_s: float | None = field(default=None, metadata={"help": "one tick: state out, torque in [s] (0.008: the CB3's 125 Hz)"})
+    command_latency_s: float | None = field(default=None, metadata={"help": "a torque command acts this long after its state [s] (whole ticks)"})
     clock_mode: str = field(default="lockstep", metadata={"help": "lockstep | realtime"})
-    damping_nms_per_rad: float = field(default=0.0, metadata={"help": "joint viscous damping"})
-    armature_kgm2: float = field(default=0.1, metadata={"help": "reflected rotor inertia per joint"})
-    frictionloss_nm: float = field(default=0.0, metadata={"help": "joint dry friction"})
-    torque_noise_std_nm: float = field(default=0.0, metadata={"help": "Gaussian torque-sensor noise"})
+    armature_kgm2: tuple[float, ...] = field(default=(), metadata={"help": "reflected rotor inertia per joint [kg m^2] (1 or 6 values)"})
+    viscous_nms_per_rad: tuple[float, ...] = field(default=(), metadata={"help": "viscous joint friction [Nm s/rad]"})
+    coulomb_nm: tuple[float, ...] = field(default=(), metadata={"help": "Coulomb (sliding) joint friction [Nm]"})
+    stiction_nm: tuple[float, ...] = field(default=(), metadata={"help": "break-away (static) joint friction [Nm]"})
+    stribeck_radps: float | None = field(default=None, metadata={"help": "speed over which stiction falls to Coulomb [rad/s]"})
+    torque_gain_error: tuple[float, ...] = field(default=(), metadata={"help": "torque sensing: gain error per joint (0.01 = +1 %)"})
+    torque_offset_nm: tuple[float, ...] = field(default=(), metadata={"help": "torque sensing: offset per joint [Nm]"})
+    torque_noise_std_nm: tuple[float, ...] = field(default=(), metadata={"help": "torque sensing: white noise per tick [Nm]"})
+    torque_quantum_nm: tuple[float, ...] = field(default=(), metadata={"help": "torque sensing: current quantisation [Nm] (0: none)"})
+    torque_filter_hz: float | None = field(default=None, metadata={"help": "torque sensing: first-order low-pass cut-off [Hz] (0: none)"})
+    encoder_counts_per_rev: int | None = field(default=None, metadata={"help": "joint encoder resolution (0: exact positions)"})
     noise_seed: int = field(default=0, metadata={"help": "seed of the sensor noise"})
     payload_kg: float = field(default=0.0, metadata={"help": "initial payload mass of every arm"})
     payload_cog_m: tuple[float, ...] = field(default=tuple(DEFAULT_PAYLOAD_COG_M),
@@ -66,6 +80,7 @@ class SimConfig:
     lockstep_timeout_s: float = field(default=1.0, metadata={"help": "lockstep: republish state if no torque by then"})
     command_timeout_s: float = field(default=0.1, metadata={"help": "realtime: no torque for this long -> hold alarm"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+    overload_factor: float = field(default=0.95, metadata={"help": "realtime mode: below this real-time factor over a stats period the stack is overloaded (reported, logged)"})
     realtime_nice: int = field(default=-10, metadata={"help": "realtime mode: nice increment of the process (0: leave)"})
     scenario: str = field(default="", metadata={"help": f"unmodelled attachment on every arm: {', '.join(SCENARIOS) or 'none yet'}"})
     sampling_queue_depth: int = field(default=0, metadata={"help": "lockstep sampling: assignments queued beyond one per arm (0: as many as arms)"})
@@ -74,17 +89,19 @@ class SimConfig:
 
     def __post_init__(self):
         require(1 <= self.arms <= 4096, f"arms must be in 1..4096, got {self.arms}")
-        require(self.physics_step_s > 0, f"physics_step_s must be > 0, got {self.physics_step_s}")
-        ratio = self.control_period_s / self.physics_step_s
-        require(ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6,
-                f"control_period_s ({self.control_period_s}) must be a whole multiple of physics_step_s "
-                f"({self.physics_step_s})")
+        require(self.profile in PROFILE_NAMES, f"profile must be one of {PROFILE_NAMES}, got {self.profile!r}")
+        # Resolve the profile: every field left empty takes the profile's value; the fields then hold
+        # what the simulator runs with (a field changed from the profile's makes it "custom-<name>").
+        robot = profile(self.profile).with_overrides(**{f: getattr(self, f) for f in _PROFILE_FIELDS})
+        object.__setattr__(self, "_robot", robot)
+        for f in _PROFILE_FIELDS:
+            object.__setattr__(self, f, getattr(robot, f))
         require(self.clock_mode in CLOCK_MODES, f"clock_mode must be one of {CLOCK_MODES}, got {self.clock_mode!r}")
-        for name in ("damping_nms_per_rad", "armature_kgm2", "frictionloss_nm", "torque_noise_std_nm", "payload_kg"):
-            require(getattr(self, name) >= 0, f"{name} must be >= 0, got {getattr(self, name)}")
+        require(self.payload_kg >= 0, f"payload_kg must be >= 0, got {self.payload_kg}")
         require(len(self.payload_cog_m) == 3, f"payload_cog_m needs 3 values, got {self.payload_cog_m}")
         require(len(self.initial_q_rad) == N_JOINTS, f"initial_q_rad needs 6 values, got {self.initial_q_rad}")
         require(-20 <= self.realtime_nice <= 0, f"realtime_nice must be in -20..0, got {self.realtime_nice}")
+        require(0 < self.overload_factor <= 1, f"overload_factor must be in (0, 1], got {self.overload_factor}")
         require(self.scenario == "" or self.scenario in SCENARIOS,
                 f"scenario must be one of {sorted(SCENARIOS)} (or empty), got {self.scenario!r}")
         require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
@@ -94,22 +111,24 @@ class SimConfig:
                 "static_query_max_postures must be in 1..4096 and static_query_queue in 1..1024")
 
     @property
+    def robot(self) -> RobotProfile:
+        """The robot profile this simulator runs (the named profile with the overrides)."""
+        return self._robot
+
+    @property
     def substeps(self) -> int:
-        return int(round(self.control_period_s / self.physics_step_s))
+        return self._robot.substeps
 
     @property
     def joints(self) -> JointSettings:
-        return JointSettings(self.damping_nms_per_rad, self.armature_kgm2, self.frictionloss_nm)
+        # Friction is the simulator's own model (see Simulator._friction), not MuJoCo's.
+        return JointSettings(0.0, self._robot.armature_kgm2, 0.0)
 
     def robot_description(self) -> dict:
-        """The simulated robot (shared.ur5.description): the arm and how its joints and sensors behave."""
-        return description.describe({
-            "name": "ideal",
-            "joints": {"damping_nms_per_rad": self.damping_nms_per_rad, "armature_kgm2": self.armature_kgm2,
-                       "frictionloss_nm": self.frictionloss_nm},
-            "sensing": {"torque_noise_std_nm": self.torque_noise_std_nm},
-            "timing": {"physics_step_s": self.physics_step_s, "control_period_s": self.control_period_s},
-        })
+        """The simulated robot (shared.ur5.description): the arm and how its joints, sensors and
+        controller timing behave (the resolved profile; the PID's tuning is not part of the robot)."""
+        prof = {k: v for k, v in self._robot.to_json().items() if not k.startswith("pid_")}
+        return description.describe(prof)
 
 
 def build_model(cfg: SimConfig, arms: int | None = None) -> mujoco.MjModel:
@@ -155,6 +174,32 @@ class Simulator:
         mujoco.mj_forward(self.model, self.data)
         # A single-arm model of the same settings gives the exact static torque of any posture.
         self._static = self.make_static()
+        r = cfg.robot
+        self.robot = r
+        # Friction (per joint, broadcast over arms) and the diagonal of M in the sparse layout.
+        self._friction = r.has_friction
+        self._b = np.asarray(r.viscous_nms_per_rad)
+        self._tc, self._ts = np.asarray(r.coulomb_nm), np.asarray(r.stiction_nm)
+        self._unit_rhs = np.tile(np.eye(N_JOINTS), (1, k))       # (6, 6K): E_j, see _apply_friction
+        self._minv_work = np.empty_like(self._unit_rhs)
+        self._eye = np.broadcast_to(np.eye(N_JOINTS), (k, N_JOINTS, N_JOINTS))
+        self._h = r.physics_step_s
+        self._sticking = np.zeros((k, N_JOINTS), bool)
+        # Torque sensing: gain, offset, noise, quantisation, low-pass (state per arm, reset per episode).
+        self._gain = 1.0 + np.asarray(r.torque_gain_error)
+        self._offset = np.asarray(r.torque_offset_nm)
+        self._noise_std = np.asarray(r.torque_noise_std_nm)
+        self._quantum = np.asarray(r.torque_quantum_nm)
+        self._alpha = 1.0 - np.exp(-2 * np.pi * r.torque_filter_hz * r.control_period_s) if r.torque_filter_hz > 0 else 1.0
+        self._filtered = np.zeros((k, N_JOINTS))
+        self._filter_fresh = np.ones(k, bool)     # the next sample starts the filter afresh
+        self._ideal_sensing = (not np.any(self._gain != 1.0) and not np.any(self._offset) and not np.any(self._noise_std)
+                               and not np.any(self._quantum) and self._alpha == 1.0)
+        self._encoder_step = 2 * np.pi / r.encoder_counts_per_rev if r.encoder_counts_per_rev else 0.0
+        # Command latency: a ring of the last latency_ticks commands per arm.
+        self._latency = r.latency_ticks
+        self._fifo = np.zeros((max(self._latency, 1), k, N_JOINTS))
+        self._fifo_at = 0
 
     def _body(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -175,12 +220,32 @@ class Simulator:
         return self.data.qvel.reshape(self.arms, N_JOINTS)
 
     def measured_tau(self) -> np.ndarray:
-        """The torque a UR5 reports: applied torque plus sensor noise (call once per tick)."""
-        if self.cfg.torque_noise_std_nm > 0:
-            noise = keyed_normal(self.cfg.noise_seed, self.noise_key, self.noise_count) * self.cfg.torque_noise_std_nm
+        """The torque a UR5 reports, from its motor currents (call once per tick): the applied motor
+        torque with the profile's gain error and offset, white noise, quantisation, then a first-order
+        low-pass. Friction is on the joint side: what the motor does not carry, the current does not see.
+        The ideal profile reports the applied torque exactly."""
+        if self._ideal_sensing:
+            return self.applied_tau.copy()
+        raw = self.applied_tau * self._gain + self._offset
+        if np.any(self._noise_std):
+            raw = raw + keyed_normal(self.cfg.noise_seed, self.noise_key, self.noise_count) * self._noise_std
             self.noise_count += 1
-            return self.applied_tau + noise
-        return self.applied_tau.copy()
+        q = self._quantum
+        if np.any(q):
+            raw = np.where(q > 0, np.round(raw / np.where(q > 0, q, 1.0)) * q, raw)
+        if self._alpha == 1.0:
+            return raw
+        y = self._filtered
+        y += self._alpha * (raw - y)
+        y[self._filter_fresh] = raw[self._filter_fresh]
+        self._filter_fresh[:] = False
+        return y.copy()
+
+    def measured_q(self) -> np.ndarray:
+        """Joint positions as the encoders report them (whole counts; exact without an encoder)."""
+        if not self._encoder_step:
+            return self.q.copy()
+        return np.round(self.q / self._encoder_step) * self._encoder_step
 
     def status(self) -> np.ndarray:
         """(K, 6): teleport epoch, payload kg, CoG xyz, |force| of the external wrench."""
@@ -229,6 +294,11 @@ class Simulator:
             self.braked = False
             self._refresh_status()
         tau = np.clip(np.reshape(tau, (self.arms, N_JOINTS)), -TORQUE_LIMIT_NM, TORQUE_LIMIT_NM)
+        if self._latency:   # the command of latency_ticks ago acts now
+            applied = self._fifo[self._fifo_at].copy()
+            self._fifo[self._fifo_at] = tau
+            self._fifo_at = (self._fifo_at + 1) % self._latency
+            tau = applied
         self.applied_tau = tau
         self.data.ctrl[:] = tau.ravel()
         pushed = self._pushed
@@ -236,14 +306,63 @@ class Simulator:
             if not self._prepared:
                 mujoco.mj_step1(self.model, self.data)
             self._prepared = False
-            if pushed.size or self._has_forces:
+            if pushed.size or self._has_forces or self._friction:
                 self.data.qfrc_applied[:] = 0.0
                 if pushed.size:
                     self._apply_wrenches(pushed)
                 if self._has_forces:
                     self._apply_attachment_forces(self.model, self.data, self.arms, self.data.qfrc_applied, 1.0)
+                if self._friction:
+                    self._apply_friction()
             mujoco.mj_step2(self.model, self.data)
         self.tick += 1
+
+    def _apply_friction(self) -> None:
+        """Joint friction for this physics step, added to qfrc_applied (call after mj_step1).
+
+        Viscous friction -b qd, and Coulomb friction with stiction decided per joint for the step,
+        exactly for the semi-implicit Euler step MuJoCo takes: with A = M^-1 of each arm (armature
+        included) and f the torque of motors, gravity and bias, other applied forces and viscous
+        friction, the velocity at the end of the step is v = qd + h A (f + f_c). A joint sticks when
+        the friction torque that keeps it at rest is within its break-away torque tau_s; the
+        sticking joints' torques f_S solve v_S = 0 given the sliding joints' f_L; a sliding joint
+        takes tau_k(|qd|) = tau_c + (tau_s - tau_c) exp(-(qd / v_s)^2) (a Stribeck curve) against its
+        motion. The set of sticking joints starts from each joint alone (|f_stop| <= tau_s) and is
+        revised once (a joint whose holding torque would exceed tau_s slides), a fixed amount of work.
+
+        Why not MuJoCo's frictionloss: it is a soft constraint of the solver, which solves all arms
+        of the model at once, so one arm's result would depend on the others' (and a soft constraint
+        creeps under load); this model is computed arm by arm (M is block-diagonal, one 6 x 6 block
+        per arm), so every arm's trajectory stays a function of its own state, and a sticking joint
+        does not move at all."""
+        m, d, k, h = self.model, self.data, self.arms, self._h
+        qd = d.qvel.reshape(k, N_JOINTS)
+        visc = -self._b * qd
+        f = (d.ctrl - d.qfrc_bias + d.qfrc_passive + d.qfrc_applied).reshape(k, N_JOINTS) + visc
+        # A = M^-1 per arm: solving M X = E_j, E_j = 1 at joint j of every arm, gives column j of each.
+        x = self._minv_work
+        mujoco.mj_solveM(m, d, x, self._unit_rhs)
+        a = x.reshape(N_JOINTS, k, N_JOINTS).transpose(1, 2, 0)       # (K, 6, 6): a[arm, i, j]
+        v_free = qd + h * np.einsum("kij,kj->ki", a, f)
+        diag = np.einsum("kii->ki", a)
+        stick = np.abs(v_free / (h * diag)) <= self._ts
+        t_k = self._tc + (self._ts - self._tc) * np.exp(-np.square(qd / self.robot.stribeck_radps))
+        slide = -t_k * np.sign(v_free)
+        eye = self._eye
+        for _ in range(2):
+            fc = np.where(stick, 0.0, slide)
+            # Sticking joints: A_SS f_S = -(v_free_S / h + A_SL f_L); identity rows/columns elsewhere.
+            rhs = np.where(stick, -(v_free / h + np.einsum("kij,kj->ki", a, fc)), 0.0)
+            both = stick[:, :, None] & stick[:, None, :]
+            f_s = np.linalg.solve(np.where(both, a, eye), rhs[:, :, None])[:, :, 0]
+            over = stick & (np.abs(f_s) > self._ts)
+            if not over.any():
+                break
+            slide = np.where(over, -t_k * np.sign(-f_s), slide)    # it slides the way f_s would hold it
+            stick = stick & ~over
+        fc = np.where(stick, f_s, slide)
+        self._sticking = stick
+        d.qfrc_applied += (visc + fc).ravel()
 
     def _apply_wrenches(self, arms_idx) -> None:
         # The wrench acts at the flange origin (not the payload CoM): mj_applyFT maps it to joint space.
@@ -267,6 +386,7 @@ class Simulator:
         # Only the moved arms' solver warm start: another arm's next step must not change.
         self.data.qacc_warmstart.reshape(self.arms, N_JOINTS)[mask] = 0.0
         self.teleport_epoch[mask] += 1
+        self._filter_fresh[mask] = True
         # No mj_forward here: the next step's mj_step1 computes everything from qpos and qvel (a
         # forward pass of all K arms at every teleport cost as much as a step).
         self._prepared = False
@@ -287,15 +407,18 @@ class Simulator:
             set_payload(self.model, int(self._payload_body[i]), row)
         self.payload[arms] = rows
 
-    def start_episodes(self, arms, q_rows, payload_rows, noise_keys) -> None:
-        """Put arms at postures at rest with payloads, at this tick boundary, and restart their
-        sensor-noise streams under the given keys (sampling episodes, services/sim/sampling.py).
-        The same as set_payload and teleport of those rows, without the NaN rows of the others."""
+    def start_episodes(self, arms, q_rows, payload_rows, noise_keys, qd_rows=None) -> None:
+        """Put arms at postures with payloads, at this tick boundary, moving at qd_rows (default at
+        rest), and restart their sensor streams (noise under the given keys, the torque filter) and
+        command latency line (sampling episodes, services/sim/sampling.py): nothing of what the arm
+        did before carries into the episode. As set_payload and teleport of those rows."""
         arms = np.asarray(arms, dtype=int)
         self._set_payload_rows(arms, np.asarray(payload_rows, dtype=float))
         q, qd = self.q, self.qd
         q[arms] = q_rows
-        qd[arms] = 0.0
+        qd[arms] = 0.0 if qd_rows is None else qd_rows
+        self._filter_fresh[arms] = True
+        self._fifo[:, arms] = 0.0
         self.data.qacc_warmstart.reshape(self.arms, N_JOINTS)[arms] = 0.0
         self.teleport_epoch[arms] += 1
         self._refresh_status()

@@ -5,6 +5,16 @@ and as fast as the machine allows) and ``realtime`` (paced to the wall clock, ze
 last command; late commands and missed deadlines counted; no command for command_timeout_s -> the
 brakes hold the arm and an alarm is raised).
 
+Real-time overload policy: the simulation slips, it never skips. Every tick is one control period
+of physics (a longer step would change the dynamics and can destabilise the arm), so a loop that
+cannot keep up drops the deadlines it missed and carries on from the next one: sim time falls
+behind wall time, the published seq and sim time stay contiguous (seq + 1, sim time + one period per
+state: a client never sees a jump). Reported: stats ``rate_hz`` and ``realtime_factor`` (sim time /
+wall time over the last stats period), ``overloaded`` (realtime_factor below overload_factor),
+counters ``missed_deadlines`` and ``overload_events``, and one log line when an overload starts and
+one when it ends. A controller that falls behind too (no torque for command_timeout_s of wall time)
+gets the brakes, as when it is gone.
+
 A lockstep simulator is also a sampler: it takes a collector's job and assignments, runs each
 posture as an episode of ticks with the equilibrium rule evaluated on every tick
 (services/sim/sampling.py) and publishes the finished samples with their exact static torque.
@@ -21,7 +31,7 @@ import numpy as np
 import zenoh
 
 from services.sim.core import SimConfig, Simulator, brake
-from services.sim.sampling import Assignment, Episodes
+from services.sim.sampling import Assignment, Episodes, start_due
 from shared.sampling import SettleRule
 from shared import codec, keys
 from shared.codec import CodecError, Kind
@@ -89,8 +99,11 @@ class SimService(Service):
         self.counters.update(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
                              teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0,
                              diverged=0, robot_queries=0, scheduled_commands=0, jobs=0, assigned=0, samples=0,
-                             aborted=0)
+                             aborted=0, overload_events=0)
         self.braked = False
+        self._rt_window = None               # realtime: (wall, tick) at the start of the stats period
+        self.rate_hz = self.realtime_factor = None
+        self.overloaded = False
         self._latency_us = np.zeros(LATENCY_WINDOW)
         self._latency_n = 0
         self._last_state = None
@@ -100,7 +113,10 @@ class SimService(Service):
             keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME, express=True))
         # Callbacks only enqueue: decoding and acting happen on the loop's thread.
-        self.torques = self.inbox(keys.pid_torque(sid), stamp=True)   # (arrival monotonic s, bytes)
+        # Torques come in on a receive thread of their own (no Python callback on Zenoh's thread),
+        # stamped on arrival: (arrival monotonic s, bytes).
+        self.torques = queue.SimpleQueue()
+        self.receive(keys.pid_torque(sid), self._on_torques)
         for port, key in (("teleport", keys.sim_teleport(sid)), ("payload", keys.sim_payload(sid)),
                           ("wrench", keys.sim_wrench(sid))):
             self.declare(session.declare_subscriber(key, lambda s, p=port: self.commands.put((p, s.payload.to_bytes()))))
@@ -143,10 +159,11 @@ class SimService(Service):
             self.sim.recover(bad)
 
     def publish_state(self, tau_meas: np.ndarray | None = None) -> None:
-        """Publish this tick's STATE (tau_meas: the measured torque, drawn once per tick)."""
+        """Publish this tick's STATE: the encoders' q, qd, and the measured torque (drawn once per tick)."""
         s = self.sim
         tau = s.measured_tau() if tau_meas is None else tau_meas
-        self._last_state = codec.encode(Kind.STATE, self.seq, s.sim_time_s, s.q, s.qd, tau, s.status())
+        self._q_meas = s.measured_q()
+        self._last_state = codec.encode(Kind.STATE, self.seq, s.sim_time_s, self._q_meas, s.qd, tau, s.status())
         self.pub_state.put(self._last_state)
         self._published_at = time.monotonic()
 
@@ -250,9 +267,11 @@ class SimService(Service):
     def _take_assignments(self, raw: bytes) -> None:
         msg = codec.decode(raw, Kind.ASSIGN)
         meta = msg["meta"]
-        pid, token = meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN]
+        pid, token, appr = meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN], meta[:, codec.META_ASSIGN_APPROACH]
         if not (np.all(pid == np.round(pid)) and np.all(pid >= 0) and np.all(pid < 2 ** 52)):
             raise CodecError("posture ids must be integers in 0..2^52")
+        if not (np.all(appr == np.round(appr)) and np.all(appr >= -1) and np.all(appr <= 63)):
+            raise CodecError("approach masks must be integers in -1..63")
         if not rows_in_joint_limits(msg["q"]).all() or np.isnan(msg["q"]).any():
             raise CodecError("assigned posture outside the joint limits")
         if (problem := payload_problem(msg["payload"][:, :4])) is not None:
@@ -260,7 +279,7 @@ class SimService(Service):
         taken = 0
         for i in range(msg.arms):
             taken += self.episodes.add(Assignment(int(pid[i]), msg["q"][i].copy(), msg["payload"][i, :4].copy(),
-                                                  int(token[i])))
+                                                  int(token[i]), int(appr[i])))
         self.counters["assigned"] += taken
         if taken < msg.arms:
             raise CodecError(f"{msg.arms - taken} of {msg.arms} assignments not taken (another job's token, "
@@ -268,17 +287,13 @@ class SimService(Service):
 
     def start_due(self) -> None:
         """At a tick boundary, before its state is published: start the assignments due on idle arms."""
-        due = self.episodes.due()
-        if due:
-            arms = [a for a, _ in due]
-            self.sim.start_episodes(arms, np.array([x.q for _, x in due]), np.array([x.payload for _, x in due]),
-                                    np.array([x.posture_id for _, x in due]))
+        start_due(self.sim, self.episodes)
 
     def observe(self, tau_meas: np.ndarray) -> None:
         """After the boundary's state is published (the PID is computing): observe it, and publish
         the samples that end with it."""
         ep = self.episodes
-        fin = ep.observe(self.sim.q, self.sim.qd, tau_meas)
+        fin = ep.observe(self._q_meas, self.sim.qd, tau_meas, self.sim.applied_tau)
         if len(fin):
             static = self.sim.static_torque(fin.q, fin.payload)
             pay = np.zeros((len(fin), 6))
@@ -286,10 +301,16 @@ class SimService(Service):
             meta = np.zeros((len(fin), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = fin.posture_id, fin.token
             meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
+            meta[:, codec.META_SAMPLE_APPROACH] = fin.approach
             self._samples_seq += 1
             self.pub_samples.put(codec.encode(Kind.SAMPLES, self._samples_seq, self.sim.sim_time_s, fin.q, fin.tau,
                                               static, pay, meta))
             self.counters["samples"] += len(fin)
+
+    def _on_torques(self, batch: list[bytes]) -> None:
+        now = time.monotonic()
+        for raw in batch:
+            self.torques.put((now, raw))
 
     def take_torque(self, block_s: float | None):
         """Next valid TORQUE message (arrival time, Message), or None when none came in block_s."""
@@ -312,7 +333,8 @@ class SimService(Service):
         lat = self._latency_us[:n]
         return dict(**self.base_stats(), sampler_id=self.cfg.sampler_id, clock_mode=self.cfg.clock_mode,
                     arms=self.sim.arms, tick=self.sim.tick, seq=self.seq, sim_time_s=self.sim.sim_time_s,
-                    braked=self.braked,
+                    braked=self.braked, rate_hz=self.rate_hz, realtime_factor=self.realtime_factor,
+                    overloaded=self.overloaded,
                     latency_p50_us=float(np.percentile(lat, 50)) if n else None,
                     latency_p99_us=float(np.percentile(lat, 99)) if n else None)
 
@@ -382,11 +404,34 @@ class SimService(Service):
                 self.sim.prepare()
             deadline += period
             late_by = time.monotonic() - deadline
-            if late_by > 0:
+            if late_by > 0:      # slip: the missed deadlines are dropped, the physics is not hurried
                 missed = int(late_by // period) + 1
                 self.counters["missed_deadlines"] += missed
                 deadline += missed * period
+            self._account_real_time(time.monotonic())
             self.publish_stats_if_due()
+
+    def _account_real_time(self, now: float) -> None:
+        """Rate and real-time factor over each stats period; an overload starts or ends (logged once)."""
+        if self._rt_window is None:
+            self._rt_window = (now, self.sim.tick)
+            return
+        wall0, tick0 = self._rt_window
+        if now - wall0 < self.cfg.stats_period_s:
+            return
+        ticks = self.sim.tick - tick0
+        self.rate_hz = ticks / (now - wall0)
+        self.realtime_factor = self.rate_hz * self.cfg.control_period_s
+        over = self.realtime_factor < self.cfg.overload_factor
+        if over and not self.overloaded:
+            self.counters["overload_events"] += 1
+            self.log.warning("real-time overrun: %.0f Hz, %.2f x wall time over the last %.1f s (%d deadlines missed "
+                             "so far): the simulation slips behind the wall clock", self.rate_hz, self.realtime_factor,
+                             now - wall0, self.counters["missed_deadlines"])
+        elif self.overloaded and not over:
+            self.log.info("real time kept again: %.0f Hz, %.2f x wall time", self.rate_hz, self.realtime_factor)
+        self.overloaded = over
+        self._rt_window = (now, self.sim.tick)
 
 
 def run(conf: zenoh.Config, cfg: SimConfig, stop, log: logging.Logger) -> dict:

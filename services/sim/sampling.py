@@ -2,19 +2,23 @@
 
 An episode is one posture on one arm of a sampler stack (a lockstep simulator and its PID):
 
-* tick 0, the tick boundary it starts at: the arm is put at the posture at rest (q = posture,
-  qd = 0), its payload set and its teleport epoch advanced, so the PID restarts that arm's loop
-  (integral zero, target = the posture);
+* tick 0, the tick boundary it starts at: the arm is put at the posture (q = posture) moving at the
+  approach velocity (qd = 0 unless the job asks for an approach: then +-approach_speed per joint, the
+  signs the assignment's approach mask gives, as if it arrived there by motion), its payload set and
+  its teleport epoch advanced, so the PID restarts that arm's loop (integral zero, target = the
+  posture); with joint friction, how the arm arrives decides where in its friction band it stops;
 * ticks e = 1, 2, ...: the state published at each boundary is observed: q, qd and the measured
   torque tau_e (what the PID commanded from state e - 1 of this episode);
-* quiet(e), for e >= 2: every |qd| < qd_tol, every |tau_e - tau_(e-1)| < dtau_tol and every
-  |q - posture| < pos_tol;
+* quiet(e), for e >= 2: every |qd| < qd_tol, every change of the motor torque since the last tick
+  |u_e - u_(e-1)| < dtau_tol (u: the torque the motors apply, which the controller knows exactly;
+  the measured torque carries sensor noise) and every |q - posture| < pos_tol;
 * detect mode: settled at the first e where the last window_ticks + 1 observations were all quiet
   (window_ticks = window_s / control period); recorded flagged unsettled at e = timeout_ticks;
   fixed mode (the paper's): recorded at e = fixed_ticks, settled = the detector agrees there.
 
-The sample is (q_e, tau_e, e, settled) with the posture id, payload and job token it was assigned
-with; the simulator adds the exact static torque of q_e. Nothing in it depends on the wall clock, on
+The sample is (q_e, tau, e, settled) with tau the mean of the measured torque over the final quiet
+run (the last window_ticks + 1 observations when it settles; the last measured torque when it ends
+unsettled), and the posture id, payload and job token it was assigned with; the simulator adds the exact static torque of q_e. Nothing in it depends on the wall clock, on
 which arm of which simulator ran the episode, or on what that arm did before: a posture's row is a
 function of the configuration alone (the arms of one model do not interact, and every arm stands
 at the same base: shared/ur5/mjcf.py).
@@ -39,6 +43,7 @@ class Assignment:
     q: np.ndarray          # (6,) rad
     payload: np.ndarray    # (4,) mass kg, CoG xyz m
     token: int
+    approach: int = -1     # bit j set: joint j arrives moving +, clear: -; -1: at rest
 
 
 @dataclass
@@ -52,6 +57,7 @@ class Finished:
     payload: np.ndarray
     ticks: np.ndarray
     settled: np.ndarray
+    approach: np.ndarray
 
     def __len__(self) -> int:
         return len(self.arms)
@@ -76,10 +82,12 @@ class Episodes:
         self.e = np.zeros(k, dtype=np.int64)
         self.quiet_run = np.zeros(k, dtype=np.int64)
         self.prev_tau = np.zeros((k, 6))
+        self.sum_tau = np.zeros((k, 6))          # measured torque summed over the current quiet run
+        self.approach = np.full(k, -1, dtype=np.int64)
         self._dev = np.empty((k, 18))            # work buffers of observe()
         self._quiet = np.empty((k, 18), bool)
         e = np.zeros(0, dtype=np.int64)
-        self._none = Finished(e, e, e, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 4)), e, np.zeros(0, bool))
+        self._none = Finished(e, e, e, np.zeros((0, 6)), np.zeros((0, 6)), np.zeros((0, 4)), e, np.zeros(0, bool), e)
         self.pending: deque[Assignment] = deque()
         self._set_ticks()
 
@@ -138,25 +146,30 @@ class Episodes:
             arm = int(arm)
             self.posture_id[arm], self.owner[arm] = a.posture_id, a.token
             self.target[arm], self.payload[arm] = a.q, a.payload
+            self.approach[arm] = a.approach
             self.e[arm] = -1          # the state of this boundary (tick 0) is observed as e = 0
             self.quiet_run[arm] = 0
             out.append((arm, a))
         return out
 
-    def observe(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> Finished:
-        """The state of a tick boundary as published (q, qd, measured tau, all (K, 6)); the episodes
-        that end with it (their arms become idle, to start again at the next boundary)."""
+    def observe(self, q: np.ndarray, qd: np.ndarray, tau: np.ndarray, u: np.ndarray | None = None) -> Finished:
+        """The state of a tick boundary as published (q, qd, measured tau, all (K, 6)) and the motor
+        torque u applied (default: tau); the episodes that end with it (their arms become idle, to
+        start again at the next boundary)."""
+        u = tau if u is None else u
         active = self.busy
         self.e += active
-        # |qd|, |tau - tau_prev|, |q - posture| against their tolerances, in one pass over (K, 18).
+        # |qd|, |u - u_prev|, |q - posture| against their tolerances, in one pass over (K, 18).
         dev = self._dev
         dev[:, :6] = qd
-        np.subtract(tau, self.prev_tau, out=dev[:, 6:12])
+        np.subtract(u, self.prev_tau, out=dev[:, 6:12])
         np.subtract(q, self.target, out=dev[:, 12:])
         np.abs(dev, out=dev)
         quiet = np.less(dev, self._tol, out=self._quiet).all(axis=1) & active & (self.e >= 2)
-        np.copyto(self.prev_tau, tau, where=active[:, None])
+        np.copyto(self.prev_tau, u, where=active[:, None])
         self.quiet_run = (self.quiet_run + 1) * quiet
+        self.sum_tau *= quiet[:, None]
+        self.sum_tau += tau * quiet[:, None]
         settled = self.quiet_run > self.window_ticks
         if self.rule.mode == "detect":
             done = active & (settled | (self.e >= self.timeout_ticks))
@@ -165,7 +178,28 @@ class Episodes:
         if not done.any():
             return self._none
         arms = np.flatnonzero(done)
-        out = Finished(arms, self.posture_id[arms].copy(), self.owner[arms].copy(), q[arms].copy(), tau[arms].copy(),
-                       self.payload[arms].copy(), self.e[arms].copy(), settled[arms].copy())
+        run = self.quiet_run[arms]
+        tau_rec = np.where(run[:, None] > 0, self.sum_tau[arms] / np.maximum(run, 1)[:, None], tau[arms])
+        out = Finished(arms, self.posture_id[arms].copy(), self.owner[arms].copy(), q[arms].copy(), tau_rec,
+                       self.payload[arms].copy(), self.e[arms].copy(), settled[arms].copy(), self.approach[arms].copy())
         self.posture_id[arms] = -1
         return out
+
+
+def approach_velocity(mask: int, speed_radps: float) -> np.ndarray:
+    """(6,) joint velocities of an approach: +speed where bit j of mask is set, -speed where not;
+    zero for mask -1 (at rest) or speed 0."""
+    if mask < 0 or speed_radps == 0:
+        return np.zeros(6)
+    return np.where((int(mask) >> np.arange(6)) & 1, speed_radps, -speed_radps)
+
+
+def start_due(sim, episodes: Episodes) -> None:
+    """At a tick boundary, before its state is published: start the assignments due on idle arms of
+    the simulator (used by the simulator service and by the in-process reference alike)."""
+    due = episodes.due()
+    if due:
+        speed = episodes.rule.approach_speed_radps
+        sim.start_episodes([a for a, _ in due], np.array([x.q for _, x in due]), np.array([x.payload for _, x in due]),
+                           np.array([x.posture_id for _, x in due]),
+                           np.array([approach_velocity(x.approach, speed) for _, x in due]))

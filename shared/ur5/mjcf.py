@@ -58,10 +58,15 @@ NO_ATTACHMENT = Attachment()
 
 @dataclass(frozen=True)
 class JointSettings:
-    """Joint mechanics. Armature models the geared rotor's reflected inertia (see ur5.md)."""
-    damping_nms_per_rad: float = 0.0
-    armature_kgm2: float = 0.1
-    frictionloss_nm: float = 0.0
+    """Joint mechanics in MuJoCo's terms, one value or one per joint. Armature models the geared
+    rotor's reflected inertia (see ur5.md); the simulator models friction itself and leaves MuJoCo's
+    damping and frictionloss at 0."""
+    damping_nms_per_rad: float | tuple = 0.0
+    armature_kgm2: float | tuple = 0.1
+    frictionloss_nm: float | tuple = 0.0
+
+    def of(self, name: str, joint: int) -> float:
+        return float(np.broadcast_to(np.asarray(getattr(self, name), float), (N_JOINTS,))[joint])
 
 
 def arm_prefix(k: int) -> str:
@@ -113,8 +118,8 @@ def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, at
         body.append(f'<body name="{p}link{i + 1}" pos="0 0 0">')
         body.append(
             f'<joint name="{p}joint{i + 1}" axis="0 0 1" range="{-JOINT_LIMIT_RAD[i]:.10g} {JOINT_LIMIT_RAD[i]:.10g}"'
-            f' damping="{joints.damping_nms_per_rad:g}" armature="{joints.armature_kgm2:g}"'
-            f' frictionloss="{joints.frictionloss_nm:g}"/>')
+            f' damping="{joints.of("damping_nms_per_rad", i):g}" armature="{joints.of("armature_kgm2", i):g}"'
+            f' frictionloss="{joints.of("frictionloss_nm", i):g}"/>')
         body.append(f'<inertial pos="{_fmt(com)}" quat="{_fmt(_quat_rx(ALPHA_RAD[i]))}" '
                     f'mass="{LINK_MASS_KG[i]:.10g}" diaginertia="{_fmt(LINK_INERTIA_DIAG[i])}"/>')
         # Visual: a shaft along the joint axis and a capsule to the next frame.

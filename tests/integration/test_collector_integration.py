@@ -12,6 +12,7 @@ from lab.datacheck import check
 from lab.harness import StatsWatch
 from lab.sampling_reference import sample_in_process
 from services.collector.core import CollectorConfig
+from services.sim.core import SimConfig
 from shared import dataset as ds
 from shared import keys
 from shared.stack_client import wait_alive
@@ -27,14 +28,16 @@ def reference():
     for preset, n in (("fixed_3kg", 3), ("random_0_5kg", 3), ("fixed_1kg", 2)):
         out[(preset, n)] = sample_in_process(CollectorConfig.with_preset({"preset": preset, "values_per_joint": n}),
                                              arms=16)[0]
+    out[("ur5", "fixed_1kg", 2)] = sample_in_process(CollectorConfig.with_preset({"preset": "fixed_1kg", "values_per_joint": 2}),
+                                                     SimConfig(profile="ur5"), arms=16)[0]
     return out
 
 
-def _stacks(services, session, ids, arms=8):
+def _stacks(services, session, ids, arms=8, profile="ideal"):
     procs = {}
     for sid in ids:
-        procs[sid] = (services("services.sim", "--sampler-id", sid, "--arms", str(arms), name=f"sim-{sid}"),
-                      services("services.pid", "--sampler-id", sid, name=f"pid-{sid}"))
+        procs[sid] = (services("services.sim", "--sampler-id", sid, "--arms", str(arms), "--profile", profile, name=f"sim-{sid}"),
+                      services("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}"))
     for sid in ids:
         wait_alive(session, keys.sampler_alive(sid))
         wait_alive(session, keys.alive(sid, "pid"))
@@ -65,6 +68,7 @@ def assert_equal_to_reference(out, ref: dict) -> dict:
         np.testing.assert_array_equal(static[n], r["tau_static"])
         np.testing.assert_array_equal(np.r_[data["payload_kg"][n], cog[n]], r["payload"])
         assert data["settle_s"][n] == r["settle_ticks"] * PERIOD_S and bool(data["settled"][n]) == r["settled"]
+        assert data["approach"][n] == r["approach"]
     assert ds.read_manifest(out)["content_hash"] == report["content_hash"]
     return report
 
@@ -84,20 +88,23 @@ def test_two_samplers_make_the_reference_dataset(services, session, tmp_path, re
     assert err.max() < 0.05, err.max(axis=0)
 
 
-@pytest.mark.parametrize("layout", [(1, 16), (3, 3)])
+@pytest.mark.parametrize("layout", [(1, 16, "ideal"), (3, 3, "ideal"), (2, 5, "ur5")])
 def test_any_number_of_stacks_and_arms_gives_the_same_rows(services, session, tmp_path, reference, layout):
-    n_stacks, arms = layout
+    """On the ur5 profile too: friction, sensing noise, encoder and command latency included."""
+    n_stacks, arms, profile = layout
     ids = [f"s{i}" for i in range(n_stacks)]
     out = tmp_path / "ds"
     progress = StatsWatch(session, keys.collector_progress())
     col = _collector(services, out, "fixed_1kg", 2, "--min-samplers", str(n_stacks))
     for n, sid in enumerate(ids):
-        _stacks(services, session, [sid], arms=arms)
+        _stacks(services, session, [sid], arms=arms, profile=profile)
         p = progress.wait(lambda p: p["joins"] == n + 1, timeout_s=30)
         if n + 1 < n_stacks:
             assert p["done"] == 0 and p["in_flight"] == 0, p   # --min-samplers: no work before all joined
     assert _wait_exit(col) == 0, col.output()[-2000:]
-    assert_equal_to_reference(out, reference[("fixed_1kg", 2)])
+    assert_equal_to_reference(out, reference[("fixed_1kg", 2) if profile == "ideal" else (profile, "fixed_1kg", 2)])
+    robot = ds.read_manifest(out)["robot"]
+    assert robot["profile"]["name"] == profile, robot
 
 
 def test_a_stalled_collector_and_a_killed_sampler_change_no_row(services, session, tmp_path, reference):

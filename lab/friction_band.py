@@ -1,0 +1,95 @@
+"""The friction band: how far apart the equilibrium torques of one posture lie when the arm arrives
+there in different ways, measured with the sampler's own code (lab/sampling_reference.py: the
+simulator, PID and episode cores in one loop, bit-identical to the services' rows).
+
+Each of N uniform Table I postures is sampled R times under the collector's protocol (entered moving
+at approach_speed per joint), with approach masks 0 (every joint arriving moving -), 63 (every joint
++) and R - 2 drawn ones, each repeat under its own noise stream. Per posture and joint the band is
+max - min of the recorded torque over the repeats; the noise part is measured alike with R repeats of
+one and the same approach (spread from sensor noise alone).
+
+    python -m lab.friction_band --profile ur5 [--postures 256] [--repeats 8] [--out FILE.json]
+
+The band is the noise floor of this profile's datasets: a learner cannot predict from q alone which
+end of the band a sample sits at. ``gravity_slope`` per joint is the regression slope of the recorded
+torque on the exact static torque (None where the static torque does not vary): above 1, the recorded
+torque leans to the gravity side of the band (the PID starts each posture with its integrator at
+zero, so the arm first sags and arrives against gravity, whatever the approach velocity).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from lab.sampling_reference import sample_assignments
+from services.collector.core import CollectorConfig, settle_rule
+from services.sim.core import SimConfig
+from shared.ur5.profiles import PROFILE_NAMES
+from shared.workspace import uniform_postures
+
+
+def band(profile: str, postures: int = 256, repeats: int = 8, seed: int = 41, arms: int = 256,
+         approach_speed_radps: float | None = None, payload_kg: float = 0.0) -> dict:
+    """The band (and its noise-only part) of `postures` uniform postures, per joint."""
+    rule_cfg = CollectorConfig() if approach_speed_radps is None else CollectorConfig(approach_speed_radps=approach_speed_radps)
+    rule = settle_rule(rule_cfg)
+    q = uniform_postures(postures, seed=seed)
+    rng = np.random.default_rng(seed + 1)
+    masks = np.column_stack([np.zeros(postures, int), np.full(postures, 63), rng.integers(0, 64, (postures, repeats - 2))])
+    same = np.repeat(rng.integers(0, 64, (postures, 1)), repeats, axis=1)
+    rows_q = np.repeat(q, 2 * repeats, axis=0)
+    approach = np.column_stack([masks, same]).ravel()
+    payload = np.tile([payload_kg, 0.0, 0.0, 0.05], (len(rows_q), 1))
+    t0 = time.perf_counter()
+    rows, _ = sample_assignments(rows_q, payload, approach, rule, SimConfig(profile=profile), arms=arms)
+    tau = np.array([rows[i]["tau"] for i in range(len(rows_q))]).reshape(postures, 2, repeats, 6)
+    static = np.array([rows[i]["tau_static"] for i in range(len(rows_q))]).reshape(postures, 2, repeats, 6)
+    settled = np.array([rows[i]["settled"] for i in range(len(rows_q))])
+    width = tau[:, 0].max(axis=1) - tau[:, 0].min(axis=1)              # (N, 6)
+    noise = tau[:, 1].max(axis=1) - tau[:, 1].min(axis=1)
+    spread_std = tau[:, 0].std(axis=1)
+    offset = (tau[:, 0] - static[:, 0]).mean(axis=1)                    # band centre vs exact static torque
+    ts, tr = static[:, 0].reshape(-1, 6), tau[:, 0].reshape(-1, 6)
+    var = ts.var(axis=0)
+    # > 1: the recorded torque leans to the gravity side of the band (the arm arrives against gravity)
+    slope = np.where(var > 1e-6, ((ts - ts.mean(0)) * (tr - tr.mean(0))).mean(0) / np.maximum(var, 1e-12), np.nan)
+    r = lambda a, f: np.round(f(a, axis=0), 4).tolist()                 # noqa: E731
+    return dict(profile=profile, postures=postures, repeats=repeats, seed=seed, approach_speed_radps=rule.approach_speed_radps,
+                payload_kg=payload_kg, settled_fraction=float(settled.mean()), wall_s=time.perf_counter() - t0,
+                band_width_median_nm=r(width, np.median), band_width_p90_nm=r(width, lambda a, axis: np.percentile(a, 90, axis=axis)),
+                band_width_max_nm=r(width, np.max), band_std_rms_nm=np.round(np.sqrt((spread_std ** 2).mean(axis=0)), 4).tolist(),
+                noise_width_median_nm=r(noise, np.median), centre_minus_static_mean_nm=r(offset, np.mean),
+                centre_minus_static_rms_nm=np.round(np.sqrt((offset ** 2).mean(axis=0)), 4).tolist(),
+                gravity_slope=[None if not np.isfinite(v) else round(float(v), 4) for v in slope])
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m lab.friction_band", description=__doc__.splitlines()[0])
+    p.add_argument("--profile", choices=PROFILE_NAMES, default="ur5")
+    p.add_argument("--postures", type=int, default=256)
+    p.add_argument("--repeats", type=int, default=8)
+    p.add_argument("--seed", type=int, default=41)
+    p.add_argument("--payload-kg", type=float, default=0.0)
+    p.add_argument("--out", type=Path, default=None, help="JSON file (default runs/experiments/friction_band_PROFILE.json)")
+    a = p.parse_args(argv)
+    if a.repeats < 3 or a.postures < 1:
+        p.error("need --repeats >= 3 and --postures >= 1")
+    out = a.out or Path("runs/experiments") / f"friction_band_{a.profile}.json"
+    res = band(a.profile, a.postures, a.repeats, a.seed, payload_kg=a.payload_kg)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(res, indent=1) + "\n")
+    print(f"{a.profile}: {a.postures} postures x {a.repeats} approaches ({res['settled_fraction']:.1%} settled, {res['wall_s']:.0f} s)")
+    for key in ("band_width_median_nm", "band_width_p90_nm", "band_std_rms_nm", "noise_width_median_nm",
+                "centre_minus_static_mean_nm", "gravity_slope"):
+        print(f"  {key:30s} {res[key]}")
+    print(f"-> {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
