@@ -13,11 +13,18 @@ service (which evaluates them every tick). Every kind is a ``Model`` registered 
     nominal              the analytic static torque of the published    yes (the declared one when
                          UR5 parameters (no weights), and payload        none is given)
                          by inverting it
+    inertial_affine      tau = a(q) + B(q) theta, theta = (m, m c)      yes: masses or (mass, CoG)
+                         (model space over mass and CoG), payload       rows
+                         estimation in closed form (shared.payload)
+    input_extension_inertial  (q, m, m c) -> tau (Method I with CoG)    yes: masses or rows
+    inertial_identification   LS-identified link parameters, payload    yes: masses or rows
+                         through the rigid-body regressor
 
 Uniform interface::
 
     model.kind, model.metadata (the artifact's JSON), model.parameterised
     model.predict_torque(q (N,6) [rad], payload_kg (N,) | float | None) -> (N,6) [Nm]
+        (the inertial kinds and nominal also take payload rows (N, 4) | (1, 4): mass kg, CoG xyz m)
     model.predict_payload(q (N,6) [rad], tau (N,6) [Nm]) -> (N,) [kg]
     model.robot              the robot description it was made for (shared.ur5.description) or None
     model.payload_range_kg   (min, max) of the payloads its training data held, or None
@@ -52,6 +59,7 @@ import numpy as np
 import torch
 
 from shared.elm import ELM, check_precision
+from shared.payload import INERTIAL_TERM_KINDS, theta_from_rows
 from shared.ur5 import description
 from shared.ur5.dh import DEFAULT_PAYLOAD_COG_M
 
@@ -434,6 +442,8 @@ class NominalModel(Model):
 
     def predict_torque(self, q, payload_kg=None) -> np.ndarray:
         q = q_array(q)
+        if payload_kg is not None and np.ndim(payload_kg) == 2:   # (mass, CoG) rows
+            return self._static(q, _rows_of(payload_kg, q.shape[0], self.payload_cog_m))
         p = payload_array(self.payload_kg if payload_kg is None else payload_kg, q.shape[0])
         return self._static(q, self._rows(p))
 
@@ -450,6 +460,195 @@ class NominalModel(Model):
     @classmethod
     def from_stored(cls, arrays, desc, meta, device=None):
         return cls(desc.get("payload_kg", 0.0), desc.get("payload_cog_m", DEFAULT_PAYLOAD_COG_M), meta)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Kinds with the payload's inertial parameters (mass and CoG): tau affine in theta = (m, m c)
+# ----------------------------------------------------------------------------------------------------
+def payload_theta(payload, n: int, default_cog_m=DEFAULT_PAYLOAD_COG_M) -> np.ndarray:
+    """theta (n, 4) = (m, m c) from a payload argument: masses (scalar or (n,) [kg], at default_cog_m)
+    or rows ((n, 4) or (1, 4): mass kg, CoG xyz m in the flange frame)."""
+    p = np.asarray(payload, dtype=np.float64)
+    if p.ndim == 2:
+        if p.shape[1] != 4 or p.shape[0] not in (1, n):
+            raise ModelCallError(f"payload rows must be (1, 4) or ({n}, 4) (mass, CoG xyz), got {p.shape}")
+        return theta_from_rows(np.broadcast_to(p, (n, 4)))
+    m = payload_array(p, n)
+    return m[:, None] * np.concatenate([[1.0], np.asarray(default_cog_m, np.float64).reshape(3)])[None, :]
+
+
+def _rows_of(payload, n: int, default_cog_m) -> np.ndarray:
+    """Payload rows (n, 4) (mass, CoG) from masses or rows (see payload_theta)."""
+    p = np.asarray(payload, dtype=np.float64)
+    if p.ndim == 2:
+        if p.shape[1] != 4 or p.shape[0] not in (1, n):
+            raise ModelCallError(f"payload rows must be (1, 4) or ({n}, 4) (mass, CoG xyz), got {p.shape}")
+        return np.broadcast_to(p, (n, 4)).copy()
+    m = payload_array(p, n)
+    return np.column_stack([m, np.tile(np.asarray(default_cog_m, np.float64).reshape(3), (n, 1))])
+
+
+class _InertialTerms(Model):
+    """A torque model affine in theta: tau(q, theta) = a(q) + B(q) theta (shared.payload).
+
+    predict_torque(q, payload): payload masses (N,) or scalar (at ``default_cog_m``, the simulator's
+    default CoG) or rows (N, 4) (mass, CoG); predict_payload(q, tau): the mass of each row by its own
+    least squares (from one posture the mass is determined, the CoG only in part: shared.payload)."""
+
+    parameterised = True
+    predicts_payload = True
+    default_cog_m = DEFAULT_PAYLOAD_COG_M
+
+    def terms(self, q) -> tuple[np.ndarray, np.ndarray]:
+        """(a (N, 6) [Nm], B (N, 6, 4)) at postures q (N, 6)."""
+        raise NotImplementedError
+
+    def predict_torque(self, q, payload_kg=None) -> np.ndarray:
+        q = q_array(q)
+        if payload_kg is None:
+            raise ModelCallError(f"a {self.kind!r} model needs a payload (masses or (mass, CoG) rows)")
+        theta = payload_theta(payload_kg, q.shape[0], self.default_cog_m)
+        a, b = self.terms(q)
+        return a + np.einsum("njk,nk->nj", b, theta)
+
+    def predict_payload(self, q, tau) -> np.ndarray:
+        q = q_array(q)
+        a, b = self.terms(q)
+        y = np.asarray(tau, dtype=np.float64).reshape(q.shape[0], 6) - a
+        # rank 3 per posture: the pseudo-inverse leaves out the moment along gravity, not the mass.
+        # rcond: a learned B's fourth singular value is its error (~1e-3 of the first), the third is
+        # above 1e-2 of the first at 99.9 % of Table I postures (exact B)
+        return np.einsum("nkj,nj->nk", np.linalg.pinv(b, rcond=5e-3), y)[:, 0]
+
+
+@register
+class InertialAffineModel(_InertialTerms):
+    """Model space over the payload's inertial parameters: the readout affine in theta,
+    W(theta) = W_0 + sum_k theta_k W_k, on one specialist hidden layer h(q):
+    a(q) = W_0 h(q), B(q)[:, k] = W_{k+1} h(q). Trained by ridge regression on h(q) x (1, theta)
+    (lab.trainer.core.train_inertial_affine); payload estimation in closed form (shared.payload)."""
+
+    kind = "inertial_affine"
+
+    def __init__(self, specialist: ELM, w, metadata: dict | None = None, default_cog_m=DEFAULT_PAYLOAD_COG_M):
+        super().__init__(metadata)
+        self.specialist = specialist
+        self.w = np.asarray(w, np.float64)
+        if self.w.ndim != 3 or self.w.shape[0] != 5 or self.w.shape[2] != specialist.n_hidden:
+            raise ValueError(f"inertial readout must be (5, O, {specialist.n_hidden}), got {self.w.shape}")
+        self.n_outputs = self.w.shape[1]
+        self.default_cog_m = np.asarray(default_cog_m, np.float64).reshape(3)
+        # (R, 5 O): z = h @ w_t, z.reshape(N, 5, O): a = z[:, 0], B[:, :, k] = z[:, k + 1]
+        self._w_t = np.ascontiguousarray(self.w.transpose(2, 0, 1).reshape(specialist.n_hidden, -1))
+
+    def terms(self, q):
+        z = self.specialist.predict_with(q_array(q), self._w_t).reshape(-1, 5, self.n_outputs)
+        return z[:, 0], z[:, 1:].transpose(0, 2, 1)
+
+    def predict_torque(self, q, payload_kg=None, chunk_rows: int | None = None) -> np.ndarray:
+        q = q_array(q)
+        if payload_kg is None:
+            raise ModelCallError(f"a {self.kind!r} model needs a payload (masses or (mass, CoG) rows)")
+        ext = np.column_stack([np.ones(q.shape[0]), payload_theta(payload_kg, q.shape[0], self.default_cog_m)])
+        o = self.n_outputs
+
+        def post(z, rows):     # z (n, 5 O): tau = sum_k (1, theta)_k z[:, k]
+            return np.einsum("nko,nk->no", z.reshape(z.shape[0], 5, o), ext[rows])
+        return self.specialist.predict_with(q, self._w_t, chunk_rows, post=post, n_out=o)
+
+    def elms(self):
+        return [self.specialist]
+
+    def arrays(self):
+        arrays = self.specialist.hidden_arrays("spec.")
+        arrays["inertial.w"] = self.w
+        return arrays
+
+    def describe(self):
+        return {"specialist": self.specialist.describe(), "n_outputs": self.n_outputs,
+                "theta": ["m_kg", "m_cx_kgm", "m_cy_kgm", "m_cz_kgm"],
+                "default_payload_cog_m": self.default_cog_m.tolist()}
+
+    @classmethod
+    def from_stored(cls, arrays, desc, meta, device=None):
+        return cls(_elm_from(arrays, "spec.", desc.get("specialist", {}), device), arrays["inertial.w"], meta,
+                   desc.get("default_payload_cog_m", DEFAULT_PAYLOAD_COG_M))
+
+
+@register
+class InertialInputExtensionModel(InputExtensionModel):
+    """Method I extended by the CoG: one ELM (q, m, m c_x, m c_y, m c_z) -> tau. Payload masses
+    alone are taken at ``default_cog_m`` (the simulator's default)."""
+
+    kind = "input_extension_inertial"
+    default_cog_m = DEFAULT_PAYLOAD_COG_M
+
+    def predict_torque(self, q, payload_kg=None) -> np.ndarray:
+        q = q_array(q)
+        if payload_kg is None:
+            raise ModelCallError("an input-extension model needs a payload (masses or (mass, CoG) rows)")
+        return self.elm.predict(np.concatenate([q, payload_theta(payload_kg, q.shape[0], self.default_cog_m)], axis=1))
+
+
+@register
+class InertialIdentificationModel(_InertialTerms):
+    """Least-squares identification with the payload's CoG (baseline (c) extended): the 24 raw link
+    parameters theta_L identified from data with known payloads (lab.trainer.core), the payload's
+    theta through the same regressor: a(q) = Y(q) theta_L, B(q) = Y_6(q) (columns 20:24 of
+    shared.ur5.dh.gravity_regressor, the flange body's). Knows nothing the rigid-body model cannot
+    express (an attachment's spring)."""
+
+    kind = "inertial_identification"
+
+    def __init__(self, theta_links, metadata: dict | None = None):
+        super().__init__(metadata)
+        self.theta_links = np.asarray(theta_links, np.float64).reshape(24)
+
+    def terms(self, q):
+        from shared.ur5.dh import gravity_regressor
+        y = gravity_regressor(q_array(q))
+        return y @ self.theta_links, y[..., 20:24].copy()
+
+    def arrays(self):
+        return {"ident.theta_links": self.theta_links}
+
+    def describe(self):
+        return {"theta_links": "24 raw link parameters (m, m c) per link, shared.ur5.dh"}
+
+    @classmethod
+    def from_stored(cls, arrays, desc, meta, device=None):
+        return cls(arrays["ident.theta_links"], meta)
+
+
+def recorded_torque_error_nm(model: Model) -> np.ndarray | None:
+    """The model's own torque error per joint (6,) [Nm] as its metadata records it: the root of the
+    test MSE when it was evaluated, else the training residual RMS; None when it records neither."""
+    meta = model.metadata
+    mse = (meta.get("metrics") or {}).get("test_mse_per_joint_nm2")
+    if isinstance(mse, list) and len(mse) == 6 and np.all(np.isfinite(mse)):
+        return np.sqrt(np.maximum(np.asarray(mse, float), 0.0))
+    rms = meta.get("residual_rms_nm")
+    if isinstance(rms, list) and len(rms) == 6 and np.all(np.isfinite(rms)):
+        return np.asarray(rms, float)
+    return None
+
+
+def inertial_terms(model: Model, q) -> tuple[np.ndarray, np.ndarray]:
+    """(a (N, 6), B (N, 6, 4)) of a model affine in the payload's theta (kinds in
+    shared.payload.INERTIAL_TERM_KINDS); the nominal model's from its static torque, which is
+    affine in theta: a = tau(q, 0), B[:, :, 0] = tau(q, (1, 0)) - a, B[:, :, k] = tau(q, (1, e_k)) - tau(q, (1, 0))."""
+    q = q_array(q)
+    if isinstance(model, _InertialTerms):
+        return model.terms(q)
+    if isinstance(model, NominalModel):
+        n = q.shape[0]
+        rows = [np.zeros(4), np.array([1.0, 0, 0, 0]), np.array([1.0, 1, 0, 0]), np.array([1.0, 0, 1, 0]),
+                np.array([1.0, 0, 0, 1])]
+        t = [model._static(q, np.tile(r, (n, 1))) for r in rows]
+        b = np.stack([t[1] - t[0]] + [t[k] - t[1] for k in (2, 3, 4)], axis=2)
+        return t[0], b
+    raise ModelCallError(f"a {model.kind!r} model is not affine in the payload's mass and CoG "
+                         f"(kinds that are: {', '.join(INERTIAL_TERM_KINDS)})")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -486,20 +685,41 @@ def _json_default(o):
     raise TypeError(f"not JSON serialisable: {type(o)}")
 
 
+SIGNATURE_FIELD = "signature"   # the metadata entry shared.trust signs into (not itself signed)
+
+
+def signed_bytes(npz: bytes, metadata: dict) -> bytes:
+    """What an artifact's signature covers (shared.trust): a domain tag, the weights' sha256 and
+    the canonical JSON (sorted keys, no spaces, ASCII) of every metadata entry but the signature."""
+    rest = {k: v for k, v in metadata.items() if k != SIGNATURE_FIELD}
+    canonical = json.dumps(rest, sort_keys=True, separators=(",", ":"), ensure_ascii=True, default=_json_default)
+    return b"ahl-artifact-v1\n" + hashlib.sha256(npz).hexdigest().encode() + b"\n" + canonical.encode()
+
+
+def _metadata_json(meta: dict) -> bytes:
+    return (json.dumps(meta, indent=2, sort_keys=True, default=_json_default) + "\n").encode()
+
+
+def write_metadata(json_path, meta: dict) -> None:
+    """Rewrite an artifact's metadata file atomically (e.g. to add its signature)."""
+    _atomic_write_bytes(Path(json_path), _metadata_json(meta))
+
+
 def artifact_bytes(model: Model, metadata: dict[str, Any] | None = None) -> tuple[bytes, bytes]:
     """(npz bytes, JSON bytes) of a model. ``metadata`` is merged over the model's own; ``kind``,
-    ``version``, the description and the weights' sha256 are filled in. model.metadata is updated."""
+    ``version``, the description and the weights' sha256 are filled in. model.metadata is updated.
+    A signature the model's metadata carried is dropped: it would not match the new artifact."""
     if KINDS.get(model.kind) is not type(model):
         raise ValueError(f"unknown model kind {model.kind!r}")
     buf = io.BytesIO()
     np.savez(buf, **model.arrays())
     data = buf.getvalue()
-    meta = dict(model.metadata)
+    meta = {k: v for k, v in model.metadata.items() if k != SIGNATURE_FIELD}
     meta.update(metadata or {})
     meta.update({"kind": model.kind, "version": ARTIFACT_VERSION,
                  "weights_sha256": hashlib.sha256(data).hexdigest(), "model": model.describe()})
     model.metadata = meta
-    return data, (json.dumps(meta, indent=2, sort_keys=True, default=_json_default) + "\n").encode()
+    return data, _metadata_json(meta)
 
 
 def _atomic_write_bytes(path: Path, data: bytes) -> None:

@@ -1,4 +1,5 @@
-"""CLI: ``python -m lab.trainer {train,cv,report,synth}`` (console script ``ahl-trainer``; docs/learning.md).
+"""CLI: ``python -m lab.trainer {train,cv,report,synth,keygen,sign,digest}`` (console script ``ahl-trainer``;
+docs/learning.md; keys and signatures: docs/security.md, "Model keys").
 
 The trainer is an offline batch command, not a service: it reads datasets, writes model artifacts
 and opens no Zenoh session. What the services need of its output (the ELM forward pass, the model
@@ -9,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -43,8 +45,9 @@ def _ints(s):
     return tuple(int(v) for v in s.split(","))
 
 
-def _load_train(paths, split="train"):
-    """Settled rows of the split of every dataset: (q, tau, payload, provenance of each dataset, robot).
+def _load_train(paths, split="train", with_cog=False):
+    """Settled rows of the split of every dataset: (q, tau, payload, provenance of each dataset, robot);
+    payload: masses (N,) [kg], or with_cog rows (N, 4) (mass kg, CoG xyz m).
 
     The datasets must come from the same robot (their manifests' robot descriptions agree)."""
     qs, ts, ps, sources, robots = [], [], [], [], []
@@ -54,10 +57,13 @@ def _load_train(paths, split="train"):
         data = ds.select(data, data["settled"])  # a row flagged unsettled is no equilibrium
         d = ds.select(data, data["split"] == split) if split else data
         qs.append(ds.get_q(d)), ts.append(ds.get_tau(d)), ps.append(np.asarray(d["payload_kg"], float))
+        mass = ps[-1]
+        if with_cog:
+            ps[-1] = np.column_stack([mass, ds.get_cog(d)])
         cogs = np.unique(np.round(ds.get_cog(d), 9), axis=0) if len(d["posture_id"]) else np.zeros((0, 3))
         sources.append({"path": str(p), "content_hash": ds.content_hash(data), "split": split or "all",
                         "rows": int(len(d["posture_id"])),
-                        "payload_range_kg": [float(ps[-1].min()), float(ps[-1].max())] if ps[-1].size else None,
+                        "payload_range_kg": [float(mass.min()), float(mass.max())] if mass.size else None,
                         "payload_cogs_m": cogs[:16].tolist(), "synthetic": bool(manifest.get("config", {}).get("synthetic"))})
         robots.append(manifest.get("robot"))
     hashes = {(r or {}).get("hash") for r in robots}
@@ -71,11 +77,12 @@ def cmd_train(a) -> int:
     if a.kind == "nominal":
         model = NominalModel(a.payload_kg, a.payload_cog_m)
         npz, js = save_artifact(a.out, model, {"provenance": {**model.provenance, "training": {"kind": "nominal"}}})
-        print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": None}))
+        print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": None, **_signed(a, js)}))
         return 0
     if not a.data:
         raise SystemExit(f"--kind {a.kind} needs --data")
-    q, tau, p, sources, robot = _load_train(a.data)
+    inertial = a.kind in core.INERTIAL_KINDS   # payload rows (mass, CoG), not masses
+    q, tau, p, sources, robot = _load_train(a.data, with_cog=inertial)
     if a.max_samples and len(q) > a.max_samples:
         idx = core.subsample(len(q), a.max_samples, a.seed)
         q, tau, p = q[idx], tau[idx], p[idx]
@@ -93,11 +100,18 @@ def cmd_train(a) -> int:
         model = core.train_input_extension(q, p, tau, cfg, meta)
     elif a.kind == "payload_predictor":
         model = core.train_payload_predictor(q, tau, p, cfg, meta)
+    elif a.kind == "inertial_affine":
+        model = core.train_inertial_affine(q, p, tau, cfg, meta, method=a.inertial_method)
+    elif a.kind == "input_extension_inertial":
+        model = core.train_inertial_input_extension(q, p, tau, cfg, meta)
+    elif a.kind == "inertial_identification":
+        model = core.train_inertial_identification(q, p, tau, meta)
     else:
         gen = core.ELMConfig(a.generalist_hidden, a.generalist_lambda, a.seed)
         model = core.train_model_space(q, p, tau, cfg, gen, linear=a.kind == "model_space_linear", metadata=meta)
     if a.eval:
-        qe, te, pe, eval_sources, _ = _load_train([a.eval], split="test" if a.eval_split == "test" else None)
+        qe, te, pe, eval_sources, _ = _load_train([a.eval], split="test" if a.eval_split == "test" else None,
+                                                  with_cog=inertial)
         if a.kind == "payload_predictor":
             model.metadata["metrics"] = {"payload_rmse_kg": core.rmse(model.predict_payload(qe, te), pe)}
         else:
@@ -107,7 +121,48 @@ def cmd_train(a) -> int:
             model.metadata["metrics"]["payload_rmse_kg"] = core.rmse(model.predict_payload(qe, te), pe)
         model.metadata["eval_datasets"] = eval_sources
     npz, js = save_artifact(a.out, model)
-    print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": model.metadata.get("metrics")}))
+    print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": model.metadata.get("metrics"), **_signed(a, js)}))
+    return 0
+
+
+def _signed(a, json_path) -> dict:
+    """train --sign-key: sign the artifact just written."""
+    if not a.sign_key:
+        return {}
+    from shared.trust import sign_artifact
+    r = sign_artifact(json_path, a.sign_key)
+    return {"signed_key_id": r["key_id"], "digest": r["digest"]}
+
+
+def cmd_keygen(a) -> int:
+    from shared.trust import TrustError, generate_key
+    if a.if_missing and Path(a.key).exists():
+        print(json.dumps({"key": str(a.key), "created": False}))
+        return 0
+    try:
+        kid = generate_key(a.key, a.key_id)
+    except TrustError as e:
+        raise SystemExit(str(e)) from None
+    print(json.dumps({"key": str(a.key), "key_id": kid, "created": True}))
+    return 0
+
+
+def cmd_sign(a) -> int:
+    from shared.trust import TrustError, sign_artifact
+    try:
+        for art in a.artifacts:
+            print(json.dumps(sign_artifact(art, a.key, a.key_id)))
+    except (TrustError, OSError, ValueError) as e:
+        raise SystemExit(f"sign: {e}") from None
+    return 0
+
+
+def cmd_digest(a) -> int:
+    from shared.models import artifact_paths
+    from shared.trust import artifact_digest
+    for art in a.artifacts:
+        npz, js = artifact_paths(art)
+        print(json.dumps({"metadata": str(js), "digest": artifact_digest(npz.read_bytes(), json.loads(js.read_text()))}))
     return 0
 
 
@@ -136,9 +191,17 @@ def cmd_cv(a) -> int:
 def cmd_report(a) -> int:
     from lab import report
     cfg = report.ReportConfig(table_ii_repeats=a.repeats, select=a.select, parameterised_train=a.train_postures,
-                              curve=core.CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials))
-    res = report.generate(a.data, a.out, cfg, progress=lambda s: print(s, file=sys.stderr))
-    print(json.dumps({k: res[k] for k in ("torque_goals_met", "payload_rmse_kg", "synthetic")}, default=str))
+                              curve=core.CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials),
+                              unsettled=a.unsettled, band_postures=a.band_postures, band_repeats=a.band_repeats)
+    profiles = [p for p in a.profiles.split(",") if p] if a.profiles else None
+    def progress(msg):
+        print(time.strftime("%H:%M:%S"), msg, file=sys.stderr, flush=True)
+    res = report.generate(a.data, a.out, cfg, progress=progress, profiles=profiles,
+                          payload_json=a.payload_json or None)
+    per = res["profiles"] if profiles else {"": res}
+    keys = ("torque_goals_met", "payload_rmse_kg", "synthetic", "unsettled_kept")
+    print(json.dumps({p: {k: r[k] for k in keys} for p, r in per.items()} if profiles else
+                     {k: res[k] for k in keys}, default=str))
     return 0
 
 
@@ -166,7 +229,23 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--eval-split", choices=("test", "all"), default="test")
     t.add_argument("--payload-kg", type=float, default=0.0, help="nominal: the declared payload [kg]")
     t.add_argument("--payload-cog-m", type=_floats, default=(0.0, 0.0, 0.05), help="nominal: its CoG x,y,z [m]")
+    t.add_argument("--inertial-method", choices=("auto", "conditions", "kronecker"), default="auto",
+                   help="inertial_affine: per-condition readouts + affine fit, or one ridge on h(q) x (1, theta)")
+    t.add_argument("--sign-key", default="", help="sign the artifact with the first key of this key file")
     t.set_defaults(fn=cmd_train)
+    k = sub.add_parser("keygen", help="create a model signing key file (mode 600; never overwritten)")
+    k.add_argument("--key", required=True, help="key file to create, e.g. models/default/model.key")
+    k.add_argument("--key-id", default="", help="its key id (default: k<date>-<random>)")
+    k.add_argument("--if-missing", action="store_true", help="do nothing when the file exists")
+    k.set_defaults(fn=cmd_keygen)
+    g = sub.add_parser("sign", help="sign artifacts in place with a key of a key file")
+    g.add_argument("--key", required=True, help="key file (KEY_ID HEX lines, mode 600)")
+    g.add_argument("--key-id", default="", help="the key to sign with (default: the file's first)")
+    g.add_argument("artifacts", nargs="+", help="artifact stems, .json/.npz names or directories")
+    g.set_defaults(fn=cmd_sign)
+    d = sub.add_parser("digest", help="print artifacts' digests (for the consumer's pinned_sha256)")
+    d.add_argument("artifacts", nargs="+")
+    d.set_defaults(fn=cmd_digest)
     c = sub.add_parser("cv", help="grid search with K-fold CV")
     c.add_argument("--data", nargs="+", required=True)
     c.add_argument("--target", choices=("torque", "payload"), default="torque")
@@ -178,15 +257,25 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--method", choices=("fast", "reference"), default="fast")
     c.add_argument("--out", help="write the full CV table as JSON")
     c.set_defaults(fn=cmd_cv)
-    r = sub.add_parser("report", help="regenerate the learning section of docs/results.md")
-    r.add_argument("--data", default="data", help="root holding the ten preset datasets")
+    r = sub.add_parser("report", help="regenerate docs/results.md (learning results, one or more robot profiles)")
+    r.add_argument("--profiles", default="", help="comma-separated robot profiles, e.g. ideal,ur5: the datasets "
+                                                  "of profile P are read from DATA/P/<preset>, side by side; "
+                                                  "without: one profile, DATA/<preset>")
+    r.add_argument("--data", default="data", help="root holding the ten preset datasets (per profile with --profiles)")
     r.add_argument("--out", default="docs/results.md")
-    r.add_argument("--repeats", type=int, default=10)
-    r.add_argument("--trials", type=int, default=10)
-    r.add_argument("--sizes", type=_ints, default=core.TRAIN_SIZES)
+    r.add_argument("--repeats", type=int, default=10, help="Table II repeats")
+    r.add_argument("--trials", type=int, default=10, help="Fig 8/9 trials per training-set size")
+    r.add_argument("--sizes", type=_ints, default=core.TRAIN_SIZES, help="Fig 8/9 training samples per payload")
     r.add_argument("--select", choices=("table3", "cv"), default="table3")
     r.add_argument("--train-postures", choices=("uniform", "grid"), default="uniform",
                    help="training sets of the parameterised learners and payload predictors (Fig 6-9)")
+    r.add_argument("--unsettled", choices=("auto", "drop", "keep"), default="auto",
+                   help="rows that did not settle: auto keeps them on a profile with joint friction, drops them "
+                        "on a frictionless one")
+    r.add_argument("--band-postures", type=int, default=256, help="friction band postures (0: no band)")
+    r.add_argument("--band-repeats", type=int, default=8, help="friction band approaches per posture")
+    r.add_argument("--payload-json", default="", help="a benchmarks.bench_payload JSON: rendered as the payload "
+                                                      "estimation section")
     r.set_defaults(fn=cmd_report)
     s = sub.add_parser("synth", help="write SYNTHETIC stand-ins of the ten presets (tests, demos)")
     s.add_argument("--out", required=True)

@@ -210,3 +210,83 @@ def test_report_end_to_end_on_small_synthetic_presets(tmp_path):
     by = res["payload_rmse_kg_by_method"]
     # 0.01 Nm noise on nominal torques: the exact model class identifies the payload to ~0.01 kg
     assert by["ls_identification"]["random_0_5kg"] < 0.05, by
+
+
+# ----------------------------------------------------------------------------------------------------
+# Mass and CoG
+# ----------------------------------------------------------------------------------------------------
+CONDITIONS = ((0.0, 0.0, 0.0, 0.05), (5.0, 0.0, 0.0, 0.05), (5.0, 0.1, 0.0, 0.05), (5.0, 0.0, 0.1, 0.05),
+              (5.0, 0.0, 0.0, 0.15))   # the collector's INERTIAL_CONDITIONS
+
+
+def _conditions(n=300, seed=20, conditions=CONDITIONS):
+    qs, rows, taus = [], [], []
+    for i, c in enumerate(conditions):
+        q = uniform_postures(n, seed=seed + i)
+        qs.append(q), rows.append(np.tile(c, (n, 1))), taus.append(static_torque(q, c[0], c[1:]))
+    return np.concatenate(qs), np.concatenate(rows), np.concatenate(taus)
+
+
+def test_inertial_affine_interpolates_the_condition_specialists():
+    """Five affinely independent conditions: W(theta) = W_0 + sum theta_k W_k passes through every
+    condition's own ridge readout (5 unknown blocks, 5 readouts), and the Kronecker fit of the same
+    rows agrees (the same function class; ridge aside)."""
+    q, rows, tau = _conditions()
+    cfg = core.ELMConfig(60, 1e-8)
+    m = core.train_inertial_affine(q, rows, tau, cfg, method="conditions")
+    assert m.metadata["theta_design"]["rank"] == 5 and m.metadata["method"] == "conditions"
+    group = np.repeat(np.arange(5), 300)      # rows of condition i
+    hidden, readouts = core.fit_specialists({i: q[group == i] for i in range(5)},
+                                            {i: tau[group == i] for i in range(5)}, cfg)
+    qt = uniform_postures(50, seed=70)
+    h = hidden.hidden(qt).numpy()
+    for i, c in enumerate(CONDITIONS):
+        np.testing.assert_allclose(m.predict_torque(qt, np.array([c])), h @ readouts[i].T, atol=1e-8)
+    k = core.train_inertial_affine(q, rows, tau, cfg, method="kronecker")
+    row = np.array([[2.5, 0.05, -0.05, 0.08]])
+    pk, pc = k.predict_torque(qt, row), m.predict_torque(qt, row)
+    assert np.sqrt(np.mean((pk - pc) ** 2)) < 0.1 * np.sqrt(np.mean(pc ** 2))
+    assert len(m.metadata["residual_rms_nm"]) == 6
+
+
+def test_inertial_affine_refuses_payloads_on_the_flange_axis_only():
+    q, rows, tau = _conditions(n=50, conditions=CONDITIONS[:2] + ((3.0, 0.0, 0.0, 0.05),))
+    with pytest.raises(ValueError, match="directions"):
+        core.train_inertial_affine(q, rows, tau, core.ELMConfig(20, 1e-8))
+
+
+def test_inertial_identification_is_exact_and_estimates_mass_and_cog():
+    q, rows, tau = _conditions(n=40)
+    ident = core.train_inertial_identification(q, rows, tau)
+    qt = uniform_postures(100, seed=51)
+    true = np.array([[3.2, -0.06, 0.04, 0.12]])
+    np.testing.assert_allclose(ident.predict_torque(qt, true), static_torque(qt, 3.2, true[0, 1:]), atol=1e-8)
+    from shared.payload import estimate_theta, select_postures
+    a, b = ident.terms(qt)
+    idx = select_postures(b, 3)
+    est = estimate_theta(a[idx], b[idx], static_torque(qt[idx], 3.2, true[0, 1:]))
+    m, c, *_ = est.mass_cog()
+    assert m == pytest.approx(3.2, abs=1e-8)
+    np.testing.assert_allclose(c, true[0, 1:], atol=1e-8)
+    ext = core.train_inertial_input_extension(q, rows, tau, core.ELMConfig(80, 1e-6))
+    assert ext.kind == "input_extension_inertial" and ext.predict_torque(qt, true).shape == (100, 6)
+
+
+def test_cli_trains_the_inertial_kinds_from_condition_datasets(tmp_path, capsys):
+    dirs = []
+    for i, c in enumerate(CONDITIONS):
+        d = tmp_path / f"c{i}"
+        make_synthetic_dataset(d, uniform_postures(300, seed=30 + i), c[0], 0.0, seed=i, cog_m=c[1:])
+        dirs.append(str(d))
+    for kind in ("inertial_affine", "input_extension_inertial", "inertial_identification"):
+        stem = tmp_path / "models" / kind
+        assert main(["train", "--kind", kind, "--data", *dirs, "--out", str(stem), "--hidden", "60",
+                     "--ridge-lambda", "1e-8", "--eval", dirs[2]]) == 0
+        meta = json.loads(stem.with_suffix(".json").read_text())
+        assert meta["kind"] == kind and meta["theta_design"]["rank"] == 5
+        assert meta["provenance"]["payload_range_kg"] == [0.0, 5.0]
+        assert [0.1, 0.0, 0.05] in meta["provenance"]["payload_cogs_m"]
+        assert len(meta["metrics"]["test_mse_per_joint_nm2"]) == 6
+        m = load_artifact(stem)
+        assert m.predict_torque(uniform_postures(4, seed=9), np.array([[1.0, 0.0, 0.1, 0.0]])).shape == (4, 6)
+    capsys.readouterr()

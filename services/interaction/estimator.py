@@ -1,0 +1,238 @@
+"""Online payload estimation (mass and CoG) while a person guides the arm, pure: no Zenoh, no clock.
+
+Payload mode ``estimated``: the torque model is affine in the payload's theta = (m, m c),
+tau = a(q) + B(q) theta (kinds in shared.payload.INERTIAL_TERM_KINDS), and the service predicts with
+the payload in use, ``theta_use`` per arm (at start: declared_payload_kg at payload_cog_m). Per arm:
+
+Rows. While the arm is still (every |qd| < estimate_rest_velocity_radps), quiet (no target update
+for quiet_s) and no joint error is above its threshold, q and tau are averaged; after
+estimate_window_s one row (q, tau) is taken at that rest (one per rest: the arm must move, or be
+somewhere else, before the next). A posture within estimate_distinct_rad on every joint of a row held replaces that row; at
+most estimate_max_postures rows are kept (the oldest dropped).
+
+Estimate. Stacked least squares over the rows (shared.payload.estimate_theta) with a weak prior at
+theta_use (PRIOR_STD: 5 kg, 0.5 kg m), so that a direction no row sees stays where it was; joint
+weights 1 / sigma_j, sigma = estimate_torque_std_nm, or (empty) the model's recorded torque error
+(shared.models.recorded_torque_error_nm) and at least SIGMA_FLOOR_NM. The covariance grows with the
+residuals where they exceed sigma (shared.payload: k = max(1, chi2 / dof)): sigma is a floor, the
+rows say how well the model explains them (a model error, friction, a hand on the arm).
+
+Confidence rule: rows from at least estimate_min_postures distinct rest postures, the data's
+condition (shared.payload: eigenvalue ratio in units of 1 kg and 0.1 kg m) at most
+estimate_max_condition, mass std <= estimate_mass_std_kg, and every CoG std <= estimate_cog_std_m
+(for a payload under COG_MIN_MASS_KG, whose CoG moves no joint to speak of, every first-moment std
+<= estimate_cog_std_m x COG_MIN_MASS_KG instead).
+
+Switch. When a new row makes the estimate confident and the estimate explains the torque measured
+now within every joint's threshold, theta_use becomes the estimate (``in_use``; counted in
+``switches``). The error at that tick is then below the thresholds: the switch alone never moves the
+arm.
+
+Payload change (as the inferred mode): an error above a threshold that appears while the arm is quiet
+is held (at most confirm_max_s) until the arm is at rest (|qd| < rest_velocity_radps); then, if the
+rows held and this posture are explained within the thresholds by one payload, that payload is
+adopted (the same payload, seen at a new posture); else, if this posture alone is explained by a
+payload (the nearest to theta_use), it is adopted and the rows are dropped (a new payload); either way
+the target does not move (``absorbed``) and the estimate is marked not confident until the rule
+holds again. Otherwise the error is a push, and the arm follows it.
+
+Limit: until the arm has rested at a second posture after a payload change, the first moment along
+gravity at the first rest is the old payload's; guided far from that posture the torque error of
+that moment is followed as a push would be, until the arm rests again.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from shared.payload import (
+    MIN_MASS_FOR_COG_KG, PayloadEstimate, estimate_theta, mass_cog_cov, rows_from_theta, theta_from_rows,
+)
+
+PRIOR_STD = np.array([5.0, 0.5, 0.5, 0.5])   # kg, kg m: of the order of the payload range
+SIGMA_FLOOR_NM = 0.02                          # least torque error assumed per joint
+COG_MIN_MASS_KG = 0.2
+
+
+def confident(est: PayloadEstimate, n_rows: int, cfg) -> bool:
+    """The confidence rule of the module docstring."""
+    if est is None or n_rows < cfg.estimate_min_postures or not est.condition <= cfg.estimate_max_condition:
+        return False
+    m, _, m_std, c_std, _ = est.mass_cog()
+    if m_std > cfg.estimate_mass_std_kg:
+        return False
+    if abs(m) >= COG_MIN_MASS_KG:
+        return bool(np.all(c_std <= cfg.estimate_cog_std_m))
+    moment_std = np.sqrt(np.clip(np.diag(est.cov)[1:], 0, None))
+    return bool(np.all(moment_std <= cfg.estimate_cog_std_m * COG_MIN_MASS_KG))
+
+
+class _Window:
+    """Running mean of (q, tau) over one rest."""
+
+    def __init__(self):
+        self.clear()
+
+    def clear(self):
+        self.n, self.t_s, self.q, self.tau, self.taken = 0, 0.0, np.zeros(6), np.zeros(6), False
+
+    def add(self, q, tau, dt):
+        self.n += 1
+        self.t_s += dt
+        self.q += (q - self.q) / self.n
+        self.tau += (tau - self.tau) / self.n
+
+
+class PayloadEstimator:
+    """Per-arm rows, estimates and the payload in use (module docstring). ``step`` is called from
+    InteractionCore.tick; ``rows_in_use()`` is what the service predicts with."""
+
+    def __init__(self, cfg, arms: int, thresholds_nm, default_cog_m=(0.0, 0.0, 0.05)):
+        self.cfg, self.arms = cfg, arms
+        self.threshold = np.broadcast_to(np.asarray(thresholds_nm, float), (arms, 6)).copy()
+        self.default_cog_m = np.asarray(default_cog_m, float)
+        start = np.concatenate([[cfg.declared_payload_kg], np.asarray(cfg.payload_cog_m, float)])
+        self.theta_use = np.tile(theta_from_rows(start[None])[0], (arms, 1))
+        self.sigma = np.full(6, SIGMA_FLOOR_NM)
+        self.set_model_error(None)
+        self.rows = [[] for _ in range(arms)]          # per arm: [(q, a, B, tau)]
+        self.estimate: list[PayloadEstimate | None] = [None] * arms
+        self.confident = np.zeros(arms, bool)
+        self.in_use = np.zeros(arms, bool)
+        self.switches = np.zeros(arms, np.int64)
+        self.absorbed = np.zeros(arms, np.int64)
+        self.version = 0                                # counts changes of what report() says
+        self._win = [_Window() for _ in range(arms)]
+
+    def set_model_error(self, error_nm) -> None:
+        """The torque model's own error per joint (6,) [Nm] or None: sigma (module docstring)."""
+        if self.cfg.estimate_torque_std_nm:
+            self.sigma = np.asarray(self.cfg.estimate_torque_std_nm, float)
+        else:
+            err = np.zeros(6) if error_nm is None else np.asarray(error_nm, float).reshape(6)
+            self.sigma = np.maximum(err, SIGMA_FLOOR_NM)
+
+    def reset(self) -> None:
+        """Forget the rows and estimates (a new model: its a, B differ); the payload in use stays."""
+        for k in range(self.arms):
+            self.rows[k] = []
+            self.estimate[k] = None
+            self._win[k].clear()
+        self.confident[:] = False
+        self.in_use[:] = False
+        self.version += 1
+
+    def rows_in_use(self) -> np.ndarray:
+        """(K, 4) payload rows (mass, CoG) of theta_use, for the model's predict_torque."""
+        return rows_from_theta(self.theta_use, self.default_cog_m)
+
+    # --- estimation ----------------------------------------------------------------------------
+    def _fit(self, k: int, extra=()) -> PayloadEstimate | None:
+        rows = list(self.rows[k]) + list(extra)
+        if not rows:
+            return None
+        a = np.array([r[1] for r in rows])
+        b = np.array([r[2] for r in rows])
+        tau = np.array([r[3] for r in rows])
+        return estimate_theta(a, b, tau, self.sigma, prior_theta=self.theta_use[k], prior_std=PRIOR_STD)
+
+    def _explains(self, est: PayloadEstimate, k: int) -> bool:
+        return bool(np.all(np.abs(est.residual_nm) <= self.threshold[k]))
+
+    def _take_row(self, k: int, q, tau, terms) -> None:
+        a, b = terms(q[None])
+        row = (q.copy(), a[0], b[0], tau.copy())
+        held = self.rows[k]
+        near = [i for i, r in enumerate(held) if np.abs(r[0] - q).max() < self.cfg.estimate_distinct_rad]
+        for i in reversed(near):
+            held.pop(i)                      # the fresh measurement of that posture replaces it
+        held.append(row)
+        del held[:-self.cfg.estimate_max_postures]
+        self.estimate[k] = self._fit(k)
+        self.confident[k] = confident(self.estimate[k], len(held), self.cfg)
+        self.version += 1
+
+    # --- the tick --------------------------------------------------------------------------------
+    def step(self, core, q, qd, tau_meas, tau_hat, error, over, dt, terms) -> np.ndarray:
+        """Absorb payload changes, take rows, switch (module docstring). Updates tau_hat, error and
+        over (K, 6) in place for the arms whose payload in use changes; returns absorbed (K,)."""
+        cfg = self.cfg
+        qp = core.prediction_posture(q)
+        speed = np.abs(qd).max(axis=1)
+        at_rest = speed < cfg.rest_velocity_radps
+        quiet = core.idle_s >= cfg.quiet_s
+        absorbed = np.zeros(self.arms, bool)
+        fresh = over.any(axis=1) & quiet & core.workspace_ok
+        core.pending_s[~fresh] = 0.0
+        for k in np.flatnonzero(fresh & ~at_rest):
+            if core.pending_s[k] < cfg.confirm_max_s:
+                core.pending_s[k] += dt
+                over[k] = False              # not yet: neither absorbed nor followed
+        for k in np.flatnonzero(fresh & at_rest):
+            a, b = terms(qp[k:k + 1])
+            now = (qp[k].copy(), a[0], b[0], tau_meas[k].copy())
+            est = self._fit(k, [now])
+            if not self._explains(est, k):   # not the same payload as the rows': a new one?
+                est = estimate_theta(a, b, tau_meas[k:k + 1], self.sigma, prior_theta=self.theta_use[k],
+                                     prior_std=PRIOR_STD)
+                if not self._explains(est, k):
+                    continue                 # no payload explains it: a push
+                self.rows[k] = []
+            self._use(k, est.theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=False)
+            self.estimate[k], self.confident[k] = est, False
+            absorbed[k] = True
+            self.absorbed[k] += 1
+            core.pending_s[k] = 0.0
+        take = (speed < cfg.estimate_rest_velocity_radps) & quiet & ~over.any(axis=1)
+        for k in range(self.arms):
+            w = self._win[k]
+            if not take[k] or (w.n and np.abs(q[k] - w.q).max() > cfg.estimate_distinct_rad / 2):
+                w.clear()                    # moving, or somewhere else (a teleport): a new rest
+                if not take[k]:
+                    continue
+            w.add(q[k], tau_meas[k], dt)
+            if w.taken or w.t_s < cfg.estimate_window_s:
+                continue
+            w.taken = True
+            self._take_row(k, w.q, w.tau, terms)
+            if self.confident[k]:
+                a, b = terms(qp[k:k + 1])
+                tau_new = a[0] + b[0] @ self.estimate[k].theta
+                if np.all(np.abs(tau_new - tau_meas[k]) <= self.threshold[k]):
+                    self._use(k, self.estimate[k].theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=True)
+                    self.switches[k] += 1
+        core.payload_kg[:] = self.theta_use[:, 0]
+        for k in range(self.arms):
+            if self.estimate[k] is not None:
+                core.payload_estimate[k] = self.estimate[k].mass_kg
+        return absorbed
+
+    def _use(self, k, theta, a, b, tau_hat, error, over, tau_meas, in_use: bool) -> None:
+        self.theta_use[k] = theta
+        self.in_use[k] = in_use
+        tau_hat[k] = a + b @ theta
+        error[k] = tau_hat[k] - tau_meas[k]
+        over[k] = False                      # explained by the payload: nothing to follow
+        self.version += 1
+
+    # --- what the service publishes -------------------------------------------------------------
+    def report(self) -> list[dict]:
+        """Per arm: the newest estimate (value, std, postures, condition), whether it is confident and
+        in use, and the payload in use."""
+        out = []
+        use = self.rows_in_use()
+        for k in range(self.arms):
+            est = self.estimate[k]
+            d = {"arm": k, "postures": len(self.rows[k]), "confident": bool(self.confident[k]),
+                 "in_use": bool(self.in_use[k]), "in_use_mass_kg": float(use[k, 0]),
+                 "in_use_cog_m": use[k, 1:].tolist(), "switches": int(self.switches[k]),
+                 "absorbed": int(self.absorbed[k])}
+            if est is None:
+                d.update(mass_kg=None, cog_m=None, mass_std_kg=None, cog_std_m=None, condition=None)
+            else:
+                m, c, m_std, c_std, _ = mass_cog_cov(est.theta, est.cov)
+                fin = abs(m) >= MIN_MASS_FOR_COG_KG
+                d.update(mass_kg=m, cog_m=c.tolist() if fin else None, mass_std_kg=m_std,
+                         cog_std_m=c_std.tolist() if fin else None,
+                         condition=float(est.condition) if np.isfinite(est.condition) else None)
+            out.append(d)
+        return out

@@ -1,0 +1,22 @@
+"""lab.payload_report on a small hand-made results dict: the table's figures and the plot file."""
+from lab.payload_report import FIGURE, render
+
+
+def _method(mass, cog, ratio):
+    rows = [{"mass_err_kg": mass, "cog_err_m": cog}, {"mass_err_kg": -mass, "cog_err_m": cog / 2}]
+    return {"mass_err_kg": mass, "cog_err_m": cog, "postures": 4, "mass_err_max_kg": mass, "cog_err_max_m": cog,
+            "torque_err_est_nm": 0.06, "torque_err_true_nm": 0.05, "torque_err_ratio": ratio, "mass_z": 1.1,
+            "per_payload": rows}
+
+
+def test_render_writes_the_table_and_the_figure(tmp_path):
+    res = {"ideal": {"profile": "ideal", "payloads": 2, "postures": 4, "train_count": 100, "wall_s": 3.0,
+                     "load_avg": [1.0, 1.0, 1.0], "model": {"R": 2000, "lambda": 1e-8, "synthetic": True},
+                     "goals": {"mass_err_kg": 0.02, "cog_err_m": 0.005, "postures": 4, "torque_err_ratio": 2.0},
+                     "mass_err_kg": 0.012, "cog_err_m": 0.004, "torque_err_ratio": 1.2,
+                     "methods": {"inertial_affine": _method(0.012, 0.004, 1.2), "nominal": _method(1e-5, 1e-6, None)}}}
+    text = render(res, tmp_path)
+    assert (tmp_path / FIGURE).stat().st_size > 1000
+    assert "| learned (inertial_affine) | 0.012 | 0.012 | 4 | 4 | 0.06 / 0.05 | 1.2 | 1.1 |" in text
+    assert "| nominal analytic | 1e-05 |" in text and "| - |" in text            # no ratio for an exact model
+    assert "mass met, CoG met, postures met, torque ratio met" in text and "SYNTHETIC" in text
