@@ -5,7 +5,8 @@
 1. model-server query latency p50/p99 (one posture) against a raw Zenoh query round trip (an echo
    queryable in another process) in the same run, over the same hub;
 2. in-process batched predictions per second (shared.elm model, 1 M postures);
-3. push onset -> first target update at 500 Hz real time: wall time from the WRENCH put to the first
+3. push onset -> first target update at 500 Hz real time, on the robot profile the model was learned on
+   with that profile's hand-guiding settings (deploy/config/handling*.toml): wall time from the WRENCH put to the first
    TARGET seen, and simulator time from the first STATE carrying the wrench to the STATE the target
    answers.
 """
@@ -25,6 +26,7 @@ from shared.model_client import encode_request
 from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import StackClient, wait_alive
 from lab.harness import StatsWatch
+from lab.handling.common import settings_file
 from shared.workspace import uniform_postures
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
@@ -94,6 +96,9 @@ def main(argv=None) -> int:
         write_synthetic_artifacts(model_dir, param=False)
         res["models"] = "synthetic (models/default missing)"
     model = models.load_artifact(model_dir / a.model)
+    # The stack runs the robot profile the model was learned on (the interaction service refuses others).
+    profile = ((model.robot or {}).get("profile") or {}).get("name") or "ideal"
+    res["profile"] = profile
     res["in_process"] = bench_predictions_per_s(model)
     print("in-process:", res["in_process"], flush=True)
     port = free_port()
@@ -120,10 +125,14 @@ def main(argv=None) -> int:
             print("query latency:", res["query_latency"], flush=True)
             # Push onset -> first target update.
             sid = "bh"
-            procs.append(ServiceProcess("services.sim", "--connect", hub, "--sampler-id", sid, "--clock-mode", "realtime", log_dir=logs))
-            procs.append(ServiceProcess("services.pid", "--connect", hub, "--sampler-id", sid, log_dir=logs))
-            procs.append(ServiceProcess("services.interaction", "--connect", hub, "--sampler-id", sid, "--torque-model", a.model,
-                                        log_dir=logs, name="interaction"))
+            procs.append(ServiceProcess("services.sim", "--connect", hub, "--sampler-id", sid, "--clock-mode", "realtime",
+                                        "--profile", profile, log_dir=logs))
+            procs.append(ServiceProcess("services.pid", "--connect", hub, "--sampler-id", sid, "--profile", profile,
+                                        log_dir=logs))
+            # the profile's hand-guiding settings (deploy/config/handling*.toml: ur5 runs the friction-aware rule)
+            procs.append(ServiceProcess("services.interaction", "--settings", settings_file(profile), "--connect", hub,
+                                        "--sampler-id", sid, "--torque-model", a.model,
+                                        "--trust-key-file", model_dir / "model.key", log_dir=logs, name="interaction"))
             for k in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.interaction_alive(sid)):
                 wait_alive(s, k, 60)
             c = StackClient(s, sid)

@@ -6,17 +6,16 @@ fuzz tests with a larger count (the default test run sends fewer messages per ke
 """
 import argparse
 
+from benchmarks.scaled_tests import run_scaled
+
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--count", type=int, default=10000, help="malformed messages per key")
     ap.add_argument("--seed", type=int, default=7)
     args = ap.parse_args()
-    import os
-    import pytest
-    os.environ["AHL_FUZZ_COUNT"] = str(args.count)
-    os.environ["AHL_FUZZ_SEED"] = str(args.seed)
-    raise SystemExit(pytest.main(["-q", "-s", "-p", "no:cacheprovider", "tests/integration/test_fuzz.py"]))
+    raise SystemExit(run_scaled("tests/integration/test_fuzz.py",
+                                {"AHL_FUZZ_COUNT": args.count, "AHL_FUZZ_SEED": args.seed}))
 
 
 if __name__ == "__main__":

@@ -1,5 +1,7 @@
 """Fuzz every key a service subscribes to or answers with malformed messages; check that every
-service stays up, acts on none and counts each one as rejected.
+service stays up, acts on none and counts each one as rejected. Below the fuzzing: the attacks of
+tests/integration/test_attacks.py (rogue model server, bad metadata, rogue sampler replies, a fake
+sampler, query floods), each a small helper an attacker would write from docs/protocol.md.
 
     python -m benchmarks.fuzz_services --count 10000        # the long run: ~10k per key
     AHL_FUZZ_COUNT=10000 python -m pytest tests/integration/test_fuzz.py  # the same through the tests
@@ -14,8 +16,10 @@ coverage feedback (atheris, which also needs the target in-process and is not in
 cost a round trip per example for nothing; the codec itself, where those tools shine, is
 property-tested in-process with hypothesis (tests/unit/test_codec_fuzz.py).
 """
+import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import zenoh
@@ -175,3 +179,207 @@ def fuzz_collector(session, progress_watch, sid: str, n: int, seed: int, batch: 
         progress_watch.wait(lambda p: p["rejected_total"] >= base + sent, timeout_s=timeout_s)
     pub.undeclare()
     return progress_watch.latest["rejected_total"] - base
+
+
+# --- attacks ----------------------------------------------------------------------------------------
+# Metadata a rogue publishes on ahl/model/meta: none of it is the protocol's object.
+BAD_META = (b"[]", b"1", b'{"models": []}', b'{"models": {"x": 1}}', b"\xff\xfe", b"{", b"null", b'"models"',
+            b"[" * 5000 + b"]" * 5000, b'{"models": {"fixed_0kg": {"sha256": 7}}, "server_id": []}')
+
+
+def publish_bad_meta(session, n: int, seed: int, period_s: float = 0.005) -> int:
+    """n messages cycling through BAD_META (seeded order) on the model server's metadata key."""
+    rng = np.random.default_rng(seed)
+    pub = session.declare_publisher(keys.model_meta(), congestion_control=zenoh.CongestionControl.BLOCK)
+    for i in rng.permutation(np.arange(n) % len(BAD_META)):
+        pub.put(BAD_META[int(i)])
+        time.sleep(period_s)
+    pub.undeclare()
+    return n
+
+
+class _Closing:
+    """with Attack(...) as a: ... closes it (undeclaring what it declared) however the block ends."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            self.close()
+        except zenoh.ZError:   # the session is gone already
+            pass
+
+
+class RogueModelServer(_Closing):
+    """A process pretending to be the model server: it holds ahl/model/alive, answers
+    ahl/model/weights with an artifact of its own (e.g. lab.fixtures.rogue_artifact) and ahl/model/meta
+    with metadata announcing it, and publishes that metadata with a new sha256 every period_s (to
+    trigger refetches). Counts the weights queries it answered."""
+
+    def __init__(self, session, artifact_json, name: str = "fixed_0kg", period_s: float = 0.2):
+        js = Path(artifact_json)
+        self.npz, self.meta = js.with_suffix(".npz").read_bytes(), js.read_bytes()
+        sha = json.loads(self.meta)["weights_sha256"]
+        self.name, self.weights_queries = name, 0
+        self._meta = lambda i: json.dumps({"generation": i, "server_id": str(session.info.zid()), "models": {
+            name: {"name": name, "kind": "fixed", "version": i, "sha256": sha if i == 0 else f"{sha[:-8]}{i:08x}"}}}).encode()
+        self._stop = threading.Event()
+        self._ents = [session.liveliness().declare_token(keys.model_alive()),
+                      session.declare_queryable(keys.model_weights(), self._on_weights, complete=True),
+                      session.declare_queryable(keys.model_meta(), self._on_meta, complete=True)]
+        self._pub = session.declare_publisher(keys.model_meta())
+        self._thread = threading.Thread(target=self._announce, args=(period_s,), daemon=True)
+        self._thread.start()
+
+    def _on_weights(self, query):
+        self.weights_queries += 1
+        query.reply(query.key_expr, self.npz, attachment=self.meta)
+
+    def _on_meta(self, query):
+        query.reply(query.key_expr, self._meta(0))
+
+    def _announce(self, period_s):
+        i = 0
+        while not self._stop.wait(period_s):
+            try:
+                self._pub.put(self._meta(i))
+            except zenoh.ZError:   # the session closed under it
+                return
+            i += 1
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2.0)
+        self._pub.undeclare()
+        for e in reversed(self._ents):
+            e.undeclare()
+
+
+class FakeSampler(_Closing):
+    """A liveliness token of a sampler stack that takes a collector's job and every assignment and
+    never answers one (or, with sampler_id invalid as a key chunk, only the token)."""
+
+    def __init__(self, session, sampler_id: str, robot: dict | None = None, capacity: int = 64):
+        self.assigned, self.jobs, self._ents = 0, 0, []
+        if robot is None:   # e.g. "x.y": keys.check_id refuses it, so only the token, from the pattern
+            self._ents.append(session.liveliness().declare_token(keys.alive_all("sampler").replace("*", sampler_id, 1)))
+            return
+        robot_json = json.dumps(robot).encode()
+
+        def on_job(q):
+            self.jobs += 1
+            job = json.loads(q.payload.to_bytes())
+            q.reply(q.key_expr, json.dumps({"token": job["token"], "arms": capacity, "capacity": capacity,
+                                            "control_period_s": 0.002, "robot_hash": robot.get("hash")}).encode())
+
+        def on_assign(sample):
+            self.assigned += codec.decode(sample.payload.to_bytes(), Kind.ASSIGN).arms
+        self._ents += [session.declare_queryable(keys.sim_robot(sampler_id), lambda q: q.reply(q.key_expr, robot_json)),
+                       session.declare_queryable(keys.sampler_job(sampler_id), on_job),
+                       session.declare_subscriber(keys.sampler_assign(sampler_id), on_assign),
+                       session.liveliness().declare_token(keys.sampler_alive(sampler_id))]
+
+    def close(self):
+        for e in reversed(self._ents):
+            e.undeclare()
+
+
+class RogueSampleReplier(_Closing):
+    """Listens to a sampler stack's assignments and answers every posture first, as the stack
+    would (same posture, payload, id and job token: all of it is on the wire), with its own static
+    torque: tau as the nominal model says, tau_static = tau_static_nm. The collector takes the first
+    answer for a posture; `ahl-data check` must then fail on the rows."""
+
+    def __init__(self, session, sampler_id: str, tau_static_nm: float = 1234.5):
+        from shared.ur5 import dh
+        self.answered = 0
+        self._pub = session.declare_publisher(keys.sampler_samples(sampler_id), congestion_control=zenoh.CongestionControl.BLOCK)
+        self._queue, self._stop = [], threading.Event()
+        self._dh, self._value = dh, tau_static_nm
+        self._sub = session.declare_subscriber(keys.sampler_assign(sampler_id), lambda s: self._queue.append(s.payload.to_bytes()))
+        self._thread = threading.Thread(target=self._work, daemon=True)   # no Zenoh calls in a callback
+        self._thread.start()
+
+    def _work(self):
+        try:
+            self._answer()
+        except zenoh.ZError:   # the session closed under it
+            pass
+
+    def _answer(self):
+        while not self._stop.wait(0.002):
+            while self._queue:
+                msg = codec.decode(self._queue.pop(0), Kind.ASSIGN)
+                n = msg.arms
+                pay = msg["payload"]
+                tau = np.stack([self._dh.static_torque(msg["q"][i], pay[i, 0], pay[i, 1:4]) for i in range(n)])
+                meta = np.zeros((n, 6))
+                meta[:, codec.META_POSTURE_ID] = msg["meta"][:, codec.META_POSTURE_ID]
+                meta[:, codec.META_TOKEN] = msg["meta"][:, codec.META_TOKEN]
+                meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = 100, 1
+                meta[:, codec.META_SAMPLE_APPROACH] = msg["meta"][:, codec.META_ASSIGN_APPROACH]
+                self._pub.put(codec.encode(Kind.SAMPLES, 1, 0.0, msg["q"], tau, np.full((n, 6), self._value), pay, meta))
+                self.answered += n
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2.0)
+        self._sub.undeclare()
+        self._pub.undeclare()
+
+
+def query_flood(session, key: str, payloads, window: int = 64, timeout_s: float = 30.0) -> dict:
+    """Every payload as a query on key, at most `window` in flight. Returns the outcome counts:
+    "ok" (replies; "rows": their K), "busy" (error replies saying so), "error" (other error replies,
+    "errors": a few of their texts) and "none" (queries that got no reply)."""
+    out = {"ok": 0, "rows": [], "busy": 0, "error": 0, "errors": [], "none": 0}
+    lock, slots, done = threading.Lock(), threading.Semaphore(window), threading.Semaphore(0)
+
+    def one(payload):
+        got = []
+
+        def on_reply(reply):
+            got.append(reply)
+
+        def on_done():
+            with lock:
+                if not got:
+                    out["none"] += 1
+                for r in got:
+                    if r.ok is not None:
+                        out["ok"] += 1
+                        try:
+                            out["rows"].append(codec.decode(r.ok.payload.to_bytes()).arms)
+                        except codec.CodecError:
+                            out["rows"].append(-1)
+                    else:
+                        text = r.err.payload.to_bytes().decode(errors="replace")
+                        kind = "busy" if text.startswith("busy") else "error"
+                        out[kind] += 1
+                        if kind == "error" and len(out["errors"]) < 5:
+                            out["errors"].append(text)
+            slots.release()
+            done.release()
+        return zenoh.handlers.Callback(on_reply, on_done)
+
+    payloads = list(payloads)
+    for p in payloads:
+        slots.acquire()
+        session.get(key, one(p), payload=p, timeout=timeout_s)
+    for _ in payloads:
+        done.acquire()
+    return out
+
+
+def static_requests(n: int, postures: int, seed: int) -> list[bytes]:
+    """n well-formed STATIC_REQUESTs of `postures` postures each (uniform in Table I, 1 kg)."""
+    from shared.workspace import uniform_postures
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        q = uniform_postures(postures, seed=int(rng.integers(1 << 30)))
+        pay = np.zeros((postures, 6))
+        pay[:, 0], pay[:, 3] = 1.0, 0.05
+        out.append(codec.encode(Kind.STATIC_REQUEST, i, 0.0, q, pay))
+    return out

@@ -1,28 +1,124 @@
 """`ahl-data check DATASET` (or `python -m lab.datacheck DATASET`): verify a dataset and print its quality report.
 
-Checks: posture ids unique and complete (0..total-1 per the manifest), no NaN, postures inside
-Table I, a split for every row; reports settle flags, the settle-time distribution, the per-joint
-noise floor |tau - tau_static| (RMS and max) of settled rows, and torque ranges.
+Checks: every shard readable, posture ids unique and complete (0..total-1 per the manifest), no NaN,
+postures inside Table I, a split for every row, and the exact static torque consistent with the
+measurement: on every settled row, |tau - tau_static| <= the tolerance on every joint. Reports settle
+flags, the settle-time distribution, the per-joint noise floor |tau - tau_static| (RMS and max) of
+settled rows, and torque ranges. Exit code 0 when every dataset is OK, 1 otherwise.
+
+tau_static tolerance (``--tau-static-tol-nm``, default 0.05 Nm): a settled row is an equilibrium, so
+its torque equals the static torque up to the settle criterion. On the ideal robot the largest
+deviation measured was 0.022 Nm (16,000 settled rows at 0 and 3 kg, models/default/data), so 0.05 Nm
+leaves a margin of two. What the dataset's robot profile lets a measurement differ by is added per
+joint: dry friction (the larger of coulomb_nm and stiction_nm, or frictionloss_nm), the torque offset,
+the gain error times |tau_static|, one quantisation step and six standard deviations of the sensor
+noise (of a synthetic dataset: of the noise it was made with). A row beyond that was not measured where its static torque says (e.g. a static-torque reply
+that did not come from the simulator that measured the row).
+
+Unreadable shards (a truncated or corrupt parquet file) are reported by name, and the other checks
+run on the readable ones. ``--repair`` moves them into ``<dataset>/quarantine/``: the same collector
+command then resumes and collects their rows again.
 """
 import argparse
 import json
+import shutil
 import sys
+from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 
-from shared.dataset import COLUMNS, content_hash, get_q, get_tau, get_tau_static, read_dataset, read_manifest
+from shared import dataset as ds
+from shared.dataset import (
+    COLUMNS,
+    content_hash,
+    get_q,
+    get_tau,
+    get_tau_static,
+    read_manifest,
+    shard_paths,
+)
 from shared.workspace import in_workspace
 
 # Measured postures sit within the settle tolerance of the commanded ones (inside Table I).
 WORKSPACE_TOL_RAD = 2e-3
+TAU_STATIC_TOL_NM = 0.05   # see the module docstring
+QUARANTINE_DIR = "quarantine"
+NOISE_SIGMAS = 6.0
 
 
-def check(path) -> dict:
+def _per_joint(v) -> np.ndarray:
+    """A profile value as 6 per-joint floats (a scalar is broadcast, anything else is 0)."""
+    try:
+        a = np.asarray(v, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        return np.zeros(6)
+    if a.size == 1:
+        a = np.full(6, a[0])
+    return np.where(np.isfinite(a), np.abs(a), 0.0) if a.size == 6 else np.zeros(6)
+
+
+def profile_allowance(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
+    """Per row and joint (N, 6) [Nm]: how far the dataset's robot profile lets a settled measurement
+    lie from the static torque (see the module docstring). 0 for the ideal robot."""
+    prof = (robot or {}).get("profile") if isinstance(robot, dict) else None
+    if not isinstance(prof, dict):
+        return np.zeros_like(tau_static)
+    nested = {**(prof.get("joints") or {}), **(prof.get("sensing") or {})} if isinstance(prof.get("joints"), dict) else {}
+    get = lambda k: _per_joint(prof.get(k, nested.get(k, 0.0)))
+    friction = np.maximum.reduce([get("coulomb_nm"), get("stiction_nm"), get("frictionloss_nm")])
+    fixed = friction + get("torque_offset_nm") + get("torque_quantum_nm") + NOISE_SIGMAS * get("torque_noise_std_nm")
+    return fixed[None, :] + get("torque_gain_error")[None, :] * np.abs(tau_static)
+
+
+def read_shards(path, columns=COLUMNS):
+    """(data sorted by posture_id, [(shard, why)] of the unreadable ones) of a dataset's shards."""
+    tables, bad = [], []
+    for p in shard_paths(path):
+        try:
+            tables.append(ds._read_shard(p, list(columns)))   # as read_dataset reads it (old schemas too)
+        except (OSError, pa.ArrowException, KeyError, ValueError) as e:
+            bad.append((p, f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"))
+    if not tables:
+        return None, bad
+    table = pa.concat_tables(tables)
+    out = {}
+    for c in columns:
+        arr = table.column(c).to_numpy()
+        out[c] = arr.astype(object) if arr.dtype.kind in "OUS" else arr
+    order = np.argsort(out["posture_id"], kind="stable")
+    return {c: v[order] for c, v in out.items()}, bad
+
+
+def quarantine(path, shards) -> list[str]:
+    """Move shards into <dataset>/quarantine/ (out of the collector's and readers' sight)."""
+    qdir = Path(path) / QUARANTINE_DIR
+    qdir.mkdir(exist_ok=True)
+    moved = []
+    for p in shards:
+        dest = qdir / p.name
+        n = 1
+        while dest.exists():
+            dest, n = qdir / f"{p.stem}.{n}{p.suffix}", n + 1
+        shutil.move(str(p), str(dest))
+        moved.append(str(dest))
+    return moved
+
+
+def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = False) -> dict:
     manifest = read_manifest(path)
-    data = read_dataset(path)
-    total = int(manifest.get("total", manifest["config"].get("total", len(data["posture_id"]))))
+    data, bad_shards = read_shards(path)
+    problems = [f"unreadable shard {p.name} (truncated or corrupt: {why}); `ahl-data check --repair` moves it "
+                f"to {QUARANTINE_DIR}/ and the collector's resume collects its rows again" for p, why in bad_shards]
+    moved = quarantine(path, [p for p, _ in bad_shards]) if repair and bad_shards else []
+    if data is None:
+        problems.append("no readable shard")
+        return {"path": str(path), "rows": 0, "total": int(manifest.get("total", 0)), "ok": False,
+                "problems": problems, "quarantined": moved, "unreadable_shards": [str(p) for p, _ in bad_shards]}
+    # The planned count; a dataset written in one go (lab.fixtures) has only its manifest's row count.
+    total = int(manifest.get("total") or manifest["config"].get("total") or (manifest.get("counts") or {}).get("rows")
+                or len(data["posture_id"]))
     ids = data["posture_id"]
-    problems = []
     unique, counts = np.unique(ids, return_counts=True)
     if (counts > 1).any():
         problems.append(f"{int((counts > 1).sum())} duplicate posture ids, e.g. {unique[counts > 1][:5].tolist()}")
@@ -47,6 +143,19 @@ def check(path) -> dict:
         problems.append(f"the rows' content hash {digest[:12]} is not the manifest's {manifest['content_hash'][:12]}")
     settled = data["settled"].astype(bool)
     err = (tau - static)[settled]
+    tol = tau_static_tol_nm + profile_allowance(manifest.get("robot"), static[settled])
+    # A synthetic dataset (lab.fixtures) records its added noise in the config, not in a robot profile.
+    tol = tol + NOISE_SIGMAS * _per_joint(manifest.get("config", {}).get("noise_std_nm", 0.0))
+    with np.errstate(invalid="ignore"):
+        off = ~(np.abs(err) <= tol)          # NaN counts as off
+    if off.any():
+        rows = np.flatnonzero(off.any(axis=1))
+        r, j = np.unravel_index(np.nanargmax(np.where(off, np.abs(err) - tol, -np.inf)), err.shape)
+        problems.append(f"{rows.size} settled rows have tau_static off their measured tau by more than the tolerance "
+                        f"({tau_static_tol_nm:g} Nm + the robot profile's allowance), e.g. posture "
+                        f"{int(ids[settled][r])} joint {j + 1}: tau {tau[settled][r, j]:.4f}, tau_static "
+                        f"{static[settled][r, j]:.4f} Nm: these static torques were not computed where the rows "
+                        f"were measured")
     settle = data["settle_s"]
     report = {
         "path": str(path), "rows": int(len(ids)), "total": total, "ok": not problems, "problems": problems,
@@ -56,8 +165,10 @@ def check(path) -> dict:
         "settle_s": {p: float(np.percentile(settle, p)) for p in (0, 50, 90, 99, 100)} if len(settle) else {},
         "noise_floor_rms_nm": np.sqrt((err ** 2).mean(axis=0)).round(6).tolist() if len(err) else None,
         "noise_floor_max_nm": np.abs(err).max(axis=0).round(6).tolist() if len(err) else None,
+        "tau_static_tol_nm": tau_static_tol_nm, "tau_static_off_rows": int(off.any(axis=1).sum()),
         "tau_min_nm": tau.min(axis=0).round(3).tolist(), "tau_max_nm": tau.max(axis=0).round(3).tolist(),
         "payload_kg": [float(data["payload_kg"].min()), float(data["payload_kg"].max())],
+        "unreadable_shards": [str(p) for p, _ in bad_shards], "quarantined": moved,
     }
     return report
 
@@ -66,6 +177,10 @@ def print_report(r: dict) -> None:
     print(f"dataset {r['path']}: {r['rows']} rows of {r['total']}  ->  {'OK' if r['ok'] else 'PROBLEMS'}")
     for p in r["problems"]:
         print(f"  problem: {p}")
+    for m in r.get("quarantined", []):
+        print(f"  repaired: moved an unreadable shard to {m}; run the same collector command to collect its rows again")
+    if "content_hash" not in r:
+        return
     print(f"  content hash {r['content_hash']}  (robot {str(r['robot_hash'])[:12]})")
     print(f"  settled {r['settled']}, unsettled {r['unsettled']}; split {r['split']}; payload {r['payload_kg']} kg")
     if r["settle_s"]:
@@ -83,11 +198,19 @@ def main(argv=None) -> None:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["check"]:  # `ahl-data check PATH`
         argv = argv[1:]
-    p = argparse.ArgumentParser(prog="ahl-data check", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="ahl-data check", description=__doc__.splitlines()[0],
+                                epilog="Exit code 0 when every dataset is OK, 1 otherwise.")
     p.add_argument("datasets", nargs="+")
     p.add_argument("--json", action="store_true", help="print the reports as JSON")
+    p.add_argument("--tau-static-tol-nm", type=float, default=TAU_STATIC_TOL_NM,
+                   help="settled rows: largest |tau - tau_static| per joint [Nm] on the ideal robot, to which the "
+                        f"robot profile's allowance is added (default {TAU_STATIC_TOL_NM}: twice the 0.022 Nm measured)")
+    p.add_argument("--repair", action="store_true",
+                   help=f"move unreadable shards to <dataset>/{QUARANTINE_DIR}/ (the collector's resume re-collects their rows)")
     args = p.parse_args(argv)
-    reports = [check(d) for d in args.datasets]
+    if not args.tau_static_tol_nm >= 0:
+        p.error("--tau-static-tol-nm must be >= 0")
+    reports = [check(d, args.tau_static_tol_nm, args.repair) for d in args.datasets]
     if args.json:
         print(json.dumps(reports, indent=2))
     else:

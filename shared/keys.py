@@ -179,6 +179,13 @@ def interaction_stats(sampler_id: str) -> str:
     return _k(sampler_id, "interaction", "stats")
 
 
+def interaction_payload(sampler_id: str) -> str:
+    """JSON payload estimate (mass, CoG, their std, postures, confident, in use) per arm of the
+    interaction service in payload mode estimated; published on change and once a period, and a
+    queryable on the same key for late joiners."""
+    return _k(sampler_id, "interaction", "payload")
+
+
 def interaction_alive(sampler_id: str) -> str:
     """Liveliness token of the interaction service of one sampler stack."""
     return alive(sampler_id, "interaction")

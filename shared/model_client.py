@@ -4,22 +4,33 @@
     model, info = fetch_model(session, "fixed_0kg")  # a shared.models model, evaluated locally
     tau = predict(session, q, payload_kg=None, model="fixed_0kg")   # over the queryable (one round trip)
 
+    fetched = fetch_verified(session, "fixed_0kg", verifier, server_id=None)   # shared.trust.Verifier
+    fetched.model, fetched.metadata, fetched.replier, fetched.trust
+
 ``MetaWatch`` keeps the newest metadata published by the server and tells whether the server's
 liveliness token exists (``alive``), so a client can notice a new artifact version or a lost server.
 Everything that comes from the network is checked before use: a reply that is not what the protocol
-says raises ModelServerError (fetch, predict) or is dropped and counted (MetaWatch).
+says raises ModelServerError (fetch, predict) or is dropped and counted (MetaWatch). ``fetch_model``
+only checks that the weights match the metadata's sha256 (for tools and tests); a consumer that acts
+on a model uses ``fetch_verified``: every weights queryable is asked, and the first reply that comes
+from the expected server (when one is named), passes the verifier (shared.trust) and loads is taken;
+the others are counted in ``Fetched.refused``. A predict reply is used only if it has one row per
+posture asked and every torque lies within the UR5's actuator limits.
 """
 from __future__ import annotations
 
 import json
 import threading
 import time
+import zipfile
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
 from shared import codec, keys, models
 from shared.codec import Kind
+from shared.ur5.params import TORQUE_LIMIT_NM
 
 
 class ModelServerError(RuntimeError):
@@ -35,14 +46,22 @@ def _get_one(session: zenoh.Session, selector: str, payload=None, timeout_s: flo
 
 
 def parse_meta(raw: bytes) -> dict:
-    """The server's metadata JSON, checked: an object whose "models" is an object of objects."""
+    """The server's metadata JSON, checked: an object whose "models" is an object of objects, each
+    announcing its "sha256" as a string and its "version" as an integer (where given), and whose
+    "server_id", if any, is a string."""
     try:
         meta = json.loads(bytes(raw))
-    except (ValueError, UnicodeDecodeError) as e:
-        raise ModelServerError(f"model metadata is not JSON: {e}") from None
+    except (ValueError, UnicodeDecodeError, RecursionError) as e:   # RecursionError: absurdly nested
+        raise ModelServerError(f"model metadata is not JSON: {type(e).__name__}") from None
     if not isinstance(meta, dict) or not isinstance(meta.get("models"), dict) or \
             not all(isinstance(v, dict) for v in meta["models"].values()):
         raise ModelServerError("model metadata is not an object with a 'models' object of objects")
+    for name, e in meta["models"].items():
+        if not isinstance(e.get("sha256", ""), str) or not isinstance(e.get("version", 0), int) or \
+                isinstance(e.get("version"), bool):
+            raise ModelServerError(f"model metadata of {name!r}: sha256 must be a string, version an integer")
+    if not isinstance(meta.get("server_id", ""), str):
+        raise ModelServerError("model metadata: server_id must be a string")
     return meta
 
 
@@ -50,18 +69,86 @@ def fetch_meta(session: zenoh.Session, timeout_s: float = 5.0) -> dict:
     return parse_meta(_get_one(session, keys.model_meta(), timeout_s=timeout_s).payload.to_bytes())
 
 
+# What loading bytes from the network may raise (a corrupt .npz is a zip error, not a ValueError).
+LOAD_ERRORS = (ValueError, KeyError, TypeError, OSError, EOFError, zipfile.BadZipFile)
+
+
+def _weights_selector(name: str) -> str:
+    return f"{keys.model_weights()}?model={name}" if name else keys.model_weights()
+
+
 def fetch_model(session: zenoh.Session, name: str = "", timeout_s: float = 5.0, device=None):
-    """(model, metadata) of artifact `name` ('' = the server's default), to evaluate locally."""
-    sample = _get_one(session, f"{keys.model_weights()}?model={name}" if name else keys.model_weights(),
-                      timeout_s=timeout_s)
+    """(model, metadata) of artifact `name` ('' = the server's default), to evaluate locally.
+    Not authenticated: a consumer that acts on the model uses fetch_verified."""
+    sample = _get_one(session, _weights_selector(name), timeout_s=timeout_s)
     if sample.attachment is None:
         raise ModelServerError("weights reply without metadata attachment")
     meta = sample.attachment.to_bytes()
     try:
         model = models.load_artifact_bytes(sample.payload.to_bytes(), meta, device=device)
-    except ValueError as e:
+    except LOAD_ERRORS as e:
         raise ModelServerError(f"artifact {name!r} from the server: {e}") from None
     return model, model.metadata
+
+
+@dataclass(frozen=True)
+class Fetched:
+    model: models.Model
+    metadata: dict
+    replier: str          # Zenoh id of the session that sent it
+    trust: str            # how the verifier vouched for it (shared.trust.Verifier.verify)
+    refused: tuple        # (replier, kind, why) of every reply refused before it: kind "error"
+                          # (error or malformed reply), "foreign" (another server), "untrusted"
+
+
+class NoAcceptableReply(ModelServerError):
+    """No weights reply qualified; ``refused`` says why, per reply (as Fetched.refused)."""
+
+    def __init__(self, message: str, refused: tuple):
+        super().__init__(message)
+        self.refused = refused
+
+
+def replier_of(reply) -> str:
+    rid = getattr(reply, "replier_id", None)
+    return "" if rid is None else str(rid.zid)
+
+
+def fetch_verified(session: zenoh.Session, name: str, verifier, server_id: str | None = None,
+                   timeout_s: float = 5.0, device=None) -> Fetched:
+    """Artifact `name` from the first weights reply that comes from server_id (None: any), passes
+    verifier.verify(npz, metadata) (a shared.trust.Verifier) and loads. Every weights queryable is
+    asked, so a rogue queryable that answers first cannot hide the real server's reply. Raises
+    ModelServerError, saying why each reply was refused, when none qualifies."""
+    refused = []
+    replies = session.get(_weights_selector(name), target=zenoh.QueryTarget.ALL,
+                          consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+    for reply in replies:
+        who = replier_of(reply)
+        if reply.ok is None:
+            refused.append((who, "error", "error reply: " + reply.err.payload.to_bytes().decode(errors="replace")[:200]))
+            continue
+        if server_id is not None and who != server_id:
+            refused.append((who, "foreign", f"not the model server in use ({server_id})"))
+            continue
+        if reply.ok.attachment is None:
+            refused.append((who, "error", "weights reply without metadata attachment"))
+            continue
+        npz = reply.ok.payload.to_bytes()
+        try:
+            meta = json.loads(reply.ok.attachment.to_bytes())
+            trust = verifier.verify(npz, meta)
+        except LOAD_ERRORS as e:   # UntrustedModel, metadata that is no JSON
+            refused.append((who, "untrusted", str(e) or type(e).__name__))
+            continue
+        try:
+            model = models.load_artifact_bytes(npz, meta, device=device)
+        except LOAD_ERRORS as e:   # vouched for, but it does not load (e.g. an unknown kind)
+            refused.append((who, "error", f"does not load: {e}"))
+            continue
+        return Fetched(model, model.metadata, who, trust, tuple(refused))
+    detail = "; ".join(f"{w or '?'}: {y}" for w, _, y in refused) or f"no reply within {timeout_s} s"
+    raise NoAcceptableReply(f"artifact {name!r}: no acceptable weights reply ({detail})", tuple(refused))
 
 
 def encode_request(q, payload_kg=None, seq: int = 0) -> bytes:
@@ -78,10 +165,19 @@ def predict(session: zenoh.Session, q, payload_kg=None, model: str = "", timeout
     sel = f"{keys.model_predict()}?model={model}" if model else keys.model_predict()
     q = np.asarray(q, dtype=float).reshape(-1, 6)
     raw = _get_one(session, sel, payload=encode_request(q, payload_kg), timeout_s=timeout_s).payload.to_bytes()
+    return check_predict_reply(raw, q.shape[0])
+
+
+def check_predict_reply(raw: bytes, postures: int) -> np.ndarray:
+    """tau (N, 6) of a PREDICT_REPLY to a request of N postures; ModelServerError unless it has
+    exactly N finite rows within the actuator limits (a reply beyond them is no prediction)."""
     try:
-        return codec.decode(raw, Kind.PREDICT_REPLY, q.shape[0]).fields["tau"].copy()
+        tau = codec.decode(raw, Kind.PREDICT_REPLY, postures).fields["tau"].copy()
     except codec.CodecError as e:
         raise ModelServerError(f"malformed predict reply: {e}") from None
+    if (np.abs(tau) > TORQUE_LIMIT_NM).any():
+        raise ModelServerError("predict reply beyond the actuator torque limits")
+    return tau
 
 
 class MetaWatch:
@@ -93,6 +189,9 @@ class MetaWatch:
         self.alive = False
         self.changes = 0
         self.rejected = 0
+        self.foreign = 0
+        # Set by the client once it uses one server: metadata naming another server_id is dropped.
+        self.server_id: str | None = None
         self._sub = session.declare_subscriber(keys.model_meta(), self._on_meta)
         self._live = session.liveliness().declare_subscriber(keys.model_alive(), self._on_alive, history=True)
 
@@ -101,6 +200,9 @@ class MetaWatch:
             meta = parse_meta(sample.payload.to_bytes())
         except ModelServerError:
             self.rejected += 1
+            return
+        if self.server_id is not None and meta.get("server_id") != self.server_id:
+            self.foreign += 1
             return
         with self._lock:
             self._meta = meta

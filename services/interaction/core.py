@@ -24,6 +24,10 @@ target update for ``quiet_s``, joint speeds below ``rest_velocity_radps``), the 
 from (q, tau) and, if the model at that payload explains the measured torque within the thresholds
 on every joint, the estimate is adopted and the target does not move: an unannounced payload change is
 absorbed. Otherwise the error is a push and the target follows it.
+
+Payload estimation (mode ``estimated``, estimator.py): mass and CoG from the rows taken at the rest
+postures a person guides the arm to; the payload in use switches once the estimate is confident, and
+a payload change is absorbed as above, in mass and CoG.
 """
 from __future__ import annotations
 
@@ -31,11 +35,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from services.interaction.estimator import PayloadEstimator
+from services.interaction.friction import FrictionAwareRule, FrictionSettings
 from shared.config import require
+from shared.payload import INERTIAL_TERM_KINDS
 from shared.ur5.params import JOINT_LIMIT_RAD, N_JOINTS
 from shared.workspace import clamp_to_workspace, in_workspace
 
-PAYLOAD_MODES = ("fixed", "declared", "inferred")
+PAYLOAD_MODES = ("fixed", "declared", "inferred", "estimated")
+FRICTION_MODES = ("off", "aware")
 PREDICT_AT = ("measured", "target")
 MODEL_SOURCES = ("server", "nominal", "file")
 
@@ -52,8 +60,8 @@ class InteractionConfig:
     model_source: str = field(default="server", metadata={"help": "server (the model server) | nominal (the analytic model, in this process) | file (artifact files)"})
     torque_model: str = field(default="fixed_0kg", metadata={"help": "torque model: artifact name on the model server, or a path with model_source file"})
     payload_model: str = field(default="", metadata={"help": "payload predictor, named like torque_model ('' = fit in the torque model's space)"})
-    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "model_source nominal: CoG of the declared payload in the flange frame [m]"})
-    payload_mode: str = field(default="fixed", metadata={"help": "fixed | declared | inferred"})
+    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "CoG of the declared payload in the flange frame [m] (model_source nominal; payload_mode estimated: the initial one)"})
+    payload_mode: str = field(default="fixed", metadata={"help": "fixed | declared | inferred | estimated (mass and CoG online: estimator.py)"})
     declared_payload_kg: float = field(default=0.0, metadata={"help": "payload given to a parameterised model (declared/initial for inferred)"})
     payload_range_kg: tuple[float, ...] = field(default=(), metadata={"help": "inferred payloads are clipped to this range (empty: the range the model was trained on)"})
     thresholds_nm: tuple[float, ...] = field(default=DEFAULT_THRESHOLDS_NM, metadata={"help": "per-joint thresholds T_i [Nm]"})
@@ -73,11 +81,31 @@ class InteractionConfig:
     status_every: int = field(default=1, metadata={"help": "publish INTERACTION every n-th tick"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     nice: int = field(default=-5, metadata={"help": "nice increment of the process (a 500 Hz loop; 0: leave)"})
+    # friction (services/interaction/friction.py): off = the paper's rule; aware = rest gate + lead
+    friction_mode: str = field(default="off", metadata={"help": "off (the paper's rule) | aware (no target motion at rest; guided from the first slip, with a friction lead: friction.py)"})
+    friction_coulomb_fraction: float = field(default=0.8, metadata={"help": "aware: lead for this fraction of a moving joint's Coulomb friction"})
+    friction_damping_fraction: float = field(default=0.8, metadata={"help": "aware: lead cancelling this fraction of the PID's derivative torque"})
+    slip_velocity_radps: float = field(default=1e-3, metadata={"help": "aware: a joint faster than this moves (it broke away)"})
+    guided_hold_s: float = field(default=0.2, metadata={"help": "aware: guided until no joint was pushed for this long"})
+    # payload_mode estimated (services/interaction/estimator.py: rows, confidence rule, switch)
+    estimate_window_s: float = field(default=0.2, metadata={"help": "estimated mode: q and tau averaged over this long at each rest for one row"})
+    estimate_rest_velocity_radps: float = field(default=0.005, metadata={"help": "estimated mode: rows only while every |qd| is below this"})
+    estimate_distinct_rad: float = field(default=0.2, metadata={"help": "estimated mode: a rest within this of a row's posture on every joint replaces that row"})
+    estimate_max_postures: int = field(default=12, metadata={"help": "estimated mode: rows kept per arm (the oldest dropped)"})
+    estimate_min_postures: int = field(default=2, metadata={"help": "confidence rule: rows from at least this many rest postures"})
+    estimate_max_condition: float = field(default=1e3, metadata={"help": "confidence rule: the rows' condition number at most this"})
+    estimate_mass_std_kg: float = field(default=0.05, metadata={"help": "confidence rule: mass std at most this [kg]"})
+    estimate_cog_std_m: float = field(default=0.01, metadata={"help": "confidence rule: every CoG std at most this [m]"})
+    estimate_torque_std_nm: tuple[float, ...] = field(default=(), metadata={"help": "estimated mode: torque error per joint the estimate assumes at least [Nm] (empty: the model's recorded error, >= 0.02)"})
 
     def __post_init__(self):
         require(-20 <= self.nice <= 0, f"nice must be in -20..0, got {self.nice}")
         require(self.payload_mode in PAYLOAD_MODES, f"payload_mode must be one of {PAYLOAD_MODES}, got {self.payload_mode!r}")
         require(self.predict_at in PREDICT_AT, f"predict_at must be one of {PREDICT_AT}, got {self.predict_at!r}")
+        require(self.friction_mode in FRICTION_MODES, f"friction_mode must be one of {FRICTION_MODES}, got {self.friction_mode!r}")
+        require(0 <= self.friction_coulomb_fraction < 1 and 0 <= self.friction_damping_fraction < 1,
+                "friction_coulomb_fraction and friction_damping_fraction must be in [0, 1)")
+        require(self.slip_velocity_radps > 0 and self.guided_hold_s > 0, "slip_velocity_radps and guided_hold_s must be > 0")
         for name in ("thresholds_nm", "gain_rad_per_nm_s", "max_rate_radps"):
             v = getattr(self, name)
             require(len(v) == N_JOINTS, f"{name} needs {N_JOINTS} values, got {len(v)}")
@@ -93,12 +121,22 @@ class InteractionConfig:
         require(self.max_dt_s > 0 and self.state_timeout_s > 0 and self.model_timeout_s > 0, "timeouts must be > 0")
         require(self.status_every >= 1 and self.stats_period_s > 0, "status_every >= 1, stats_period_s > 0")
         require(self.declared_payload_kg >= 0, "declared_payload_kg must be >= 0")
+        for name in ("estimate_window_s", "estimate_rest_velocity_radps", "estimate_distinct_rad",
+                     "estimate_max_condition", "estimate_mass_std_kg", "estimate_cog_std_m"):
+            require(getattr(self, name) > 0, f"{name} must be > 0")
+        require(1 <= self.estimate_min_postures <= self.estimate_max_postures,
+                "need 1 <= estimate_min_postures <= estimate_max_postures")
+        require(len(self.estimate_torque_std_nm) in (0, N_JOINTS) and all(x > 0 for x in self.estimate_torque_std_nm),
+                f"estimate_torque_std_nm must be empty or {N_JOINTS} values > 0")
 
 
 def model_problem(cfg: InteractionConfig, kind: str, parameterised: bool, payload_range_kg) -> str | None:
     """Why a torque model of this kind cannot serve this configuration, or None."""
     if cfg.payload_mode != "fixed" and not parameterised:
         return f"payload_mode {cfg.payload_mode} needs a parameterised model, the model is {kind!r}"
+    if cfg.payload_mode == "estimated" and kind not in INERTIAL_TERM_KINDS:
+        return (f"payload_mode estimated needs a model affine in mass and CoG ({', '.join(INERTIAL_TERM_KINDS)}), "
+                f"the model is {kind!r}")
     if cfg.payload_mode == "inferred" and not (cfg.payload_range_kg or payload_range_kg):
         return "payload_mode inferred needs a payload range: the model records none, give payload_range_kg"
     return None
@@ -160,6 +198,28 @@ class InteractionCore:
         self.pending_s = np.zeros(arms)       # inferred mode: how long an unexplained error has waited
         self.idle_ticks = np.zeros(arms, dtype=np.int64)
         self.workspace_ok = np.ones(arms, bool)
+        # estimated mode: mass and CoG online; its payload in use is what tau_hat must be predicted at
+        self.online = PayloadEstimator(cfg, arms, self.threshold) if cfg.payload_mode == "estimated" else None
+        self.friction: FrictionAwareRule | None = None    # friction_mode aware, once the robot is known
+
+    def set_robot_profile(self, robot_profile: dict) -> None:
+        """friction_mode aware: take the arm's Coulomb friction from its profile (the "profile" entry
+        of a robot description) and the PID's gains and integral deadband from the named profile's
+        tuning (a "custom-<name>" profile: <name>'s). A profile without friction needs no rule."""
+        from shared.ur5.profiles import PROFILE_NAMES, profile
+        if self.cfg.friction_mode != "aware" or not isinstance(robot_profile, dict):
+            return
+        name = str(robot_profile.get("name", ""))
+        base = name[len("custom-"):] if name.startswith("custom-") else name
+        if base not in PROFILE_NAMES:
+            raise ValueError(f"unknown robot profile {name!r}")
+        tuning = profile(base)
+        kp, _, kd = tuning.pid_gains()
+        coulomb = tuple(float(x) for x in robot_profile.get("coulomb_nm", tuning.coulomb_nm))
+        settings = FrictionSettings(coulomb, tuple(kp), tuple(kd), self.cfg.friction_coulomb_fraction,
+                                    self.cfg.friction_damping_fraction, self.cfg.slip_velocity_radps,
+                                    self.cfg.guided_hold_s)
+        self.friction = FrictionAwareRule(settings, self.arms, tuning.pid_integral_deadband_rad)
 
     def reset(self, q) -> np.ndarray:
         """Latch the measured posture as the target (no motion). Arms outside the workspace are
@@ -169,17 +229,21 @@ class InteractionCore:
         self.workspace_ok = in_workspace(q, tol_rad=1e-6)
         self.idle_s[:] = np.inf
         self.idle_ticks[:] = 0
+        if self.friction is not None:
+            self.friction.reset()
         return self.target.copy()
 
     def prediction_posture(self, q) -> np.ndarray:
         """The posture the model is evaluated at this tick (cfg.predict_at)."""
         return np.asarray(q, float) if self.cfg.predict_at == "measured" or self.target is None else self.target
 
-    def tick(self, q, qd, tau_meas, tau_hat, dt_s, predict=None, estimate=None) -> TickResult:
-        """One control tick. tau_hat = model(prediction_posture(q)) at the current payload_kg.
+    def tick(self, q, qd, tau_meas, tau_hat, dt_s, predict=None, estimate=None, terms=None) -> TickResult:
+        """One control tick. tau_hat = model(prediction_posture(q)) at the current payload_kg
+        (estimated mode: at online.rows_in_use()).
 
         Inferred payload mode needs predict(q_p (N,6), p (N,)) -> tau (N,6) and estimate(q_p (6,),
-        tau (6,)) -> payload kg (or None to fit in the model space with fit_payload_grid)."""
+        tau (6,)) -> payload kg (or None to fit in the model space with fit_payload_grid). Estimated
+        mode needs terms(q (N,6)) -> (a (N,6), B (N,6,4)) of the model (shared.models.inertial_terms)."""
         q = np.asarray(q, float).reshape(self.arms, N_JOINTS)
         qd = np.asarray(qd, float).reshape(self.arms, N_JOINTS)
         tau_meas = np.asarray(tau_meas, float).reshape(self.arms, N_JOINTS)
@@ -218,11 +282,21 @@ class InteractionCore:
                     over[k] = False   # explained by the payload: not a push
                     absorbed[k] = True
                     self.pending_s[k] = 0.0
+        if self.online is not None and terms is not None:
+            absorbed |= self.online.step(self, q, qd, tau_meas, tau_hat, error, over, dt, terms)
         over &= self.workspace_ok[:, None]
-        step = np.where(over, self.gain * error * dt, 0.0)
-        step = np.clip(step, -self.rate * dt, self.rate * dt)
+        if self.friction is not None:
+            proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)
+            over &= self.workspace_ok[:, None]
+            frozen = ~self.workspace_ok
+            proposed[frozen] = self.target[frozen]
+            step = np.clip(proposed - self.target, -self.rate * dt, self.rate * dt)
+            moved_arms = np.any(step != 0, axis=1)
+        else:
+            step = np.where(over, self.gain * error * dt, 0.0)
+            step = np.clip(step, -self.rate * dt, self.rate * dt)
+            moved_arms = over.any(axis=1)
         new = self.target + step
-        moved_arms = over.any(axis=1)
         if moved_arms.any():
             new[moved_arms] = clamp_target(new[moved_arms], q[moved_arms], self.cfg.max_lead_rad)
         active = over & (np.abs(new - self.target) > 0)

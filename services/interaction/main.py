@@ -7,6 +7,8 @@ Ports (docs/protocol.md, "Adaptive handling"):
                                              and once when the service starts holding
   publisher   ahl/<sid>/interaction/status   INTERACTION every status_every ticks
   publisher   ahl/<sid>/interaction/stats    JSON once per stats_period_s
+  publisher   ahl/<sid>/interaction/payload  payload mode estimated: JSON estimate per arm, on change and
+  + queryable                                once per stats_period_s (docs/handling.md, "Payload estimation")
   liveliness  ahl/<sid>/alive/interaction
   uses        ahl/model/meta, ahl/model/weights, ahl/model/alive (model_source server)
 
@@ -30,8 +32,9 @@ from services.interaction.core import InteractionConfig, InteractionCore, model_
 from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource
 from shared import codec, keys
 from shared.codec import STATUS_EPOCH, Kind, braked
-from shared.models import ModelCallError
+from shared.models import ModelCallError, inertial_terms, recorded_torque_error_nm
 from shared.service import Periodic, Service, parse, serve
+from shared.trust import TrustConfig, Verifier
 from shared.ur5.description import compatibility
 
 SERVICE = "interaction"
@@ -47,22 +50,25 @@ def load_thresholds(path) -> np.ndarray:
     return t
 
 
-def make_source(session, cfg: InteractionConfig, log: logging.Logger):
+def make_source(session, cfg: InteractionConfig, log: logging.Logger, trust: TrustConfig | None = None):
     if cfg.model_source == "nominal":
         return LocalSource.nominal(cfg.declared_payload_kg, cfg.payload_cog_m)
+    verifier = Verifier(trust or TrustConfig())
     if cfg.model_source == "file":
-        return LocalSource.from_file(cfg.torque_model, cfg.payload_model if cfg.payload_mode == "inferred" else "")
-    return ServerSource(session, cfg.torque_model, cfg.payload_model if cfg.payload_mode == "inferred" else "", log)
+        return LocalSource.from_file(cfg.torque_model, cfg.payload_model if cfg.payload_mode == "inferred" else "",
+                                     verifier=verifier)
+    return ServerSource(session, cfg.torque_model, cfg.payload_model if cfg.payload_mode == "inferred" else "", log,
+                        verifier=verifier)
 
 
 class InteractionService(Service):
     name = SERVICE
 
-    def __init__(self, session: zenoh.Session, cfg: InteractionConfig, log: logging.Logger, source=None):
+    def __init__(self, session: zenoh.Session, cfg: InteractionConfig, log: logging.Logger, source=None, trust=None):
         sid = cfg.sampler_id
         super().__init__(session, cfg, log, keys.interaction_alive(sid), keys.interaction_stats(sid), cfg.stats_period_s)
         self.thresholds = load_thresholds(cfg.thresholds_file) if cfg.thresholds_file else np.asarray(cfg.thresholds_nm)
-        self.source = source or make_source(session, cfg, log)
+        self.source = source or make_source(session, cfg, log, trust)
         self.core: InteractionCore | None = None
         self.models: ModelSet | None = None     # the set in use, checked; swapped by one reference
         self.model_version = 0                  # counts sets taken into use
@@ -84,6 +90,13 @@ class InteractionService(Service):
             keys.pid_target(sid), congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME, express=True))
         self.pub_status = self.declare(session.declare_publisher(keys.interaction_status(sid)))
+        self.estimated = cfg.payload_mode == "estimated"
+        self._payload_json = b"{}"
+        self._payload_version = -1
+        self._payload_due = Periodic(cfg.stats_period_s)
+        if self.estimated:
+            self.pub_payload = self.declare(session.declare_publisher(keys.interaction_payload(sid)))
+            self.declare(session.declare_queryable(keys.interaction_payload(sid), self._on_payload_query))
 
     # --- models and the robot ----------------------------------------------------------------
     def _fetch_sim_robot(self) -> None:
@@ -123,6 +136,9 @@ class InteractionService(Service):
         self.counters["model_loads"] += 1
         if self.core is not None:
             self.core.payload_range_kg = tuple(self.cfg.payload_range_kg or t.payload_range_kg or (0.0, 0.0))
+            if self.core.online is not None:
+                self.core.online.reset()     # rows and estimates were of the other model's a(q), B(q)
+                self.core.online.set_model_error(recorded_torque_error_nm(t))
         self.log.info("model %s (%s) in use, version %d%s", offered.label, t.kind, self.model_version,
                       f", payload predictor {offered.payload.kind}" if offered.payload is not None else "")
         return True
@@ -136,7 +152,46 @@ class InteractionService(Service):
 
     def _predict(self, q, payload_kg) -> np.ndarray:
         m = self.models.torque
+        if self.estimated and self.core is not None:   # the estimator's payload in use, mass and CoG
+            return m.predict_torque(q, self.core.online.rows_in_use())
         return m.predict_torque(q, None if self.cfg.payload_mode == "fixed" else payload_kg)
+
+    def _terms(self, q):
+        return inertial_terms(self.models.torque, q)
+
+    # --- the payload estimate ----------------------------------------------------------------
+    def _on_payload_query(self, query: zenoh.Query) -> None:
+        # the newest JSON, prepared by the loop: replied from Zenoh's thread, no work here
+        query.reply(query.key_expr, self._payload_json)
+        query.drop()
+
+    def publish_payload_if_due(self, sim_time_s: float | None) -> None:
+        """Estimated mode: the estimate per arm on change, and once per stats_period_s."""
+        online = self.core.online if self.core is not None else None
+        if online is None:
+            return
+        changed = online.version != self._payload_version
+        if not (changed or self._payload_due.due()):
+            return
+        self._payload_version = online.version
+        self._payload_json = json.dumps({"sampler_id": self.cfg.sampler_id, "sim_time_s": sim_time_s,
+                                         "model_version": self.model_version, "arms": online.report()},
+                                        default=float).encode()
+        self.pub_payload.put(self._payload_json)
+
+    def payload_stats(self) -> dict:
+        """Numeric top-level stats of arm 0's estimate (the recorder logs each over time)."""
+        online = self.core.online if self.core is not None else None
+        if online is None:
+            return {}
+        r = online.report()[0]
+        cog, std = r["cog_m"] or [None] * 3, r["cog_std_m"] or [None] * 3
+        return {"payload_est_mass_kg": r["mass_kg"], "payload_est_mass_std_kg": r["mass_std_kg"],
+                "payload_est_cog_x_m": cog[0], "payload_est_cog_y_m": cog[1], "payload_est_cog_z_m": cog[2],
+                "payload_est_cog_std_m": None if r["cog_std_m"] is None else max(std),
+                "payload_est_postures": r["postures"], "payload_est_confident": float(r["confident"]),
+                "payload_est_in_use": float(r["in_use"]), "payload_switches": r["switches"],
+                "payload_in_use_mass_kg": r["in_use_mass_kg"]}
 
     def _estimate_fn(self):
         pm = self.models.payload if self.models is not None else None
@@ -181,6 +236,8 @@ class InteractionService(Service):
             rng = self.models.torque.payload_range_kg if self.models is not None else None
             self.core = InteractionCore(self.cfg, msg.arms, self.thresholds, rng)
             self.core.reset(q)
+            if self.core.online is not None and self.models is not None:
+                self.core.online.set_model_error(recorded_torque_error_nm(self.models.torque))
             self._epochs = epochs.copy()
             self._settle_until = now + SETTLE_S
             if not self.core.workspace_ok.all():
@@ -188,6 +245,7 @@ class InteractionService(Service):
                                  np.flatnonzero(~self.core.workspace_ok).tolist())
         if self._last_sim_time is not None and msg.sim_time_s < self._last_sim_time:
             self.sim_robot = None          # a new simulator: ask again what it simulates
+            self.core.friction = None
             self._robot_fetch.start()
         if (epochs != self._epochs).any() or (self._last_wall_gap(now) > self.cfg.state_timeout_s):
             if (epochs != self._epochs).any():
@@ -195,6 +253,12 @@ class InteractionService(Service):
             self.core.reset(q)          # the PID latched the new posture as its target too
             self._epochs = epochs.copy()
             self._settle_until = now + SETTLE_S
+        if self.cfg.friction_mode == "aware" and self.core.friction is None and self.sim_robot is not None:
+            try:
+                self.core.set_robot_profile(self.sim_robot.get("profile"))
+                self.log.info("friction-aware guiding on the %s profile", (self.sim_robot.get("profile") or {}).get("name"))
+            except ValueError as e:
+                self.rejections.reject("sim_robot", e)
         self._braked = bool(braked(msg["status"]).any())
         if self._braked:
             # Zero motor torque under the brakes is no measurement; let the PID settle again after.
@@ -222,7 +286,8 @@ class InteractionService(Service):
         else:
             inferred = self.cfg.payload_mode == "inferred"
             r = core.tick(q, qd, tau, tau_hat, dt, predict=self._predict if inferred else None,
-                          estimate=self._estimate_fn() if inferred else None)
+                          estimate=self._estimate_fn() if inferred else None,
+                          terms=self._terms if self.estimated else None)
             if r.changed:
                 self.pub_target.put(codec.encode(Kind.TARGET, msg.seq, msg.sim_time_s, r.target))
                 self.counters["target_updates"] += 1
@@ -258,9 +323,12 @@ class InteractionService(Service):
                     thresholds_nm=None if core is None else core.threshold[0].tolist(),
                     target=None if core is None or core.target is None else core.target.tolist(),
                     sim_robot_hash=None if self.sim_robot is None else self.sim_robot.get("hash"),
+                    friction_mode=self.cfg.friction_mode,
+                    friction_aware=bool(core is not None and core.friction is not None),
+                    guided_arms=0 if core is None or core.friction is None else int(core.friction.guided.sum()),
                     tick_p50_us=None if lat is None else float(np.percentile(lat, 50)),
                     tick_p99_us=None if lat is None else float(np.percentile(lat, 99)),
-                    **self.source.stats())
+                    **self.payload_stats(), **self.source.stats())
 
     def run(self, stop) -> None:
         self._robot_fetch.start()
@@ -282,21 +350,22 @@ class InteractionService(Service):
             if self.sim_robot is None and self._robot_retry.due():
                 self._robot_fetch.start()
             self.publish_stats_if_due()
+            self.publish_payload_if_due(self._last_sim_time)
 
     def close(self) -> None:
         super().close()
         self.source.close()
 
 
-def run(conf: zenoh.Config, cfg: InteractionConfig, stop, log: logging.Logger) -> dict:
-    return serve(conf, cfg, log, "interaction", lambda session: InteractionService(session, cfg, log), stop,
+def run(conf: zenoh.Config, cfg: InteractionConfig, stop, log: logging.Logger, trust=None) -> dict:
+    return serve(conf, cfg, log, "interaction", lambda session: InteractionService(session, cfg, log, trust=trust), stop,
                  nice=cfg.nice)
 
 
 def main(argv=None) -> None:
-    _, cfg, conf, log, stop = parse("ahl-interaction", __doc__.splitlines()[0], InteractionConfig, argv,
-                                    logger=lambda a: f"interaction[{a.sampler_id or 's0'}]")
-    run(conf, cfg, stop, log)
+    args, cfg, conf, log, stop = parse("ahl-interaction", __doc__.splitlines()[0], InteractionConfig, argv,
+                                    logger=lambda a: f"interaction[{a.sampler_id or 's0'}]", extra_configs=(TrustConfig,))
+    run(conf, cfg, stop, log, args.configs[TrustConfig])
 
 
 if __name__ == "__main__":

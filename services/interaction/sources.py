@@ -11,16 +11,27 @@ it gets (kind against the payload mode, robot description against the simulator'
   Holding while the server's liveliness token is gone.
 * ``LocalSource``: a model made in this process (the nominal analytic model, or an artifact file);
   it never changes and never holds.
+
+Trust (shared.trust): given a ``verifier``, a source hands out only artifacts it vouches for (signed
+with a trusted key, or pinned by digest). ``ServerSource`` asks every weights queryable and takes
+the first verified reply; the Zenoh id of the session that sent it becomes the one model server in
+use, and replies (and metadata) from any other session are refused until that server's liveliness
+token goes. Refused artifacts are counted (``models_untrusted``, ``foreign_replies``), logged with a
+rate limit and never loaded; a newer version that fails leaves the verified model in use. Without
+a verifier (``verifier=None``) nothing is authenticated: the service warns once at start.
 """
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
 from dataclasses import dataclass
 
 from shared import models
-from shared.model_client import MetaWatch, ModelServerError, fetch_model
+from shared.model_client import MetaWatch, ModelServerError, NoAcceptableReply, fetch_model, fetch_verified
+from shared.service import Rejections
+from shared.trust import UntrustedModel
 
 
 class BackgroundTask:
@@ -53,18 +64,24 @@ class ModelSet:
 class LocalSource:
     """A fixed model set made in this process."""
 
-    def __init__(self, torque: models.Model, label: str, payload: models.Model | None = None):
+    def __init__(self, torque: models.Model, label: str, payload: models.Model | None = None, trust: str | None = None):
         self._set = ModelSet(torque, payload, label)
         self._given = False
+        self.trust = trust
 
     @classmethod
     def nominal(cls, payload_kg: float, payload_cog_m) -> "LocalSource":
-        return cls(models.NominalModel(payload_kg, payload_cog_m), f"nominal analytic model ({payload_kg:g} kg)")
+        # Made here from the published UR5 parameters: no artifact, nothing to authenticate.
+        return cls(models.NominalModel(payload_kg, payload_cog_m), f"nominal analytic model ({payload_kg:g} kg)",
+                   trust="built in")
 
     @classmethod
-    def from_file(cls, path: str, payload_path: str = "") -> "LocalSource":
+    def from_file(cls, path: str, payload_path: str = "", verifier=None) -> "LocalSource":
+        """Artifact files; with a verifier, one it does not vouch for raises shared.trust.UntrustedModel
+        (the service does not start)."""
+        trust = [verified_file(p, verifier) for p in (path, payload_path) if p]
         payload = models.load_artifact(payload_path) if payload_path else None
-        return cls(models.load_artifact(path), f"artifact file {path}", payload)
+        return cls(models.load_artifact(path), f"artifact file {path}", payload, "; ".join(trust) if verifier else None)
 
     def start(self, wait_s: float) -> None:
         pass
@@ -79,27 +96,49 @@ class LocalSource:
         return None
 
     def stats(self) -> dict:
-        return {"model_source": "local", "server_alive": None}
+        return {"model_source": "local", "server_alive": None, "model_trust": self.trust}
 
     def close(self) -> None:
         pass
+
+
+def verified_file(path: str, verifier) -> str:
+    """How verifier vouches for the artifact at path (shared.trust.Verifier.verify); raises
+    UntrustedModel naming the file when it does not."""
+    if verifier is None:
+        return "unverified"
+    npz_path, json_path = models.artifact_paths(path)
+    try:
+        return verifier.verify(npz_path.read_bytes(), json.loads(json_path.read_text()))
+    except ValueError as e:   # UntrustedModel, or metadata that is no JSON
+        raise UntrustedModel(f"{json_path}: {e}") from None
 
 
 class ServerSource:
     """Models fed by the model server (see the module docstring)."""
 
     def __init__(self, session, torque_name: str, payload_name: str, log: logging.Logger,
-                 refetch_min_s: float = 1.0, retry_s: float = 1.0):
+                 refetch_min_s: float = 1.0, retry_s: float = 1.0, verifier=None):
         self.session, self.torque_name, self.payload_name, self.log = session, torque_name, payload_name, log
         self.refetch_min_s, self.retry_s = refetch_min_s, retry_s
+        self.verifier = verifier
         self.watch = MetaWatch(session)
         self._lock = threading.Lock()
         self._ready: ModelSet | None = None
         self._held_sha = None          # sha256 of the torque model's weights we hold
+        self._held = None              # (torque, payload model) weights' sha256 handed out last
         self._last_fetch = -1e9
         self._fetch_task = BackgroundTask(self._fetch, "model-fetch")
         self._was_alive = False
-        self.counters = dict(fetches=0, fetch_errors=0)
+        self.server_id: str | None = None   # Zenoh id of the model server in use
+        self.trust: str | None = None       # how the model in use was vouched for
+        self.untrusted: str | None = None   # why the newest refused artifact was refused
+        self.refusals = Rejections(log)     # rate-limited log of refused replies
+        self.counters = dict(fetches=0, fetch_errors=0, models_untrusted=0, foreign_replies=0)
+        if verifier is None:
+            log.warning("models from the model server are NOT authenticated: no trust settings (shared.trust)")
+        else:
+            log.info("models from the model server are verified: %s", verifier.describe())
 
     def start(self, wait_s: float) -> None:
         if self.watch.wait_alive(wait_s):
@@ -110,19 +149,56 @@ class ServerSource:
         self._last_fetch = time.monotonic()
         self.counters["fetches"] += 1
         try:
-            torque, meta = fetch_model(self.session, self.torque_name)
-            payload = fetch_model(self.session, self.payload_name)[0] if self.payload_name else None
+            if self.verifier is None:
+                torque, meta = fetch_model(self.session, self.torque_name)
+                payload = fetch_model(self.session, self.payload_name)[0] if self.payload_name else None
+                server, trust = None, "unverified"
+            else:
+                t = self._verified(self.torque_name, self.server_id)
+                p = self._verified(self.payload_name, t.replier) if self.payload_name else None
+                torque, meta, payload, server = t.model, t.metadata, (p.model if p else None), t.replier
+                trust = t.trust if p is None else f"{t.trust}; payload model {p.trust}"
         except (ModelServerError, OSError) as e:
             self.counters["fetch_errors"] += 1
-            self.log.warning("cannot fetch model %r from the model server: %s", self.torque_name, e)
+            self.refusals.reject("weights", f"cannot fetch model {self.torque_name!r} from the model server: {e}")
             return
+        identity = (meta.get("weights_sha256"), None if payload is None else payload.metadata.get("weights_sha256"))
         with self._lock:
-            self._ready = ModelSet(torque, payload, f"{self.torque_name} from the model server")
-            self._held_sha = meta.get("weights_sha256")
+            self.trust, self.untrusted = trust, None
+            # Only other artifacts are new: the same ones come again when, e.g., forged metadata
+            # announced another sha256.
+            if identity != self._held:
+                self._ready = ModelSet(torque, payload, f"{self.torque_name} from the model server")
+                self._held, self._held_sha = identity, identity[0]
+            if server is not None and self.server_id != server:
+                self.server_id = self.watch.server_id = server
+                self.log.info("model server in use: %s (%s)", server, trust)
+
+    def _verified(self, name: str, server_id: str | None):
+        try:
+            got = fetch_verified(self.session, name, self.verifier, server_id)
+        except NoAcceptableReply as e:
+            self._count_refused(e.refused)
+            raise
+        self._count_refused(got.refused)
+        return got
+
+    def _count_refused(self, refused) -> None:
+        for who, kind, why in refused:
+            if kind == "untrusted":
+                self.counters["models_untrusted"] += 1
+                self.untrusted = f"from {who or '?'}: {why}"
+                self.refusals.reject("untrusted model", f"never loaded (from {who or '?'}): {why}")
+            elif kind == "foreign":
+                self.counters["foreign_replies"] += 1
 
     def poll(self) -> ModelSet | None:
         """A newly fetched set (once), starting a fetch when one is due."""
         alive = self.watch.alive
+        if not alive and self.server_id is not None:
+            # The server in use is gone: the next one to hand out a verified model is taken.
+            self.log.warning("model server %s gone", self.server_id)
+            self.server_id = self.watch.server_id = None
         if alive and not self._fetch_task.running:
             announced = self.watch.version_of(self.torque_name)
             since = time.monotonic() - self._last_fetch
@@ -141,8 +217,9 @@ class ServerSource:
         return None if self.watch.alive else "model server gone"
 
     def stats(self) -> dict:
-        return {"model_source": "server", "server_alive": self.watch.alive,
-                "meta_rejected": self.watch.rejected, **self.counters}
+        return {"model_source": "server", "server_alive": self.watch.alive, "server_id": self.server_id,
+                "model_trust": self.trust, "model_untrusted": self.untrusted,
+                "meta_rejected": self.watch.rejected, "meta_foreign": self.watch.foreign, **self.counters}
 
     def close(self) -> None:
         self.watch.close()

@@ -3,7 +3,15 @@
 A model directory holds artifacts written by ``shared.models.save_artifact``: ``<name>.json`` +
 ``<name>.npz`` (or a sub-directory ``<name>/model.json``). The artifact's name is its file stem.
 ``ModelStore.scan()`` (called periodically by the service) loads new artifacts and reloads changed ones
-(the weights' sha256 in the JSON changed); a broken artifact is reported and the previous version kept.
+(the weights' sha256 or the signature in the JSON changed); a broken artifact is reported and the
+previous version kept. The server does not judge signatures (it holds no key: the consumer verifies,
+shared.trust); its metadata says which key id signed each artifact.
+
+Predictions are bounded (``answer_predict``): at most ``max_batch_postures`` postures per query,
+every posture inside the joint limits (shared.ur5.params.JOINT_LIMIT_RAD), a payload in
+0..shared.limits.MAX_PAYLOAD_KG, and nothing is answered beyond the actuator limits: a query whose
+predicted torque is non-finite or above shared.ur5.params.TORQUE_LIMIT_NM on any joint gets an error
+reply. Each refusal is a ``RequestError`` whose ``reason`` names the service's counter.
 """
 from __future__ import annotations
 
@@ -16,6 +24,9 @@ import numpy as np
 from shared import codec, models
 from shared.codec import PARAM_HAS_PAYLOAD, PARAM_PAYLOAD_KG, CodecError, Kind
 from shared.config import require
+from shared.limits import MAX_PAYLOAD_KG, rows_in_joint_limits
+from shared.trust import signature_of
+from shared.ur5.params import TORQUE_LIMIT_NM
 
 MAX_BATCH = codec.MAX_ARMS   # postures per query (the codec's K limit)
 
@@ -28,13 +39,24 @@ class ModelServerConfig:
     scan_period_s: float = field(default=1.0, metadata={"help": "how often the directory is checked for new versions"})
     meta_period_s: float = field(default=1.0, metadata={"help": "period of the metadata publication"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
+    inline_max_postures: int = field(default=16, metadata={"help": "a predict query of at most this many postures, with none waiting, is answered on the receiving thread (0: never)"})
+    predict_queue: int = field(default=16, metadata={"help": "predict queries waiting at most (more get a 'busy' error reply at once)"})
+    max_batch_postures: int = field(default=1024, metadata={"help": "most postures answered per predict query"})
 
     def __post_init__(self):
         require(self.scan_period_s > 0 and self.meta_period_s > 0 and self.stats_period_s > 0, "periods must be > 0")
+        require(1 <= self.predict_queue <= 1024, f"predict_queue must be in 1..1024, got {self.predict_queue}")
+        require(0 <= self.inline_max_postures <= 64, f"inline_max_postures must be in 0..64, got {self.inline_max_postures}")
+        require(1 <= self.max_batch_postures <= MAX_BATCH,
+                f"max_batch_postures must be in 1..{MAX_BATCH}, got {self.max_batch_postures}")
 
 
 class RequestError(ValueError):
-    """A query the server answers with an error reply."""
+    """A query the server answers with an error reply; ``reason`` is the counter it goes to."""
+
+    def __init__(self, message: str, reason: str = "predict_refused"):
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass
@@ -58,7 +80,8 @@ class Entry:
                 "datasets": [{k: d.get(k) for k in ("path", "content_hash", "rows", "payload_range_kg")}
                              for d in prov.get("datasets", []) if isinstance(d, dict)],
                 "robot": None if self.model.robot is None else {
-                    k: self.model.robot.get(k) for k in ("hash", "arm_hash", "profile")}}
+                    k: self.model.robot.get(k) for k in ("hash", "arm_hash", "profile")},
+                "signed_key_id": (signature_of(m) or {}).get("key_id")}
 
 
 def _artifact_files(model_dir: Path) -> dict[str, Path]:
@@ -89,12 +112,13 @@ class ModelStore:
             try:
                 meta = json.loads(json_path.read_text())
                 sha = meta.get("weights_sha256", "")
-            except (OSError, ValueError) as e:
+                signature = (signature_of(meta) or {}).get("value")
+            except (OSError, ValueError, AttributeError) as e:
                 self._error(name, f"unreadable metadata: {e}")
                 continue
             old = self.entries.get(name)
-            if old is not None and old.sha256 == sha:
-                continue
+            if old is not None and old.sha256 == sha and (signature_of(old.metadata) or {}).get("value") == signature:
+                continue   # re-signing (a key rotation) is a change: the metadata handed out differs
             try:
                 model = models.load_artifact(json_path)
             except (OSError, ValueError, KeyError) as e:   # a broken artifact: keep the old version, say so
@@ -133,22 +157,41 @@ class ModelStore:
 
 
 def predict_from_model(model, q, param) -> np.ndarray:
-    """tau (N, 6) for q (N, 6) and param rows (N, 6): a payload is passed where PARAM_HAS_PAYLOAD."""
-    has = param[:, PARAM_HAS_PAYLOAD] != 0
+    """tau (N, 6) for q (N, 6) and param rows (N, 6): a payload is passed where PARAM_HAS_PAYLOAD.
+    Refuses (RequestError) postures outside the joint limits, a payload outside 0..MAX_PAYLOAD_KG,
+    and any answer beyond the actuator limits."""
+    flag = param[:, PARAM_HAS_PAYLOAD]
+    if not np.isin(flag, (0.0, 1.0)).all():
+        raise RequestError("the payload-given column must be 0 or 1")
+    has = flag == 1.0
     if has.any() and not has.all():
         raise RequestError("either every row or no row of a request gives a payload")
     payload = param[:, PARAM_PAYLOAD_KG] if has.all() else None
-    if payload is not None and np.any(payload < 0):
-        raise RequestError("payload must be >= 0 kg")
+    if payload is not None and (np.any(payload < 0) or np.any(payload > MAX_PAYLOAD_KG)):
+        raise RequestError(f"payload must be in 0..{MAX_PAYLOAD_KG:g} kg", "predict_outside_limits")
+    if not rows_in_joint_limits(q).all():
+        bad = np.flatnonzero(~rows_in_joint_limits(q))
+        raise RequestError(f"postures {bad[:5].tolist()} outside the joint limits", "predict_outside_limits")
     try:
-        return np.asarray(model.predict_torque(q, payload), dtype=float)
+        tau = np.asarray(model.predict_torque(q, payload), dtype=float)
     except ValueError as e:
         raise RequestError(str(e)) from None
+    if tau.shape != q.shape:
+        raise RequestError(f"the model answered shape {tau.shape} for {q.shape[0]} postures")
+    beyond = ~(np.abs(tau) <= TORQUE_LIMIT_NM).all(axis=1)      # NaN counts as beyond
+    if beyond.any():
+        raise RequestError(f"predicted torque of postures {np.flatnonzero(beyond)[:5].tolist()} is non-finite or "
+                           f"beyond the actuator limits {TORQUE_LIMIT_NM.tolist()} Nm: no answer", "predict_torque_beyond_limits")
+    return tau
 
 
-def answer_predict(store: ModelStore, raw: bytes, name: str, default: str = "") -> bytes:
-    """PREDICT_REQUEST bytes -> PREDICT_REPLY bytes (same seq); RequestError/CodecError on bad input."""
+def answer_predict(store: ModelStore, raw: bytes, name: str, default: str = "",
+                   max_postures: int = MAX_BATCH) -> bytes:
+    """PREDICT_REQUEST bytes -> PREDICT_REPLY bytes (same seq, one row per posture asked);
+    RequestError/CodecError on bad input."""
     msg = codec.decode(raw, Kind.PREDICT_REQUEST)
+    if msg.arms > max_postures:
+        raise RequestError(f"{msg.arms} postures: at most {max_postures} per query", "predict_batch_too_large")
     entry = store.get(name, default)
     tau = predict_from_model(entry.model, msg["q"], msg["param"])
     return codec.encode(Kind.PREDICT_REPLY, msg.seq, msg.sim_time_s, tau)

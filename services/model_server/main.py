@@ -8,8 +8,18 @@ Ports (docs/protocol.md, "Adaptive handling"):
   publisher ahl/model/stats                JSON counters, once per stats_period_s
   liveliness ahl/model/alive
 The model directory is rescanned every scan_period_s: a new or changed artifact is picked up without
-a restart (its version counter goes up, the metadata is republished at once).
+a restart (its version counter goes up, the metadata is republished at once). The metadata names
+this server (``server_id``: its Zenoh id, the replier id of its weights replies).
+
+Predict queries wait in a bounded queue (predict_queue): one that finds it full gets a "busy" error
+reply at once (counted: predict_busy), so a flood costs no memory; they are answered one at a time
+on the loop's thread within the bounds of core.answer_predict (batch size, joint limits, actuator
+limits), every refusal an error reply, counted. A small query (at most inline_max_postures) that
+finds nobody waiting is answered at once on the thread that received it: the hand-guiding loop's
+one-posture query then costs no hand-over between threads; a larger one, or one behind others,
+waits its turn.
 """
+import collections
 import json
 import logging
 import queue
@@ -21,7 +31,8 @@ import zenoh
 
 from services.model_server.core import ModelServerConfig, ModelStore, RequestError, answer_predict
 from shared import keys
-from shared.codec import CodecError
+from shared import codec
+from shared.codec import CodecError, Kind
 from shared.service import Periodic, Service, parse, serve
 
 SERVICE = "model_server"
@@ -37,13 +48,19 @@ class ModelServer(Service):
     def __init__(self, session: zenoh.Session, cfg: ModelServerConfig, log: logging.Logger):
         super().__init__(session, cfg, log, keys.model_alive(), keys.model_stats(), cfg.stats_period_s)
         self.store = ModelStore(cfg.model_dir, log)
-        self.counters.update(predict_queries=0, predicted_postures=0, weights_queries=0, meta_queries=0, reloads=0)
-        self._latency_us = []
+        self.server_id = str(session.info.zid())
+        self.counters.update(predict_queries=0, predicted_postures=0, weights_queries=0, meta_queries=0, reloads=0,
+                             predict_busy=0, predict_inline=0, predict_refused=0, predict_outside_limits=0,
+                             predict_torque_beyond_limits=0, predict_batch_too_large=0)
+        self._latency_us = collections.deque(maxlen=4096)
         self.store.scan()
-        log.info("models: %s", {n: (e.metadata.get("kind"), e.version) for n, e in self.store.entries.items()})
+        log.info("models: %s", {n: (e.metadata.get("kind"), e.version, e.describe()["signed_key_id"])
+                                for n, e in self.store.entries.items()})
         self.pub_meta = self.declare(session.declare_publisher(keys.model_meta()))
-        self.queries = queue.SimpleQueue()
-        self.declare(session.declare_queryable(keys.model_predict(), self.queries.put, complete=True))
+        self.queries = queue.Queue(cfg.predict_queue)
+        self._predicting = threading.Lock()     # one prediction at a time, inline or on the loop
+        self._inline_bytes = codec.message_size(Kind.PREDICT_REQUEST, cfg.inline_max_postures) if cfg.inline_max_postures else -1
+        self.declare(session.declare_queryable(keys.model_predict(), self._submit, complete=True))
         self.declare(session.declare_queryable(keys.model_weights(), self._on_weights, complete=True))
         self.declare(session.declare_queryable(keys.model_meta(), self._on_meta, complete=True))
 
@@ -61,28 +78,50 @@ class ModelServer(Service):
 
     def _on_meta(self, query: zenoh.Query) -> None:
         self.counters["meta_queries"] += 1
-        query.reply(query.key_expr, json.dumps(self.store.meta()).encode())
+        query.reply(query.key_expr, self.meta_json())
         query.drop()
+
+    def meta_json(self) -> bytes:
+        return json.dumps({**self.store.meta(), "server_id": self.server_id}).encode()
+
+    def _submit(self, query: zenoh.Query) -> None:   # Zenoh's thread: small and first: answer; else enqueue or refuse
+        payload = query.payload
+        if payload is not None and len(payload) <= self._inline_bytes and self.queries.empty() \
+                and self._predicting.acquire(blocking=False):
+            try:
+                self.counters["predict_inline"] += 1
+                self._answer(query)
+            finally:
+                self._predicting.release()
+            return
+        try:
+            self.queries.put_nowait(query)
+        except queue.Full:
+            self.counters["predict_busy"] += 1
+            self.rejections.reject("predict", f"busy: {self.cfg.predict_queue} predict queries waiting")
+            query.reply_err(b"busy: too many predict queries waiting")
+            query.drop()
 
     def _answer(self, query: zenoh.Query) -> None:
         t0 = time.perf_counter()
         try:
             if query.payload is None:
                 raise CodecError("predict query carries no payload")
-            reply = answer_predict(self.store, query.payload.to_bytes(), _model_param(query), self.cfg.default_model)
+            reply = answer_predict(self.store, query.payload.to_bytes(), _model_param(query), self.cfg.default_model,
+                                   self.cfg.max_batch_postures)
             query.reply(query.key_expr, reply)
             self.counters["predict_queries"] += 1
             self.counters["predicted_postures"] += (len(reply) - 24) // 48
         except (CodecError, RequestError) as e:
+            self.counters[getattr(e, "reason", "predict_refused")] += 1
             self.rejections.reject("predict", e)
             query.reply_err(str(e).encode())
         finally:
             query.drop()
-        if len(self._latency_us) < 65536:
-            self._latency_us.append((time.perf_counter() - t0) * 1e6)
+        self._latency_us.append((time.perf_counter() - t0) * 1e6)
 
     def publish_meta(self) -> None:
-        self.pub_meta.put(json.dumps(self.store.meta()).encode())
+        self.pub_meta.put(self.meta_json())
 
     def _housekeeping(self, stop) -> None:
         scan, meta = Periodic(self.cfg.scan_period_s), Periodic(self.cfg.meta_period_s)
@@ -99,8 +138,9 @@ class ModelServer(Service):
             self.publish_stats_if_due()
 
     def stats(self) -> dict:
-        lat = np.asarray(self._latency_us[-4096:]) if self._latency_us else None
+        lat = np.array(list(self._latency_us)) if self._latency_us else None   # list(): one atomic copy
         return dict(**self.base_stats(), models=sorted(self.store.entries), generation=self.store.generation,
+                    server_id=self.server_id, predict_waiting=self.queries.qsize(),
                     handle_p50_us=None if lat is None else float(np.percentile(lat, 50)),
                     handle_p99_us=None if lat is None else float(np.percentile(lat, 99)))
 
@@ -112,7 +152,8 @@ class ModelServer(Service):
                 query = self.queries.get(timeout=0.1)
             except queue.Empty:
                 continue
-            self._answer(query)
+            with self._predicting:
+                self._answer(query)
         house.join(1.0)
 
 

@@ -8,11 +8,18 @@ sampler's K-arm model, decimated to pose_rate_hz of simulator time; scalars stay
 
 Extension point: SIGNALS maps a key builder + codec kind to entity leaves. An interaction signal
 (predicted torque, error, threshold, update active) is one more Signal entry (see docs/observability.md).
+
+Valid-but-extreme input (the codec allows any uint64 seq and any finite time): Rerun's timelines are
+int64 (``seq``) and int64 nanoseconds (``sim_time``), so a message whose seq exceeds 2^63 - 1, or a
+per-tick message whose simulator time lies outside 0..MAX_SIM_TIME_S, is rejected and counted (no
+simulator of this system gets there). Stats JSON: only fields named like counters (STATS_NAME) with
+values a float holds are logged, at most MAX_STATS_FIELDS per message.
 """
 from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
@@ -28,6 +35,11 @@ from services.recorder.entities import (
 from shared.ur5.mjcf import DISPLAY_ARM_SPACING_M, arm_prefix, build_mjcf
 
 SAMPLER_SPACING_M = 2.0   # samplers' 3D worlds are offset along x so that they do not overlap
+MAX_SEQ = 2 ** 63 - 1     # Rerun's sequence timeline is int64
+MAX_SIM_TIME_S = 1e9      # ~32 years; Rerun's duration timeline is int64 ns (overflows at 9.2e9 s)
+MAX_ARROW_N = 1e6         # the drawn force arrow is clipped here (float32 in Rerun)
+MAX_STATS_FIELDS = 256
+STATS_NAME = re.compile(r"^[A-Za-z0-9_]{1,64}$")
 
 
 # --- configuration ------------------------------------------------------------------------------
@@ -45,6 +57,7 @@ class RecorderConfig:
     blueprint_sampler_id: str = field(default="s0", metadata={"help": "sampler of the blueprint's joint grid"})
     blueprint_arm: int = field(default=0, metadata={"help": "arm of the blueprint's joint grid"})
     drain_quiet_s: float = field(default=0.2, metadata={"help": "at stop, drain until quiet this long (max 2 s)"})
+    max_samplers: int = field(default=64, metadata={"help": "samplers recorded at most (more announced ones are refused, counted)"})
 
     def __post_init__(self):
         for sid in self.sampler_ids:
@@ -56,6 +69,7 @@ class RecorderConfig:
         require(self.arrow_scale_m_per_n >= 0, "arrow_scale_m_per_n must be >= 0")
         require(self.blueprint_arm >= 0, "blueprint_arm must be >= 0")
         require(self.drain_quiet_s >= 0, "drain_quiet_s must be >= 0")
+        require(1 <= self.max_samplers <= 4096, f"max_samplers must be in 1..4096, got {self.max_samplers}")
 
 
 # --- what is recorded ---------------------------------------------------------------------------
@@ -138,6 +152,26 @@ FAULT_COUNTERS = ("brake_events", "missed_deadlines", "late_commands", "stale_ev
                   "rejected_total")
 
 
+def _number(v) -> float | None:
+    """A JSON value as a finite float, or None (booleans, strings, huge integers, NaN, inf)."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return None
+    try:
+        x = float(v)
+    except OverflowError:
+        return None
+    return x if math.isfinite(x) else None
+
+
+ROBOT_PORT = "robot"      # the simulator's robot description (a query answer, not a stream)
+PAYLOAD_ESTIMATE_PORT = "payload_estimate"   # the interaction service's payload estimate (JSON)
+# Per arm of a payload-estimate message: JSON field -> scalar leaf under /<sid>/arm<k>/payload_estimate/.
+PAYLOAD_ESTIMATE_FIELDS = (("mass_kg", "mass_kg"), ("mass_std_kg", "mass_std_kg"), ("in_use_mass_kg", "in_use_mass_kg"),
+                           ("postures", "postures"), ("confident", "confident"), ("in_use", "in_use"))
+PAYLOAD_ESTIMATE_VECTORS = (("cog_m", "cog"), ("cog_std_m", "cog_std"))
+MAX_ESTIMATE_ARMS = 4096
+
+
 class Sink(Protocol):
     def scalars(self, path: str, times_s, seqs, values) -> None: ...
     def transforms(self, path: str, times_s, translations, quats_xyzw) -> None: ...
@@ -145,6 +179,7 @@ class Sink(Protocol):
     def event(self, path: str, time_s: float, text: str, level: str = "info") -> None: ...
     def static_transform(self, path: str, translation, quat_xyzw) -> None: ...
     def geometry(self, path: str, geom) -> None: ...
+    def document(self, path: str, text: str) -> None: ...
 
 
 # --- buffers ------------------------------------------------------------------------------------
@@ -251,6 +286,7 @@ class SamplerLog:
     pose_quat: list = field(default_factory=list)
     arrow_origin: list = field(default_factory=list)
     arrow_vec: list = field(default_factory=list)
+    robot_hash: object = None                     # the robot description recorded (its hash)
     stats_prev: dict = field(default_factory=dict)   # service -> previous stats
     extra: dict = field(default_factory=dict)        # state of Signal.events hooks
 
@@ -276,14 +312,80 @@ class RecorderCore:
         self.received += 1
         if port in self.signals:
             return self._handle_signal(self.sampler(sid), self.signals[port], raw)
+        if port == ROBOT_PORT:
+            return self._handle_robot(self.sampler(sid), raw)
+        if port == PAYLOAD_ESTIMATE_PORT:
+            return self._handle_payload_estimate(self.sampler(sid), raw)
         for stats_port, _fn, service in STATS:
             if port == stats_port:
                 return self._handle_stats(self.sampler(sid), service, port, raw)
         raise KeyError(f"unknown port {port!r}")
 
+    def _handle_robot(self, s: SamplerLog, raw: bytes) -> bool:
+        """The simulator's robot description (its answer to keys.sim_robot): recorded once as a
+        static document /<sid>/robot (the JSON), and an event naming the profile."""
+        try:
+            robot = json.loads(bytes(raw).decode())
+            if not isinstance(robot, dict) or "arm_hash" not in robot or not isinstance(robot.get("profile"), (dict, type(None))):
+                raise ValueError("not a robot description")
+            name = str((robot.get("profile") or {}).get("name", "none"))[:64]
+        except (ValueError, RecursionError, UnicodeDecodeError) as e:
+            self.rejections.reject(f"{s.sid}/{ROBOT_PORT}", e)
+            return False
+        if s.robot_hash == robot.get("hash"):
+            return True
+        s.robot_hash = robot.get("hash")
+        self.sink.document(f"/{s.sid}/robot", json.dumps(robot, indent=1, sort_keys=True))
+        self.sink.event(f"/{s.sid}/events", s.last_time_s, f"robot profile {name} (robot {str(robot.get('hash'))[:12]})")
+        return True
+
+    def _handle_payload_estimate(self, s: SamplerLog, raw: bytes) -> bool:
+        """The interaction service's payload estimate (keys.interaction_payload, docs/protocol.md): per
+        arm mass, CoG and their std, postures used, confident / in use, as scalars on the simulator's
+        time of the message; an event when an arm's payload in use switches."""
+        try:
+            msg = json.loads(bytes(raw).decode())
+            if not isinstance(msg, dict) or not isinstance(msg.get("arms"), list):
+                raise ValueError("payload estimate JSON needs an 'arms' list")
+            t = _number(msg.get("sim_time_s"))
+            if t is None or not 0.0 <= t <= MAX_SIM_TIME_S:
+                raise ValueError(f"sim_time_s {msg.get('sim_time_s')!r} is no simulator time")
+            rows = msg["arms"][:MAX_ESTIMATE_ARMS]
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:
+            self.rejections.reject(f"{s.sid}/{PAYLOAD_ESTIMATE_PORT}", e)
+            return False
+        switched = s.extra.setdefault("payload_switches", {})
+        for row in rows:
+            if not isinstance(row, dict) or isinstance(row.get("arm"), bool) or not isinstance(row.get("arm"), int) \
+                    or not 0 <= row["arm"] < MAX_ESTIMATE_ARMS:
+                continue
+            k = row["arm"]
+            base = signal_path(s.sid, k, "payload_estimate")
+            for name, leaf in PAYLOAD_ESTIMATE_FIELDS:
+                x = _number(row.get(name)) if not isinstance(row.get(name), bool) else float(row[name])
+                if x is not None:
+                    self.sink.scalars(f"{base}/{leaf}", [t], None, [[x]])
+            for name, leaf in PAYLOAD_ESTIMATE_VECTORS:
+                v = row.get(name)
+                if isinstance(v, list) and len(v) == 3 and all(_number(c) is not None for c in v):
+                    for axis, c in zip("xyz", v):
+                        self.sink.scalars(f"{base}/{leaf}_{axis}_m", [t], None, [[float(c)]])
+            n = _number(row.get("switches"))
+            if n is not None and n > switched.get(k, 0):
+                mass = _number(row.get("in_use_mass_kg"))
+                self.event(s, t, f"arm {k}: payload in use switched to the estimate"
+                                 + (f" ({mass:.3f} kg)" if mass is not None else ""))
+                switched[k] = n
+        s.last_time_s = max(s.last_time_s, t)
+        return True
+
     def _handle_signal(self, s: SamplerLog, sig: Signal, raw: bytes) -> bool:
         try:
             msg = codec.decode(raw, sig.kind, s.arms)
+            if msg.seq > MAX_SEQ:
+                raise CodecError(f"seq {msg.seq} beyond 2^63 - 1: no tick of this system (Rerun's timeline is int64)")
+            if sig.clock == "message" and not 0.0 <= msg.sim_time_s <= MAX_SIM_TIME_S:
+                raise CodecError(f"simulator time {msg.sim_time_s:g} s outside 0..{MAX_SIM_TIME_S:g} s")
         except CodecError as e:
             self.rejections.reject(f"{s.sid}/{sig.port}", e)
             return False
@@ -323,7 +425,7 @@ class RecorderCore:
         s.pose_xyz.append(xyz)
         s.pose_quat.append(quat)
         shown = len(flange)
-        force = np.zeros((shown, 3)) if s.wrench is None else s.wrench[:shown, :3]
+        force = np.zeros((shown, 3)) if s.wrench is None else np.clip(s.wrench[:shown, :3], -MAX_ARROW_N, MAX_ARROW_N)
         s.arrow_origin.append(flange)
         s.arrow_vec.append(force * self.cfg.arrow_scale_m_per_n)
 
@@ -342,23 +444,23 @@ class RecorderCore:
             stats = json.loads(bytes(raw).decode())
             if not isinstance(stats, dict):
                 raise ValueError("stats JSON is not an object")
-        except (ValueError, UnicodeDecodeError) as e:
+        except (ValueError, UnicodeDecodeError, RecursionError) as e:   # RecursionError: absurdly nested
             self.rejections.reject(f"{s.sid}/{port}", e)
             return False
         t = s.last_time_s
-        for name, v in sorted(stats.items()):
-            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v):
-                self.sink.scalars(stats_path(s.sid, service, name), [t], None, [[float(v)]])
+        numbers = {name: x for name, v in stats.items() if STATS_NAME.match(str(name)) and (x := _number(v)) is not None}
+        for name, x in sorted(numbers.items())[:MAX_STATS_FIELDS]:
+            self.sink.scalars(stats_path(s.sid, service, name), [t], None, [[x]])
         prev = s.stats_prev.get(service, {})
         for name in FAULT_COUNTERS:
-            new, old = stats.get(name), prev.get(name, 0)
-            if isinstance(new, (int, float)) and isinstance(old, (int, float)) and new > old:
-                self.event(s, t, f"{service}: {name} {old} -> {new}", "warn")
-        if stats.get("braked") and not prev.get("braked"):
+            new, old = numbers.get(name), _number(prev.get(name, 0))
+            if new is not None and old is not None and new > old:
+                self.event(s, t, f"{service}: {name} {old:g} -> {new:g}", "warn")
+        if stats.get("braked") is True and prev.get("braked") is not True:
             self.event(s, t, f"{service}: brakes hold the arms (no torque command)", "error")
-        if stats.get("stale") and not prev.get("stale"):
+        if stats.get("stale") is True and prev.get("stale") is not True:
             self.event(s, t, f"{service}: state stream stale", "warn")
-        s.stats_prev[service] = stats
+        s.stats_prev[service] = {k: stats.get(k) for k in (*FAULT_COUNTERS, "braked", "stale")}
         return True
 
     def liveliness(self, key: str, alive: bool) -> str | None:

@@ -16,6 +16,9 @@ Entity tree (one subtree per sampler stack ``<sid>``)::
     /<sid>/world/wrench        Arrows3D, one per arm, at the flange           (decimated)
     /<sid>/arm<k>/tau_pred, error, threshold, threshold_lo (= -threshold), update_active,
                    interaction_target, interaction_info   Scalars x6  INTERACTION (every tick)
+    /<sid>/arm<k>/payload_estimate/mass_kg, mass_std_kg, cog_{x,y,z}_m, cog_std_{x,y,z}_m, postures,
+                   confident, in_use, in_use_mass_kg   Scalars x1  the interaction service's estimate
+                                                      (keys.interaction_payload, when published)
     /<sid>/events              TextLog: teleports, targets, payloads, faults, joins and losses
     /<sid>/stats/<service>/<n> Scalars x1  numeric fields of the services' stats JSON (1 Hz)
     /events                    TextLog: sampler joins and losses of the whole system

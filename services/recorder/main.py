@@ -8,12 +8,13 @@ liveliness token. Sinks: --save FILE.rrd, --serve (gRPC + web viewer on 127.0.0.
 import json
 import logging
 import queue
+import threading
 import time
 from pathlib import Path
 
 import zenoh
 
-from services.recorder.core import SIGNALS, STATS, RecorderConfig, RecorderCore
+from services.recorder.core import PAYLOAD_ESTIMATE_PORT, ROBOT_PORT, SIGNALS, STATS, RecorderConfig, RecorderCore
 from services.recorder.rerun_log import RerunSink, SinkConfig, blueprint, open_recording
 from shared import keys
 from shared.config import as_dict
@@ -25,6 +26,8 @@ LIVE = "__liveliness__"
 #   sim_state, pid_torque, pid_target, sim_wrench, sim_payload, interaction_status -> SIGNALS in core.py
 #   sim_stats, pid_stats, interaction_stats (JSON)                                 -> STATS in core.py
 #   liveliness ahl/*/alive/* (history)                                             -> joins, losses, discovery
+#   query sim_robot (once per sampler, retried until its simulator answers)      -> /<sid>/robot
+#   interaction_payload (JSON payload estimate)                                   -> /<sid>/arm<k>/payload_estimate/*
 # Out: liveliness token keys.alive(<sid>, "recorder") once <sid> is subscribed; stats on keys.recorder_stats().
 
 
@@ -56,15 +59,37 @@ class RecorderService(Service):
                 sig.key_fn(sid), lambda s, p=sig.port: put((sid, p, s.payload.to_bytes()))))
         for port, fn, _service in STATS:
             self.declare(self.session.declare_subscriber(fn(sid), lambda s, p=port: put((sid, p, s.payload.to_bytes()))))
+        self.declare(self.session.declare_subscriber(
+            keys.interaction_payload(sid), lambda s: put((sid, PAYLOAD_ESTIMATE_PORT, s.payload.to_bytes()))))
         self.declare(self.session.liveliness().declare_token(keys.alive(sid, SERVICE)))
         self._subscribed.add(sid)
+        threading.Thread(target=self._fetch_robot, args=(sid,), daemon=True, name=f"robot {sid}").start()
         self.log.info("recording sampler %s", sid)
+
+    def _fetch_robot(self, sid: str, attempts: int = 30) -> None:
+        """Ask the sampler's simulator what robot it simulates (recorded with the traces); retried
+        while the simulator is not up yet."""
+        for _ in range(attempts):
+            if self.closing:
+                return
+            try:
+                for reply in self.session.get(keys.sim_robot(sid), timeout=1.0):
+                    if reply.ok is not None:
+                        self.inbox_q.put((sid, ROBOT_PORT, reply.ok.payload.to_bytes()))
+                        return
+            except zenoh.ZError:
+                return
+            time.sleep(0.5)
 
     def _dispatch(self, item) -> None:
         a, b, c = item
         if a == LIVE:
             sid = self.core.liveliness(b, c)
-            if c and sid and not self.cfg.sampler_ids and b == keys.alive(sid, "sim"):
+            if c and sid and not self.cfg.sampler_ids and b == keys.alive(sid, "sim") and sid not in self._subscribed:
+                if len(self._subscribed) >= self.cfg.max_samplers:
+                    # A flood of announced samplers must not make this process subscribe without bound.
+                    self.rejections.reject("liveliness", f"sampler {sid}: already recording {self.cfg.max_samplers} (max_samplers)")
+                    return
                 try:
                     self.subscribe(sid)
                 except ValueError as e:   # a token whose sampler id is no valid key chunk

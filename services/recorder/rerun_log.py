@@ -226,6 +226,9 @@ class RerunSink:
         self.rec.log(path, rr.Transform3D(translation=geom.pos, quaternion=geom.quat_xyzw), static=True)
         self.rec.log(path, arch, static=True)
 
+    def document(self, path: str, text: str) -> None:
+        self.rec.log(path, rr.TextDocument(text, media_type=rr.MediaType.TEXT), static=True)
+
     def flush(self) -> None:
         self.rec.flush()
 

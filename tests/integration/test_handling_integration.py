@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from lab.fixtures import write_synthetic_artifacts
+from lab.fixtures import trust_key, write_synthetic_artifacts
 from services.virtual_human.core import PushConfig
 from services.virtual_human.main import push
 from shared import codec, keys
@@ -25,12 +25,12 @@ def model_dir(tmp_path_factory):
     return d
 
 
-def _stack(services, session, sid, model_dir, *interaction_args):
-    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", name=f"sim-{sid}")
-    services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
+def _stack(services, session, sid, model_dir, *interaction_args, profile="ideal", thresholds=THRESHOLDS):
+    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", "--profile", profile, name=f"sim-{sid}")
+    services("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}")
     server = services("services.model_server", "--model-dir", model_dir, name="model_server")
-    inter = services("services.interaction", "--sampler-id", sid, "--thresholds-nm", THRESHOLDS,
-                     *interaction_args, name=f"interaction-{sid}")
+    inter = services("services.interaction", "--sampler-id", sid, "--thresholds-nm", thresholds,
+                     "--trust-key-file", trust_key(model_dir), *interaction_args, name=f"interaction-{sid}")
     for key in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.model_alive(), keys.interaction_alive(sid)):
         wait_alive(session, key)
     client = StackClient(session, sid)
@@ -109,3 +109,22 @@ def test_unannounced_payload_change_is_absorbed(services, session, model_dir):
     report = push(session, PushConfig(sampler_id=sid, direction=(0, 1, 0), force_n=30.0, delay_s=0.1, hold_s=1.0,
                                       after_s=3.0))
     assert report["along_push_final_m"] > 0.02 and report["stopped"], report
+
+
+def test_on_ur5_the_friction_aware_rule_holds_still_then_follows_and_stops(services, session, model_dir):
+    """The ur5 profile (friction, current-based torque sensing, latency) with the nominal model: at
+    rest nothing moves (the friction band and the noise are far above these thresholds), a 30 N push
+    moves the flange along it, and the arm stops after release."""
+    sid = "fr"
+    client, stats, _, _ = _stack(services, session, sid, model_dir, "--model-source", "nominal", "--friction-mode", "aware",
+                                 "--gain-rad-per-nm-s", "0.004,0.003,0.006,0.1,0.1,0.1", profile="ur5",
+                                 thresholds="1.5,1.5,1.5,0.15,0.15,0.15")
+    assert stats.wait(lambda s: s["friction_aware"], timeout_s=10)["friction_mode"] == "aware"
+    start = client.wait_state()
+    rest = client.wait_state(timeout_s=20, predicate=lambda m: m.sim_time_s > start.sim_time_s + 3.0)
+    assert np.abs(rest["q"][0] - start["q"][0]).max() < 1e-4          # 3 s at rest: no motion
+    assert stats.wait(lambda s: True)["target_updates"] == 0
+    report = push(session, PushConfig(sampler_id=sid, profile="step", direction=(1.0, 0.0, 0.0), force_n=30.0,
+                                      delay_s=0.2, hold_s=1.0, after_s=3.0))
+    assert report["along_push_final_m"] > 0.01, report
+    assert report["stopped"], report

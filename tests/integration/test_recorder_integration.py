@@ -84,6 +84,21 @@ def rrd_rows(path: Path) -> dict:
     return rows
 
 
+def static_text(path: Path, entity: str) -> dict:
+    """The JSON of a static text document in a recording."""
+    from rerun.chunk import RrdReader
+
+    for chunk in RrdReader(str(path)).stream().filter(is_static=True):
+        if str(chunk.entity_path) == entity:
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name.endswith("TextDocument:text") or name.endswith(":text"):
+                    value = batch.column(name)[0]
+                    value = value.as_py() if hasattr(value, "as_py") else value
+                    return json.loads(value[0] if isinstance(value, list) else value)
+    raise KeyError(f"no static text at {entity}")
+
+
 def start_recorder(procs, endpoint, tmp, name="recorder", *extra):
     rrd, stats = tmp / f"{name}.rrd", tmp / f"{name}.json"
     p = procs.start(name, "services.recorder", "--connect", endpoint, "--sampler-ids", "s0",
@@ -126,6 +141,7 @@ def test_recorded_rows_equal_published_messages_and_replay_republishes_them(stac
     assert rows["/s0/arm0/tau_cmd"] == n_torque and rows["/s0/arm1/tau_cmd"] == n_torque
     assert rows.get("/s0/world/a0_link2", 0) > 0 and rows.get("/s0/world/wrench", 0) > 0
     assert rows.get("/events", 0) >= 2, "sampler joins (sim, pid) are events"
+    assert static_text(rrd, "/s0/robot")["profile"]["name"] == "ideal"     # the robot, with the traces
     stats = json.loads(stats_path.read_text())
     assert stats["rejected_total"] == 0
 

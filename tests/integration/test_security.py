@@ -10,11 +10,12 @@ import pytest
 import zenoh
 
 from lab.datacheck import check
+from lab.fixtures import trust_key, write_synthetic_artifacts
+from lab.harness import ServiceProcess, StatsWatch, free_port, wait_port
 from shared import codec, keys
 from shared.codec import Kind
 from shared.config import REPO_ROOT
-from lab.harness import ServiceProcess, free_port, wait_port
-from shared.stack_client import wait_alive
+from shared.stack_client import StackClient, wait_alive
 from shared.zenoh_cli import zenoh_config
 
 pytestmark = pytest.mark.integration
@@ -158,3 +159,119 @@ def test_full_sampling_flow_under_the_profile(secure, tmp_path):
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+def _start(secure, log_dir, module, user, *args):
+    return ServiceProcess(module, "--mode", "client", "--config", secure["dir"] / f"client-{user}.json5",
+                          "--connect", secure["endpoint"], *args, log_dir=log_dir, name=user)
+
+
+def test_hand_guiding_demo_under_the_profile(secure, tmp_path):
+    """Real-time sim, PID, model server, interaction, recorder and a push, each under its own role."""
+    models = tmp_path / "models"
+    write_synthetic_artifacts(models, hidden=300, n=2000, param=False)
+    q0 = np.array([1.0, -1.2, 1.9, -1.5, 0.3, 0.2])
+    procs = [_start(secure, tmp_path, "services.sim", f"sim-{SID}", "--sampler-id", SID, "--clock-mode", "realtime"),
+             _start(secure, tmp_path, "services.pid", f"pid-{SID}", "--sampler-id", SID),
+             _start(secure, tmp_path, "services.model_server", "model-server", "--model-dir", models),
+             _start(secure, tmp_path, "services.interaction", f"interaction-{SID}", "--sampler-id", SID,
+                    "--torque-model", "fixed_0kg", "--trust-key-file", trust_key(models),
+                    "--thresholds-nm", "1.5,1.5,1.0,0.6,0.5,0.3"),
+             _start(secure, tmp_path, "services.recorder", "recorder", "--sampler-ids", SID, "--save",
+                    tmp_path / "demo.rrd", "--pose-rate-hz", "0")]
+    try:
+        with zenoh.open(_conf(secure, "operator")) as op:
+            for k in (keys.alive(SID, "sim"), keys.alive(SID, "pid"), keys.model_alive(), keys.interaction_alive(SID),
+                      keys.alive(SID, "recorder")):
+                wait_alive(op, k, 60)
+            client = StackClient(op, SID)
+            client.wait_state(timeout_s=30)
+            stats = StatsWatch(op, keys.interaction_stats(SID))
+            client.teleport(q0[None])
+            s = stats.wait(lambda s: not s["holding"] and s["target"] and np.allclose(s["target"][0], q0, atol=1e-3),
+                           timeout_s=60)
+            assert s["model_trust"] == "signed with key synthetic" and s["model_loads"] == 1
+            push = _start(secure, tmp_path, "services.virtual_human", f"human-{SID}", "--sampler-id", SID, "--check",
+                          "--force-n", "30", "--delay-s", "0.2", "--hold-s", "1.0", "--after-s", "2.0",
+                          "--min-follow-m", "0.01", "--log-level", "WARNING")
+            procs.append(push)
+            assert push.proc.wait(60) == 0, push.output()[-3000:]
+            report = json.loads(push.output()[push.output().index("{"):])
+            assert report["along_push_final_m"] > 0.01 and report["stopped"], report
+            s = stats.wait(lambda s: s["target_updates"] > 10)
+            rec = StatsWatch(op, keys.recorder_stats()).wait(
+                lambda r: r["samplers"].get(SID, {}).get("rows", {}).get("state", 0) > 500, timeout_s=20)
+            assert rec["rejected_total"] == 0
+            client.close()
+            stats.close()
+    finally:
+        for p in reversed(procs):
+            p.stop()
+
+
+class _Replier:
+    """A queryable on keys that answers every query with a label."""
+
+    def __init__(self, session, keys_, label: bytes):
+        self.q = [session.declare_queryable(k, lambda q, lab=label: q.reply(q.key_expr, lab)) for k in keys_]
+
+
+def _labels(session, key, timeout_s=1.0) -> list[bytes]:
+    return [r.ok.payload.to_bytes() for r in session.get(key, target=zenoh.QueryTarget.ALL, timeout=timeout_s)
+            if r.ok is not None]
+
+
+def _asked_until(session, key, label, timeout_s=10.0) -> list[bytes]:
+    """Query (every queryable) until the legitimate label answers; returns every label seen then."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        got = _labels(session, key)
+        if label in got:
+            time.sleep(0.3)            # late declarations have had their time: ask once more
+            return got + _labels(session, key)
+        time.sleep(0.1)
+    raise TimeoutError(f"{key}: the legitimate replier never answered")
+
+
+def test_rogue_repliers_are_never_asked(secure):
+    """Static-torque, predict and weights queryables of anyone but their own role are refused at the
+    router: queries reach only the real simulator and model server. (The receivers' own checks of a
+    reply, for when a rogue does get asked on an unsecured network: tests/integration/test_attacks.py.)"""
+    static, model_keys = keys.sim_static_torque(SID), [keys.model_predict(), keys.model_weights(), keys.model_meta()]
+    with zenoh.open(_conf(secure, f"sim-{SID}")) as sim, zenoh.open(_conf(secure, "model-server")) as server, \
+            zenoh.open(_conf(secure, "observer")) as obs, zenoh.open(_conf(secure, f"pid-{SID}")) as pid, \
+            zenoh.open(_conf(secure, f"human-{SID}")) as human, zenoh.open(_conf(secure, "operator")) as op, \
+            zenoh.open(_conf(secure, f"interaction-{SID}")) as inter:
+        rogues = [_Replier(obs, [static, *model_keys], b"rogue"), _Replier(pid, [static], b"rogue"),
+                  _Replier(human, [static, *model_keys], b"rogue")]
+        obs_token = obs.liveliness().declare_token(keys.model_alive())        # not the observer's to hold
+        legit = [_Replier(sim, [static], b"sim"), _Replier(server, model_keys, b"server")]
+        assert set(_asked_until(op, static, b"sim")) == {b"sim"}
+        for k in model_keys:
+            assert set(_asked_until(inter, k, b"server")) == {b"server"}, k
+        # The model server's token: only the model server's own counts.
+        assert list(inter.liveliness().get(keys.model_alive(), timeout=1.0)) == []
+        token = server.liveliness().declare_token(keys.model_alive())
+        wait_alive(inter, keys.model_alive(), 10)
+        token.undeclare()
+        obs_token.undeclare()
+        for r in rogues + legit:
+            for q in r.q:
+                q.undeclare()
+
+
+@pytest.mark.parametrize("user, key_fn", [
+    (f"interaction-{SID}", keys.sim_teleport), (f"human-{SID}", keys.pid_target), ("model-server", keys.pid_target),
+    ("recorder", keys.sim_wrench), (f"replay-{SID}", keys.pid_target), (f"interaction-{SID}", keys.sim_wrench),
+])
+def test_each_new_role_puts_only_its_own_keys(secure, user, key_fn):
+    key = key_fn(SID)
+    with zenoh.open(_conf(secure, user)) as who, zenoh.open(_conf(secure, "collector")) as col, \
+            zenoh.open(_conf(secure, f"sim-{SID}")) as sim, zenoh.open(_conf(secure, f"pid-{SID}")) as pid:
+        receiver = pid if key_fn is keys.pid_target else sim
+        at = _Inbox(receiver, key)
+        for _ in range(20):
+            who.put(key, b"forbidden")
+        # A put the collector may make, sent later on the same key, arrives: nothing earlier is late.
+        assert _put_until_seen(col, key, at, b"allowed")
+        assert b"forbidden" not in at.got

@@ -43,6 +43,9 @@ class FakeSink:
     def geometry(self, path, geom):
         self.geoms.append((path, geom.shape))
 
+    def document(self, path, text):
+        self.documents = getattr(self, "documents", []) + [(path, text)]
+
 
 def make(cfg=None, **kw):
     sink = FakeSink()
@@ -222,3 +225,79 @@ def test_interaction_signal_with_threshold_band_and_events():
     assert sink.rows["/s0/arm0/tau_pred"] == 3 and sink.values["/s0/arm0/threshold_lo"][0] == [-2.0] * 6
     assert sink.rows["/s0/arm0/update_active"] == 3
     assert [e[2] for e in sink.events if "posture update" in e[2]] == ["arm 0: posture update active"]
+
+
+def test_valid_but_extreme_messages_are_rejected_not_fatal():
+    core, sink = make(pose_rate_hz=30)
+    assert core.handle("s0", "state", state(1, 0.5))
+    top = 2 ** 64 - 1
+    # The codec allows any uint64 seq; Rerun's seq timeline is int64: rejected and counted.
+    assert core.handle("s0", "target", codec.encode(Kind.TARGET, top, 0.0, np.zeros((2, 6)))) is False
+    assert core.handle("s0", "state", state(top, 0.6)) is False
+    assert core.handle("s0", "state", state(2 ** 63 - 1, 0.7))          # the largest int64 is fine
+    # Simulator times beyond what an int64-ns timeline holds, or negative.
+    for t in (1e10, 1e300, -1.0):
+        assert core.handle("s0", "interaction", codec.encode(
+            Kind.INTERACTION, 3, t, *[np.zeros((2, 6))] * 6)) is False
+    # Finite but absurd values in the fields are recorded (they are what was sent).
+    assert core.handle("s0", "wrench", codec.encode(Kind.WRENCH, 0, 0.0, np.full((2, 6), 1e308)))
+    assert core.handle("s0", "state", state(3, 0.8, q=np.full((2, 6), 1e300)))
+    core.flush()
+    assert core.rejections.counts == {"s0/target": 1, "s0/state": 1, "s0/interaction": 3}
+    assert sink.seqs["/s0/arm0/q"] == [1, 2 ** 63 - 1, 3]
+    assert np.isfinite(np.concatenate([a[2] for a in sink.arrow_rows], axis=None)).all()
+
+
+def test_stats_json_extremes_are_skipped_not_fatal():
+    core, sink = make(pose_rate_hz=0)
+    core.handle("s0", "state", state(0, 1.0))
+    big = b'{"tick": ' + b"9" * 400 + b', "rejected_total": NaN, "missed_deadlines": 1e999, "ok": 5, ' \
+          b'"a/b": 1, "braked": "yes"}'
+    assert core.handle("s0", "sim_stats", big)
+    assert core.handle("s0", "sim_stats", b"[" * 100000 + b"]" * 100000) is False    # absurdly nested
+    many = json.dumps({f"c{i}": i for i in range(1000)}).encode()
+    assert core.handle("s0", "pid_stats", many)
+    core.flush()
+    names = {p.rsplit("/", 1)[-1] for p in sink.rows if "/stats/sim/" in p}
+    assert names == {"ok"}      # the huge integer, NaN, inf, a path-like name and a string: skipped
+    assert sum("/stats/pid/" in p for p in sink.rows) == 256
+    assert not [e for e in sink.events if "brakes" in e[2]]
+
+
+def test_the_robot_description_is_recorded_once_and_garbage_is_rejected():
+    from services.sim.core import SimConfig
+    core, sink = make()
+    robot = json.dumps(SimConfig(profile="ur5").robot_description()).encode()
+    assert core.handle("s0", "robot", robot) and core.handle("s0", "robot", robot)
+    assert len(sink.documents) == 1 and sink.documents[0][0] == "/s0/robot"
+    assert json.loads(sink.documents[0][1])["profile"]["name"] == "ur5"
+    assert any("robot profile ur5" in e[2] for e in sink.events)
+    for bad in (b"[]", b"{}", b"\xff", b"[" * 100000):
+        assert core.handle("s0", "robot", bad) is False
+    assert core.rejections.counts["s0/robot"] == 4
+
+
+def test_the_payload_estimate_is_recorded_over_time_with_its_uncertainty():
+    core, sink = make(pose_rate_hz=0)
+    arm = {"arm": 0, "mass_kg": 2.01, "cog_m": [0.08, -0.05, 0.1], "mass_std_kg": 0.02, "cog_std_m": [0.004, 0.003, 0.005],
+           "postures": 2, "condition": 40.0, "confident": True, "in_use": True, "in_use_mass_kg": 2.01,
+           "in_use_cog_m": [0.08, -0.05, 0.1], "switches": 0, "absorbed": 1}
+    none = {"arm": 1, "mass_kg": None, "cog_m": None, "mass_std_kg": None, "cog_std_m": None, "postures": 0,
+            "confident": False, "in_use": False, "switches": 0}
+    msg = lambda t, **kw: json.dumps({"sampler_id": "s0", "sim_time_s": t, "model_version": 1,   # noqa: E731
+                                      "arms": [{**arm, **kw}, none]}).encode()
+    assert core.handle("s0", "payload_estimate", msg(1.5))
+    assert core.handle("s0", "payload_estimate", msg(2.5, mass_kg=2.005, switches=1))
+    base = "/s0/arm0/payload_estimate"
+    assert sink.values[f"{base}/mass_kg"] == [[2.01], [2.005]] and sink.times[f"{base}/mass_kg"] == [1.5, 2.5]
+    assert sink.values[f"{base}/mass_std_kg"] == [[0.02], [0.02]]
+    assert sink.values[f"{base}/cog_y_m"] == [[-0.05], [-0.05]] and sink.values[f"{base}/cog_std_z_m"] == [[0.005], [0.005]]
+    assert sink.values[f"{base}/confident"] == [[1.0], [1.0]]
+    assert "/s0/arm1/payload_estimate/mass_kg" not in sink.values          # no estimate yet: nothing logged
+    assert sink.values["/s0/arm1/payload_estimate/postures"] == [[0.0], [0.0]]
+    assert [e[2] for e in sink.events if "switched" in e[2]] == ["arm 0: payload in use switched to the estimate (2.010 kg)"]
+    for bad in (b"{}", b"[]", b"\xff", json.dumps({"arms": [], "sim_time_s": -1}).encode(),
+                json.dumps({"arms": [], "sim_time_s": "x"}).encode()):
+        assert core.handle("s0", "payload_estimate", bad) is False
+    assert core.rejections.counts["s0/payload_estimate"] == 5
+    assert core.handle("s0", "payload_estimate", json.dumps({"sim_time_s": 3.0, "arms": [{"arm": True}, {"arm": -1}, 7]}).encode())

@@ -4,18 +4,34 @@ password dictionary and one client config per user.
     python deploy/zenoh/secure/profile.py --certs deploy/zenoh/secure/certs --out deploy/zenoh/secure/certs \
         --samplers s0,s1 [--users-file passwords.txt]
 
-Roles (docs/security.md), every key from shared/keys.py's namespace ahl/<sampler_id>/...:
-  sampler    user sim-<sid>: publishes its own state and stats, holds its own liveliness token,
-             answers its own static-torque queries; receives its own torque, teleport, payload, wrench
-  controller user pid-<sid>: publishes its own torque and stats, its own liveliness token; receives
-             its own state and targets
-  collector  users collector, operator: publishes targets, teleports, payloads and wrenches of any
-             sampler, its progress and liveliness; queries static torque; reads everything
-  observer   user observer: reads everything (subscribe, liveliness), publishes and queries nothing
+Roles (docs/security.md), every key from shared/keys.py (ahl/<sampler_id>/... and ahl/model/...):
+  sampler      user sim-<sid>: publishes its own state, stats and samples, holds its own liveliness
+               tokens, answers its own static-torque, robot and job queries; receives its own
+               torque, teleport, payload, wrench and assignments
+  controller   user pid-<sid>: publishes its own torque and stats, its own liveliness token; receives
+               its own state and targets
+  collector    users collector, operator: publishes targets, teleports, payloads, wrenches and
+               assignments of any sampler, its progress and liveliness; queries static torque, robot
+               and job; reads everything
+  model server user model-server: publishes ahl/model/meta and stats, holds ahl/model/alive, answers
+               ahl/model/predict, weights and meta; nothing else
+  interaction  user interaction-<sid>: publishes its own target, status and stats, its own token;
+               receives its own state, the model server's metadata and token; queries its own
+               simulator's robot and the model server (weights, meta, predict)
+  virtual human user human-<sid>: publishes its own wrench, its own token (alive/push); receives its
+               own state
+  recorder     user recorder: reads everything (as an observer), publishes ahl/recorder/stats and
+               holds ahl/*/alive/recorder tokens
+  replay       user replay-<sid>: publishes the state and torque of sampler id <sid> (the id it
+               replays as) and its token alive/replay; receives nothing
+  observer     user observer: reads everything (subscribe, liveliness), publishes and queries nothing
 Default permission: deny. Ingress (client -> router) and egress (router -> client) rules are split,
-so that being allowed to receive a key never allows publishing it. A publisher also needs the egress
-`declare_subscriber` of the keys it publishes: a declared Zenoh publisher sends only once the router
-has told it of a matching subscriber (without it, measured: only the first put got through).
+so that being allowed to receive a key never allows publishing it; only its own role may declare a
+queryable and reply on a key, so a rogue static-torque, predict or weights replier logged in under
+any other role is never asked. A publisher also needs the egress `declare_subscriber` of the keys it
+publishes: a declared Zenoh publisher sends only once the router has told it of a matching
+subscriber (without it, measured: only the first put got through); a querier, likewise, the egress
+`declare_queryable` of the keys it queries.
 """
 import argparse
 import json
@@ -79,27 +95,93 @@ def collector_rules() -> list[dict]:
     ]
 
 
-def observer_rules() -> list[dict]:
+def observer_rules(role: str = "observer") -> list[dict]:
     return [
-        _rule("observer-read", "ingress", DECLARES, [keys.everything()]),
-        _rule("observer-recv", "egress", ["put", "liveliness_token"], [keys.everything()]),
+        _rule(f"{role}-read", "ingress", DECLARES, [keys.everything()]),
+        _rule(f"{role}-recv", "egress", ["put", "liveliness_token"], [keys.everything()]),
+    ]
+
+
+def model_server_rules() -> list[dict]:
+    served = [keys.model_predict(), keys.model_weights(), keys.model_meta()]
+    outputs = [keys.model_meta(), keys.model_stats()]
+    return [
+        _rule("model-out", "ingress", ["put"], outputs),
+        _rule("model-token", "ingress", ["liveliness_token"], [keys.model_alive()]),
+        _rule("model-serve", "ingress", ["declare_queryable", "reply"], served),
+        _rule("model-queries", "egress", ["query"], served),
+        _rule("model-readers", "egress", ["declare_subscriber"], outputs),
+    ]
+
+
+def interaction_rules(sid: str) -> list[dict]:
+    outputs = [keys.pid_target(sid), keys.interaction_status(sid), keys.interaction_stats(sid)]
+    inputs = [keys.sim_state(sid), keys.model_meta()]
+    queried = [keys.sim_robot(sid), keys.model_weights(), keys.model_meta(), keys.model_predict()]
+    return [
+        _rule(f"interaction-{sid}-out", "ingress", ["put"], outputs),
+        _rule(f"interaction-{sid}-token", "ingress", ["liveliness_token"], [keys.interaction_alive(sid)]),
+        _rule(f"interaction-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
+        _rule(f"interaction-{sid}-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
+              [keys.model_alive()]),
+        _rule(f"interaction-{sid}-query", "ingress", ["query"], queried),
+        _rule(f"interaction-{sid}-in", "egress", ["put"], inputs),
+        _rule(f"interaction-{sid}-server", "egress", ["liveliness_token"], [keys.model_alive()]),
+        _rule(f"interaction-{sid}-replies", "egress", ["reply"], queried),
+        _rule(f"interaction-{sid}-readers", "egress", ["declare_subscriber"], outputs),
+        _rule(f"interaction-{sid}-servers", "egress", ["declare_queryable"], queried),
+    ]
+
+
+def virtual_human_rules(sid: str) -> list[dict]:
+    return [
+        _rule(f"human-{sid}-out", "ingress", ["put"], [keys.sim_wrench(sid)]),
+        _rule(f"human-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "push")]),
+        _rule(f"human-{sid}-listen", "ingress", ["declare_subscriber"], [keys.sim_state(sid)]),
+        _rule(f"human-{sid}-in", "egress", ["put"], [keys.sim_state(sid)]),
+        _rule(f"human-{sid}-readers", "egress", ["declare_subscriber"], [keys.sim_wrench(sid)]),
+    ]
+
+
+def recorder_rules() -> list[dict]:
+    return observer_rules("recorder") + [
+        _rule("recorder-out", "ingress", ["put"], [keys.recorder_stats()]),
+        _rule("recorder-token", "ingress", ["liveliness_token"], [keys.any_sampler(lambda s: keys.alive(s, "recorder"))]),
+        _rule("recorder-readers", "egress", ["declare_subscriber"], [keys.recorder_stats()]),
+    ]
+
+
+def replay_rules(sid: str) -> list[dict]:
+    outputs = [keys.sim_state(sid), keys.pid_torque(sid)]
+    return [
+        _rule(f"replay-{sid}-out", "ingress", ["put"], outputs),
+        _rule(f"replay-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "replay")]),
+        _rule(f"replay-{sid}-readers", "egress", ["declare_subscriber"], outputs),
     ]
 
 
 def users_for(samplers) -> dict[str, str]:
     """user -> role policy id."""
-    u = {"collector": "collector", "operator": "collector", "observer": "observer"}
+    u = {"collector": "collector", "operator": "collector", "observer": "observer", "model-server": "model-server",
+         "recorder": "recorder"}
     for sid in samplers:
         u[f"sim-{sid}"] = f"sampler-{sid}"
         u[f"pid-{sid}"] = f"controller-{sid}"
+        u[f"interaction-{sid}"] = f"interaction-{sid}"
+        u[f"human-{sid}"] = f"human-{sid}"
+        u[f"replay-{sid}"] = f"replay-{sid}"
     return u
 
 
 def access_control(samplers) -> dict:
-    groups = {"collector": collector_rules(), "observer": observer_rules()}
+    groups = {"collector": collector_rules(), "observer": observer_rules(), "model-server": model_server_rules(),
+              "recorder": recorder_rules()}
     for sid in samplers:
         groups[f"sampler-{sid}"] = sampler_rules(sid)
         groups[f"controller-{sid}"] = controller_rules(sid)
+        groups[f"interaction-{sid}"] = interaction_rules(sid)
+        groups[f"human-{sid}"] = virtual_human_rules(sid)
+        groups[f"replay-{sid}"] = replay_rules(sid)
     users = users_for(samplers)
     rules, subjects, policies = [], [], []
     for role, role_rules in groups.items():

@@ -1,0 +1,88 @@
+"""`ahl-data check`: tau_static against the measurement, unreadable shards and their repair."""
+import json
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+
+from lab.datacheck import TAU_STATIC_TOL_NM, check, main, profile_allowance
+from lab.fixtures import make_synthetic_dataset
+from shared import dataset as ds
+from shared.workspace import uniform_postures
+
+
+@pytest.fixture
+def dataset(tmp_path):
+    d = tmp_path / "ds"
+    make_synthetic_dataset(d, uniform_postures(60, seed=2), 0.0, 0.0, seed=1, shard_rows=20)
+    return d
+
+
+def _rewrite(path, fn):
+    """Apply fn(table columns dict) to every shard of a dataset, in place."""
+    for p in ds.shard_paths(path):
+        t = pq.read_table(p).to_pydict()
+        fn(t)
+        pq.write_table(pa.Table.from_pydict(t, schema=pq.read_schema(p)), p)
+
+
+def test_a_clean_dataset_passes(dataset):
+    r = check(dataset)
+    assert r["ok"], r["problems"]
+    assert r["rows"] == 60 and r["tau_static_off_rows"] == 0 and r["unreadable_shards"] == []
+
+
+def test_rogue_static_torques_fail_the_check(dataset, capsys):
+    # A rogue static-torque replier: every tau_static 1234.5 Nm (the issue's attack), on settled rows.
+    _rewrite(dataset, lambda t: t.update({c: [1234.5] * len(t[c]) for c in ds.TAU_STATIC_COLUMNS}))
+    r = check(dataset)
+    assert not r["ok"] and r["tau_static_off_rows"] == 60
+    assert any("tau_static off their measured tau" in p and "1234.5000" in p for p in r["problems"])
+    with pytest.raises(SystemExit) as e:
+        main(["check", str(dataset)])
+    assert e.value.code == 1 and "PROBLEMS" in capsys.readouterr().out
+
+
+def test_the_tolerance_is_an_option_and_unsettled_rows_do_not_count(dataset):
+    # 0.08 Nm off on joint 2 of five rows: beyond the 0.05 Nm default, within 0.1 Nm.
+    def shift(t):
+        t["tau_static2"] = [v + (0.08 if i < 5 else 0.0) for i, v in enumerate(t["tau_static2"])]
+    _rewrite(dataset, shift)
+    assert TAU_STATIC_TOL_NM == 0.05
+    assert check(dataset)["tau_static_off_rows"] == 15          # 5 rows in each of the 3 shards
+    assert check(dataset, tau_static_tol_nm=0.1)["ok"]
+    _rewrite(dataset, lambda t: t.update(settled=[False] * len(t["settled"])))
+    assert check(dataset)["tau_static_off_rows"] == 0            # no equilibrium claimed: nothing to compare
+
+
+def test_the_robot_profile_widens_the_tolerance():
+    tau_static = np.array([[0.0, 100.0, 0, 0, 0, 0]])
+    ideal = {"profile": {"name": "ideal", "coulomb_nm": [0.0] * 6, "torque_noise_std_nm": [0.0] * 6}}
+    np.testing.assert_allclose(profile_allowance(ideal, tau_static), 0.0)
+    ur5 = {"profile": {"coulomb_nm": [5, 5, 5, 1.5, 1.5, 1.5], "stiction_nm": [6, 6, 6, 1.8, 1.8, 1.8],
+                       "torque_offset_nm": 0.1, "torque_gain_error": 0.015, "torque_quantum_nm": 0.01,
+                       "torque_noise_std_nm": [0.5, 0.5, 0.5, 0.1, 0.1, 0.1]}}
+    # joint 2: stiction 6 + offset 0.1 + quantum 0.01 + 6 x 0.5 noise + 1.5 % of 100 Nm = 10.61 Nm
+    np.testing.assert_allclose(profile_allowance(ur5, tau_static)[0, 1], 10.61)
+    legacy = {"profile": {"joints": {"frictionloss_nm": 0.2}, "sensing": {"torque_noise_std_nm": 0.01}}}
+    np.testing.assert_allclose(profile_allowance(legacy, tau_static), 0.26)
+
+
+def test_a_truncated_shard_is_reported_and_repaired(dataset, capsys):
+    victim = ds.shard_paths(dataset)[1]
+    victim.write_bytes(victim.read_bytes()[:200])           # a crash mid-copy, a full disk
+    r = check(dataset)
+    assert not r["ok"] and r["rows"] == 40 and r["unreadable_shards"] == [str(victim)]
+    assert any(f"unreadable shard {victim.name}" in p and "--repair" in p for p in r["problems"])
+    assert any("20 of 60 posture ids missing" in p for p in r["problems"])
+    with pytest.raises(SystemExit):
+        main([str(dataset), "--repair", "--json"])
+    out = json.loads(capsys.readouterr().out)[0]
+    assert out["quarantined"] == [str(dataset / "quarantine" / victim.name)]
+    assert not victim.exists() and (dataset / "quarantine" / victim.name).exists()
+    # The shard is out of the readers' sight: the dataset reads (the collector's resume sees 40 rows).
+    assert len(ds.read_dataset(dataset)["posture_id"]) == 40
+    r = check(dataset)
+    assert r["unreadable_shards"] == [] and len(r["problems"]) == 1
+    assert r["problems"][0].startswith("20 of 60 posture ids missing")
