@@ -1,4 +1,17 @@
-"""What the hand-guiding experiments share: output places, a log line, the data and models they need.
+"""What the hand-guiding experiments share: the robot profile's places and settings, a log line,
+the data and models they need.
+
+Every command runs on one robot profile (``--profile ideal|ur5``, shared/ur5/profiles.py): the
+simulator and the PID of its stacks run on it, the interaction service runs with the profile's
+hand-guiding settings (deploy/config/handling.toml for ur5, handling-<profile>.toml otherwise, the
+files the demo uses), and its outputs are per profile:
+
+    data/<profile>/<preset>                    datasets (the collector's presets; attach_<name>_uniform)
+    models/experiments/<profile>/uniform_*kg   fixed ELMs for drift, fig5, friction, thresholds
+    models/table4/<profile>/thresholds_*kg.json   the Table IV thresholds
+    models/attach/<profile>/<scenario>         the attachment models
+    runs/experiments/<name>_<profile>.json     raw results
+    docs/img/<name>_<profile>.png              figures
 
 Datasets are collected through the real services (a lockstep stack + the collector), models trained
 with the trainer's CLI, both as a user would.
@@ -9,6 +22,7 @@ import json
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +31,7 @@ from lab.harness import Stack
 from services.interaction.core import DEFAULT_THRESHOLDS_NM
 from shared.config import REPO_ROOT
 
+PROFILES = ("ideal", "ur5")
 RUN_DIR = REPO_ROOT / "runs" / "experiments"
 IMG_DIR = REPO_ROOT / "docs" / "img"
 DEFAULT_T = np.asarray(DEFAULT_THRESHOLDS_NM)
@@ -33,16 +48,79 @@ def load_avg() -> str:
         return "?"
 
 
+def add_profile_arg(parser) -> None:
+    parser.add_argument("--profile", choices=PROFILES, default="ur5",
+                        help="robot profile of the stacks (shared/ur5/profiles.py) and of the outputs")
+
+
+# --- per-profile places ---------------------------------------------------------------------------
+def data_dir(profile: str, name: str) -> Path:
+    return REPO_ROOT / "data" / profile / name
+
+
+def experiment_models(profile: str) -> Path:
+    return REPO_ROOT / "models" / "experiments" / profile
+
+
+def table4_dir(profile: str) -> Path:
+    return REPO_ROOT / "models" / "table4" / profile
+
+
+def attach_models(profile: str) -> Path:
+    return REPO_ROOT / "models" / "attach" / profile
+
+
+def run_path(name: str, profile: str) -> Path:
+    return RUN_DIR / f"{name}_{profile}.json"
+
+
+def img_path(name: str, profile: str) -> Path:
+    return IMG_DIR / f"{name}_{profile}.png"
+
+
+# --- the profile's hand-guiding settings ---------------------------------------------------------
+def settings_file(profile: str) -> Path:
+    """The demo's settings for the profile (deploy/demo_handling.sh picks the same file)."""
+    name = "handling.toml" if profile == "ur5" else f"handling-{profile}.toml"
+    return REPO_ROOT / "deploy" / "config" / name
+
+
+def handling_settings(profile: str) -> dict:
+    """The [interaction] section of the profile's settings file (friction_mode "off" when unset)."""
+    data = tomllib.loads(settings_file(profile).read_text())
+    s = dict(data.get("interaction", {}))
+    s.setdefault("friction_mode", "off")
+    sim = data.get("sim", {}).get("profile", profile)
+    if sim != profile:
+        raise ValueError(f"{settings_file(profile)}: [sim] profile {sim!r}, expected {profile!r}")
+    return s
+
+
+def profile_thresholds(profile: str) -> np.ndarray:
+    return np.asarray(handling_settings(profile).get("thresholds_nm", DEFAULT_THRESHOLDS_NM), float)
+
+
+def interaction_extra(profile: str, friction_mode: str | None = None) -> list:
+    """Flags that run an interaction service with the profile's settings (gains, rate limits, lead,
+    friction mode; the thresholds, model and trust key are given by Stack.start_interaction), and
+    optionally another friction mode."""
+    extra = ["--settings", settings_file(profile)]
+    if friction_mode is not None:
+        extra += ["--friction-mode", friction_mode]
+    return extra
+
+
+# --- data and models ------------------------------------------------------------------------------
 def _py(*args):
     return subprocess.run([sys.executable, *map(str, args)], cwd=REPO_ROOT, check=True)
 
 
 def collect(out: Path, scenario: str = "", preset: str = "fixed_0kg", generator: str = "uniform", count: int = 4096,
-            values_per_joint: int = 4, arms: int = 64) -> Path:
-    """A dataset through the real services: lockstep sim (+ scenario) + PID + the collector."""
-    stack = Stack(arms=arms, scenario=scenario, realtime=False, sid=f"c{scenario or 'none'}")
+            values_per_joint: int = 4, arms: int = 64, profile: str = "ideal") -> Path:
+    """A dataset through the real services: lockstep sim (+ scenario) + PID on the profile + the collector."""
+    stack = Stack(arms=arms, scenario=scenario, realtime=False, sid=f"c{scenario or 'none'}", profile=profile)
     try:
-        _py("-m", "services.collector", "--connect", stack.hub, "--preset", preset, "--generator", generator,
+        _py("-m", "services.collector", "--connect", stack.hub.endpoint, "--preset", preset, "--generator", generator,
             "--count", count, "--values-per-joint", values_per_joint, "--dataset-dir", out, "--min-samplers", 1,
             "--progress-period-s", 10)
     finally:
@@ -58,18 +136,24 @@ def _rows(data: Path) -> int:
 
 
 def train_fixed(data: Path, out: Path, hidden=1500, ridge_lambda=1e-5):
+    """A fixed ELM, signed with its directory's model.key (made when missing): the interaction
+    service loads signed models only."""
+    key = Path(out).parent / "model.key"
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    _py("-m", "lab.trainer", "keygen", "--key", key, "--if-missing")
     _py("-m", "lab.trainer", "train", "--kind", "fixed", "--data", data, "--out", out,
-        "--hidden", hidden, "--ridge-lambda", ridge_lambda)
+        "--hidden", hidden, "--ridge-lambda", ridge_lambda, "--sign-key", key)
 
 
 def cmd_models(a) -> int:
-    """Uniform-posture datasets and fixed models for the drift and Fig. 5 experiments (no attachment)."""
-    out_dir = REPO_ROOT / "models" / "experiments"
+    """Uniform-posture datasets (the collector presets, shared with the learning report; collected
+    when missing or smaller than --count) and fixed models for drift, fig5, friction and thresholds."""
+    out_dir = experiment_models(a.profile)
     out_dir.mkdir(parents=True, exist_ok=True)
-    for name in ("uniform_0kg", "uniform_1kg"):   # the collector presets, shared with the learning report
-        data = REPO_ROOT / "data" / name
+    for name in ("uniform_0kg", "uniform_1kg"):
+        data = data_dir(a.profile, name)
         if a.collect or _rows(data) < a.count:
-            log(f"collect {name} (preset: uniform postures)")
-            collect(data, "", name, "uniform", a.count)
+            log(f"{a.profile}: collect {name} (preset: uniform postures)")
+            collect(data, "", name, "uniform", a.count, profile=a.profile)
         train_fixed(data, out_dir / name, a.hidden)
     return 0

@@ -7,8 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.handling.common import DEFAULT_T, load_avg
-from lab.harness import Stack, Tap
+from lab.handling.common import (experiment_models, handling_settings, interaction_extra, load_avg, log,
+                                 profile_thresholds, run_path, settings_file)
+from lab.harness import Stack, StatsWatch, Tap
 from shared import keys
 from shared.codec import STATUS_WRENCH_N, Kind
 from shared.ur5 import dh
@@ -73,23 +74,83 @@ def measure_start_force(stack: Stack, postures, direction, rate_n_per_s=5.0, max
                 rate_n_per_s=rate_n_per_s)
 
 
-def cmd_drift(a) -> int:
-    postures = uniform_postures(a.postures, seed=a.seed)
-    load0 = load_avg()
-    stack = Stack(arms=len(postures), scenario=a.scenario, model_dir=Path(a.model_dir), sid="d0")
+SIM_EVENTS = ("brake_events", "stale_torque", "missed_deadlines", "overload_events")
+
+
+def sim_events(before: dict, after: dict) -> dict:
+    """How often the loaded machine disturbed the simulator between two of its stats messages: brakes
+    (no torque command for command_timeout_s), stale torques, missed deadlines, overloads."""
+    return {k: int(after.get(k, 0)) - int(before.get(k, 0)) for k in SIM_EVENTS}
+
+
+def interaction_stats(stack: Stack, timeout_s: float = 5.0, key=None) -> dict:
+    """The interaction service's (or `key`'s) next stats message (counters, holding, friction state)."""
+    watch = StatsWatch(stack.session, key or keys.interaction_stats(stack.sid))
     try:
-        stack.start_interaction(DEFAULT_T, model=a.model)
-        r = measure_drift(stack, postures, a.seconds)
+        return watch.wait(lambda x: True, timeout_s)
     finally:
-        stack.close()
+        watch.close()
+
+
+def rule_label(friction_mode: str, thresholds_file: str = "") -> str:
+    """How outputs name a rule: aware | paper, + "-table4" with a thresholds file."""
+    return ("aware" if friction_mode == "aware" else "paper") + ("-table4" if thresholds_file else "")
+
+
+def realtime_ok(factor: float, min_factor: float = 0.9) -> bool:
+    """A real-time measurement is valid when the simulator kept at least min_factor of wall time
+    (below it the loaded machine stretched the control period the services see)."""
+    return bool(np.isfinite(factor) and factor >= min_factor)
+
+
+def cmd_drift(a) -> int:
+    settings = handling_settings(a.profile)
+    mode = a.friction_mode or settings["friction_mode"]
+    if a.thresholds_file:
+        thr = np.asarray(json.loads(Path(a.thresholds_file).read_text())["thresholds_nm"], float)
+    elif a.thresholds:
+        thr = np.asarray(a.thresholds, float)
+    else:
+        thr = profile_thresholds(a.profile)
+    label = rule_label(mode, a.thresholds_file)
+    postures = uniform_postures(a.postures, seed=a.seed)
+    model_dir = Path(a.model_dir) if a.model_dir else experiment_models(a.profile)
+    load0 = load_avg()
+    log(f"drift {a.profile} {label}: {len(postures)} postures, {a.seconds:g} s, thresholds {thr.tolist()} Nm, "
+        f"model {model_dir / a.model}, load {load0}")
+    per = max(1, min(a.arms_per_stack or len(postures), len(postures)))
+    parts, stats_all, events = [], [], {k: 0 for k in SIM_EVENTS}
+    for lo in range(0, len(postures), per):        # one stack per batch of arms, one after another
+        batch = postures[lo:lo + per]
+        stack = Stack(arms=len(batch), scenario=a.scenario, model_dir=model_dir, sid="d0", profile=a.profile)
+        try:
+            stack.start_interaction(thr, model=a.model, extra=interaction_extra(a.profile, mode))
+            sim0 = interaction_stats(stack, key=keys.sim_stats(stack.sid))
+            parts.append(measure_drift(stack, batch, a.seconds))
+            stats_all.append(interaction_stats(stack))
+            ev = sim_events(sim0, interaction_stats(stack, key=keys.sim_stats(stack.sid)))
+            events = {k: events[k] + ev[k] for k in SIM_EVENTS}
+        finally:
+            stack.close()
+    r = {k: sum((p[k] for p in parts), []) for k in ("drift_rad", "flange_mm", "q0", "q_end")}
+    r["sim_s"], r["wall_s"] = min(p["sim_s"] for p in parts), max(p["wall_s"] for p in parts)
+    stats = stats_all[-1]
     d = np.asarray(r["drift_rad"])
-    out = dict(postures=postures.tolist(), seconds=a.seconds, model=a.model, load_avg=[load0, load_avg()], **r,
-               max_mrad=float(1e3 * d.max()), all_below_1mrad=bool((d < 1e-3).all()),
-               realtime_factor=r["sim_s"] / r["wall_s"])
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1))
+    factor = min(p["sim_s"] / p["wall_s"] for p in parts)
+    out = dict(profile=a.profile, rule=label, friction_mode=mode, thresholds_nm=thr.tolist(),
+               settings=str(settings_file(a.profile)), postures=postures.tolist(), seconds=a.seconds,
+               model=str(model_dir / a.model), load_avg=[load0, load_avg()], **r,
+               max_mrad=float(1e3 * d.max()), median_mrad=float(1e3 * np.median(d)),
+               postures_over_1mrad=int((d >= 1e-3).sum()), all_below_1mrad=bool((d < 1e-3).all()),
+               realtime_factor=factor, realtime_valid=realtime_ok(factor) and events["brake_events"] == 0, sim_events=events,
+               arms_per_stack=per, target_updates=int(sum(x.get("target_updates", 0) for x in stats_all)),
+               stale_events=int(sum(x.get("stale_events", 0) for x in stats_all)), interaction_stats=stats)
+    path = a.out or run_path(f"drift_{label}", a.profile)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
     for i, (q, dd) in enumerate(zip(postures, d)):
         print(f"posture {i:2d} {np.round(q, 2).tolist()}: max |dq| {1e3 * dd:.4f} mrad, flange {r['flange_mm'][i]:.4f} mm")
-    print(f"max {1e3 * d.max():.4f} mrad over {len(d)} postures, {r['sim_s']:.1f} s sim / {r['wall_s']:.1f} s wall; "
-          f"goal < 1 mrad: {'PASS' if out['all_below_1mrad'] else 'FAIL'}; load {load0} -> {load_avg()}")
+    print(f"{a.profile} {label}: max {1e3 * d.max():.4f} mrad over {len(d)} postures, {r['sim_s']:.1f} s sim / "
+          f"{r['wall_s']:.1f} s wall (real-time factor {factor:.2f}, sim {events}{'' if out['realtime_valid'] else ': INVALID, rerun'}); "
+          f"goal < 1 mrad: {'PASS' if out['all_below_1mrad'] else 'FAIL'}; load {load0} -> {load_avg()} -> {path}")
     return 0 if out["all_below_1mrad"] else 1

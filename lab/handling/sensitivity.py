@@ -4,16 +4,25 @@ At rest the measured torque is tau = g(q) - J(q)^T F, so the error is e = r(q) +
 r = tau_hat(q) - g(q) the model's residual; joint i starts the target when |e_i| > T_i. For a force
 F = f d (unit d) the smallest such f is min_i f_i with f_i = (T_i - r_i) / a_i (a_i > 0) or
 (T_i + r_i) / -a_i (a_i < 0), a = J^T d.
+
+On an arm with joint friction (the ur5 profile) a push is first absorbed by the joints' stiction:
+the measured torque does not change until a joint breaks away, so no rule can start the arm below
+the passive friction floor min_i tau_s,i / |a_i| (lab/handling/friction.py), and the measured torque
+at rest is not g(q) but anywhere in the band, so the rule above does not give the start force. On
+such a profile the map is that floor, beside the start force measured in process
+(runs/experiments/friction_<profile>.json), and --verify pushes on the real-time stack.
 """
 from __future__ import annotations
 
 import json
+import time
 from pathlib import Path
 
 import numpy as np
 
-from lab.handling.common import DEFAULT_T, IMG_DIR, load_avg, log
-from lab.handling.measure import measure_start_force
+from lab.handling.common import (IMG_DIR, experiment_models, interaction_extra, img_path, load_avg, log,
+                                 profile_thresholds, run_path, table4_dir)
+from lab.handling.measure import measure_start_force, realtime_ok
 from lab.harness import Stack
 from shared import models
 from shared.ur5 import dh
@@ -107,7 +116,9 @@ def redundant_pair(seed=0, candidates=120, min_reach_m=0.45):
 FIG5_WRIST = (1.0, -1.5, 0.3, 0.2)   # q1, q4, q5, q6 of the map (q1 does not matter for a vertical force)
 
 
-def sensitivity_grid(model, n, thresholds, payload_kg):
+def map_grid(n):
+    """The Fig. 5 map: q2 (n values over Table I), q3 (2n over its widest range) and the postures
+    (n, 2n, 6) with the wrist at FIG5_WRIST."""
     q2 = np.linspace(Q_BOUNDS_RAD[1, 0], Q_BOUNDS_RAD[1, 1], n)
     lo, hi = q3_bounds(q2)
     q3 = np.linspace(lo.min(), hi.max(), 2 * n)
@@ -115,27 +126,72 @@ def sensitivity_grid(model, n, thresholds, payload_kg):
     q = np.zeros(g2.shape + (6,))
     q[..., 0], q[..., 3], q[..., 4], q[..., 5] = FIG5_WRIST
     q[..., 1], q[..., 2] = g2, g3
-    f = sensitivity(model, q.reshape(-1, 6), (0, 0, -1), thresholds, payload_kg).reshape(g2.shape)
+    return q2, q3, q
+
+
+def sensitivity_grid(model, n, thresholds, payload_kg):
+    q2, q3, q = map_grid(n)
+    f = sensitivity(model, q.reshape(-1, 6), (0, 0, -1), thresholds, payload_kg).reshape(q.shape[:2])
     f = np.where(in_workspace(q), f, np.nan)
     return q2, q3, f
+
+
+def floor_grid(n, stiction_nm):
+    """The passive friction floor (downward push) over the map grid of sensitivity_grid."""
+    from lab.handling.friction import passive_floor
+    q2, q3, q = map_grid(n)
+    f = passive_floor(q.reshape(-1, 6), (0, 0, -1), stiction_nm).reshape(q.shape[:2])
+    return q2, q3, np.where(in_workspace(q), f, np.nan)
+
+
+def _map_stats(q3, f):
+    stats = {}
+    for sign in (1, -1):
+        mask = (np.sign(np.sin(q3))[None, :] == sign)
+        v = np.where(mask, f, np.nan)
+        v = v[np.isfinite(v)]
+        stats["pos" if sign > 0 else "neg"] = dict(n=int(v.size), min_n=float(v.min()), median_n=float(np.median(v)),
+                                                  max_n=float(v.max()), zero_frac=float((v == 0).mean()))
+    return stats
 
 
 def cmd_fig5(a) -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    model = models.load_artifact(a.model)
+    from shared.ur5.profiles import profile as robot_profile
+    model_path = a.model or str(experiment_models(a.profile) / "uniform_1kg")
+    table4 = a.table4_thresholds if a.table4_thresholds is not None else str(table4_dir(a.profile) / "thresholds_1kg.json")
+    model = models.load_artifact(model_path)
     payload = float(model.metadata.get("model", {}).get("payload_kg", 1.0))
-    sets = {"default": DEFAULT_T}
-    if a.table4_thresholds and Path(a.table4_thresholds).exists():
-        sets["table4"] = np.asarray(json.loads(Path(a.table4_thresholds).read_text())["thresholds_nm"])
-    out = {"model": str(a.model), "payload_kg": payload, "wrist": FIG5_WRIST, "load_avg": load_avg()}
+    stiction = np.asarray(robot_profile(a.profile).stiction_nm, float)
+    settings_t = profile_thresholds(a.profile)
+    # With friction the measured torque at rest is not g(q) (it sits in the stiction band), so the
+    # offline rule does not apply: the map is the passive floor, beside the start force measured in
+    # process (python -m lab.handling friction, runs/experiments/friction_<profile>.json).
+    friction = stiction.max() > 0
+    rows = {}
+    if not friction:
+        rows["settings"] = ("rule", settings_t)
+        if table4 and Path(table4).exists():
+            rows["table4"] = ("rule", np.asarray(json.loads(Path(table4).read_text())["thresholds_nm"]))
+    else:
+        rows["friction floor"] = ("floor", stiction)
+    measured = run_path("friction", a.profile)
+    measured = json.loads(measured.read_text()) if friction and measured.exists() else None
+    out = {"profile": a.profile, "model": str(model_path), "payload_kg": payload, "wrist": FIG5_WRIST,
+           "settings_thresholds_nm": settings_t.tolist(), "stiction_nm": stiction.tolist(), "load_avg": load_avg()}
     IMG_DIR.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(len(sets), 2, figsize=(11, 4.2 * len(sets)), squeeze=False)
-    for row, (tname, thr) in enumerate(sets.items()):
-        q2, q3, f = sensitivity_grid(model, a.grid, thr, payload)
+    fig, axes = plt.subplots(len(rows) + (measured is not None), 2, figsize=(11, 4.2 * (len(rows) + (measured is not None))),
+                             squeeze=False)
+    for row, (tname, (kind, thr)) in enumerate(rows.items()):
+        if kind == "rule":
+            q2, q3, f = sensitivity_grid(model, a.grid, thr, payload)
+            what = f"rule, thresholds {tname}"
+        else:
+            q2, q3, f = floor_grid(a.grid, thr)
+            what = "passive friction floor"
         vmax = float(np.nanpercentile(f, 99)) if a.vmax <= 0 else a.vmax
-        stats = {}
         for col, (sign, title) in enumerate(((1, "sin q3 > 0 (q3 in (0, pi))"), (-1, "sin q3 < 0 (q3 in (pi, 4.36], i.e. q3 - 2pi < 0)"))):
             ax = axes[row, col]
             mask = (np.sign(np.sin(q3))[None, :] == sign)
@@ -146,17 +202,17 @@ def cmd_fig5(a) -> int:
             ax.set_ylim(q3_plot[cols].min() - 0.05, q3_plot[cols].max() + 0.05)
             ax.set_xlabel("q2 [rad]")
             ax.set_ylabel("q3 [rad]")
-            ax.set_title(f"({'ab'[col]}) thresholds {tname}: {title}", fontsize=8)
-            fig.colorbar(im, ax=ax, label="extra downward flange force [N]")
-            v = fm[np.isfinite(fm)]
-            stats["pos" if sign > 0 else "neg"] = dict(n=int(v.size), min_n=float(v.min()), median_n=float(np.median(v)),
-                                                      max_n=float(v.max()), zero_frac=float((v == 0).mean()))
-        out[f"map_{tname}"] = dict(thresholds_nm=np.asarray(thr).tolist(), **stats)
-        out[f"grid_{tname}"] = dict(q2=q2.tolist(), q3=q3.tolist(), force_n=np.where(np.isfinite(f), f, -1).tolist())
-    fig.suptitle(f"Fig. 5a/b: downward force at the flange that starts a posture update "
-                 f"({Path(a.model).name}, {payload:g} kg payload; q1,q4,q5,q6 = {FIG5_WRIST})", fontsize=9)
+            ax.set_title(f"({'ab'[col]}) {what}: {title}", fontsize=8)
+            fig.colorbar(im, ax=ax, label="downward flange force [N]")
+        key = "floor" if kind == "floor" else tname
+        out[f"map_{key}"] = dict(thresholds_nm=np.asarray(thr).tolist(), **_map_stats(q3, f))
+        out[f"grid_{key}"] = dict(q2=q2.tolist(), q3=q3.tolist(), force_n=np.where(np.isfinite(f), f, -1).tolist())
+    if measured is not None:
+        out["measured"] = plot_measured(fig, axes[len(rows)], measured, vmax)
+    fig.suptitle(f"Fig. 5a/b, profile {a.profile}: downward force at the flange that starts a posture update "
+                 f"({Path(model_path).name}, {payload:g} kg payload; q1,q4,q5,q6 = {FIG5_WRIST})", fontsize=9)
     fig.tight_layout()
-    fig.savefig(IMG_DIR / "handling_fig5ab.png", dpi=110)
+    fig.savefig(img_path("handling_fig5ab", a.profile), dpi=110)
     plt.close(fig)
     # (c, d): directional forces at a redundant pair, horizontal plane and vertical plane through base.
     qa, qb = redundant_pair(a.seed)
@@ -168,32 +224,66 @@ def cmd_fig5(a) -> int:
     fig, axes = plt.subplots(1, 2, subplot_kw={"projection": "polar"}, figsize=(11, 5))
     out["pair"] = dict(q_a=qa.tolist(), q_b=qb.tolist(), flange_m=p.tolist(),
                        flange_b_m=dh.flange_position(qb).tolist())
+    from lab.handling.friction import passive_floor
     for ax, (pname, dirs) in zip(axes, planes.items()):
         rmax = 0.0
         for q, lab in ((qa, "posture A"), (qb, "posture B")):
-            f = np.array([sensitivity(model, q, d, DEFAULT_T, payload)[0] for d in dirs])
-            rmax = max(rmax, float(np.max(f[np.isfinite(f)])))
-            ax.plot(angles, np.clip(f, 0, 1e3), label=lab)
-            out["pair"][f"{pname}:{lab}"] = dict(min_n=float(f.min()), median_n=float(np.median(f)),
-                                                 max_n=float(np.max(f[np.isfinite(f)])))
+            stats = {}
+            if not friction:
+                f = np.array([sensitivity(model, q, d, settings_t, payload)[0] for d in dirs])
+                rmax = max(rmax, float(np.max(f[np.isfinite(f)])))
+                ax.plot(angles, np.clip(f, 0, 1e3), label=f"{lab}: rule")
+                stats = dict(min_n=float(f.min()), median_n=float(np.median(f)), max_n=float(np.max(f[np.isfinite(f)])))
+            else:
+                fl = np.array([passive_floor(q, d, stiction)[0] for d in dirs])
+                rmax = max(rmax, float(np.max(fl[np.isfinite(fl)])))
+                ax.plot(angles, np.clip(fl, 0, 1e3), label=f"{lab}: passive friction floor")
+                stats.update(floor_min_n=float(fl.min()), floor_median_n=float(np.median(fl)),
+                             floor_max_n=float(np.max(fl[np.isfinite(fl)])))
+            out["pair"][f"{pname}:{lab}"] = stats
         ax.set_rmax(1.1 * rmax)
         ax.set_title(f"({'cd'[list(planes).index(pname)]}) {pname}: force to start [N]", fontsize=9)
         ax.legend(fontsize=7, loc="lower left")
-    fig.suptitle(f"Fig. 5c/d (thresholds default): same flange position {np.round(p, 3).tolist()} m; A = {np.round(qa, 2).tolist()}, "
-                 f"B = {np.round(qb, 2).tolist()}", fontsize=8)
+    what = "passive friction floor" if friction else f"rule, thresholds {settings_t.tolist()} Nm"
+    fig.suptitle(f"Fig. 5c/d, profile {a.profile} ({what}): same flange position "
+                 f"{np.round(p, 3).tolist()} m; A = {np.round(qa, 2).tolist()}, B = {np.round(qb, 2).tolist()}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(IMG_DIR / "handling_fig5cd.png", dpi=110)
+    fig.savefig(img_path("handling_fig5cd", a.profile), dpi=110)
     plt.close(fig)
     if a.verify:
-        out["verify"] = verify_fig5(model, a, payload)
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(out, indent=1))
+        out["verify"] = verify_fig5(model, model_path, a, payload, settings_t, stiction)
+    path = a.out or run_path("fig5", a.profile)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
     log(json.dumps({k: v for k, v in out.items() if not k.startswith("grid")}, indent=1))
     return 0
 
 
-def verify_fig5(model, a, payload):
-    """A few map postures on the real-time stack: downward ramp, force at the first target update."""
+def plot_measured(fig, axes, res: dict, vmax: float) -> dict:
+    """The in-process start force of the friction-aware rule at the friction experiment's map
+    postures (left) and its ratio to the passive floor (right)."""
+    q = np.asarray(res["map_postures"])
+    r = res["rules"].get("aware") or next(iter(res["rules"].values()))
+    f = np.asarray(r["start_force_n"], float)
+    f = np.where(f < 0, np.nan, f)
+    ratio = f / np.asarray(res["floor_n"])
+    for ax, v, top, label in ((axes[0], f, vmax, "start force [N]"), (axes[1], ratio, 3.0, "start force / passive floor")):
+        sc = ax.scatter(q[:, 1], q[:, 2], c=np.clip(v, 0, top), cmap="viridis", vmin=0, vmax=top, s=60, edgecolors="k")
+        ax.scatter(q[np.isnan(v), 1], q[np.isnan(v), 2], marker="x", c="r", s=60)
+        ax.set_xlabel("q2 [rad]")
+        ax.set_ylabel("q3 [rad]")
+        fig.colorbar(sc, ax=ax, label=label)
+    axes[0].set_title("(e) friction-aware rule, measured in process: downward 5 N/s ramp, flange moved 1 mm", fontsize=8)
+    axes[1].set_title(f"(f) the same / passive friction floor (median {r['ratio_median']:.2f})", fontsize=8)
+    return dict(rule="aware" if "aware" in res["rules"] else next(iter(res["rules"])), ratio_median=r["ratio_median"],
+                ratio_p10=r["ratio_p10"], ratio_p90=r["ratio_p90"], n=int(len(q)))
+
+
+def verify_fig5(model, model_path, a, payload, thresholds, stiction):
+    """A few map postures on the real-time stack of the profile, the interaction service on the
+    profile's settings: downward ramp, force at the first target update; beside the offline rule
+    and the passive friction floor."""
+    from lab.handling.friction import passive_floor
     rng = np.random.default_rng(a.seed)
     cand = []
     for q in uniform_postures(400, seed=a.seed + 1):
@@ -201,15 +291,29 @@ def verify_fig5(model, a, payload):
         if in_workspace(q):
             cand.append(q)
     cand = np.array(cand)
-    pred = sensitivity(model, cand, (0, 0, -1), DEFAULT_T, payload)
-    ok = np.flatnonzero((pred > 3) & (pred < 0.7 * a.max_force))
+    if stiction.max() > 0:     # the start force lies between 0.5 and 2.5 x the floor (in process)
+        pred = passive_floor(cand, (0, 0, -1), stiction)
+        ok = np.flatnonzero((pred > 3) & (pred < a.max_force / 2.5))
+    else:
+        pred = sensitivity(model, cand, (0, 0, -1), thresholds, payload)
+        ok = np.flatnonzero((pred > 1.5) & (pred < 0.7 * a.max_force))
+    if ok.size == 0:
+        raise RuntimeError("no map posture to verify in the force range")
     pick = cand[rng.choice(ok, size=min(a.verify, ok.size), replace=False)]
-    stack = Stack(arms=len(pick), payload_kg=payload, model_dir=Path(a.model).parent, sid="f5")
+    load0 = load_avg()
+    stack = Stack(arms=len(pick), payload_kg=payload, model_dir=Path(model_path).parent, sid="f5", profile=a.profile)
     try:
-        stack.start_interaction(DEFAULT_T, model=Path(a.model).name)
+        stack.start_interaction(thresholds, model=Path(model_path).name, extra=interaction_extra(a.profile))
+        t0, s0 = time.monotonic(), stack.client.newest().sim_time_s
         r = measure_start_force(stack, pick, (0, 0, -1), a.rate, a.max_force)
+        factor = (stack.client.newest().sim_time_s - s0) / (time.monotonic() - t0)
     finally:
         stack.close()
-    predicted = sensitivity(model, pick, (0, 0, -1), DEFAULT_T, payload)
-    log(f"verify: predicted {np.round(predicted, 2).tolist()} N, measured {np.round(r['force_n'], 2).tolist()} N")
-    return dict(postures=pick.tolist(), predicted_n=predicted.tolist(), measured_n=r["force_n"], rate_n_per_s=a.rate)
+    predicted = sensitivity(model, pick, (0, 0, -1), thresholds, payload) if stiction.max() == 0 else np.full(len(pick), np.nan)
+    floor = passive_floor(pick, (0, 0, -1), stiction)
+    log(f"verify {a.profile}: rule {np.round(predicted, 2).tolist()} N, floor {np.round(floor, 2).tolist()} N, "
+        f"measured {np.round(r['force_n'], 2).tolist()} N (real-time factor {factor:.2f})")
+    return dict(postures=pick.tolist(), predicted_n=np.where(np.isfinite(predicted), predicted, -1).tolist(),
+                floor_n=floor.tolist(), measured_n=r["force_n"],
+                drifting=r["drifting"], rate_n_per_s=a.rate, realtime_factor=factor, realtime_valid=realtime_ok(factor),
+                load_avg=[load0, load_avg()])

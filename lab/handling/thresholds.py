@@ -3,7 +3,15 @@
 The simulator's payload is set to the model's payload, the arm is brought to ten fixed postures
 (teleport, then the PID settles), the measured torque is compared with the model's prediction at the
 measured posture, and the maximum absolute error per joint becomes the threshold (times --margin).
-Writes a JSON thresholds file that `python -m services.interaction --thresholds-file FILE` reads:
+Writes a JSON thresholds file that `python -m services.interaction --thresholds-file FILE` reads.
+
+On a stack of its own (a lockstep sim + PID on the robot profile), for the profile's experiment
+models (models/experiments/<profile>/uniform_0kg and uniform_1kg, `python -m lab.handling models`):
+
+  python -m lab.handling thresholds --profile ur5
+      -> models/table4/ur5/thresholds_{0,1}kg.json, runs/experiments/table4_ur5.json
+
+On a running stack:
 
   python -m lab.handling thresholds --connect tcp/127.0.0.1:7447 --sampler-id s0 \
       --model models/default/fixed_0kg --out models/default/thresholds_0kg.json
@@ -15,6 +23,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
+from lab.handling.common import PROFILES, experiment_models, load_avg, log, run_path, table4_dir
 from shared import models
 from shared.stack_client import StackClient
 from shared.workspace import clamp_to_workspace, uniform_postures
@@ -54,17 +63,82 @@ def measure_errors(client: StackClient, model, postures, payload_kg: float, cog_
     return np.array(qs), np.array(errors)
 
 
+def thresholds_of(model, qs, err, margin: float, payload: float, model_path) -> dict:
+    return {"thresholds_nm": (margin * err.max(axis=0)).tolist(), "max_error_nm": err.max(axis=0).tolist(),
+            "median_error_nm": np.median(err, axis=0).tolist(), "margin": margin, "payload_kg": payload,
+            "model": str(model_path), "model_sha256": model.metadata.get("weights_sha256"),
+            "postures": qs.tolist(), "errors_nm": err.tolist()}
+
+
+def run_on_own_stack(a) -> int:
+    """Every --models model on one lockstep stack of the profile (its payload set per model)."""
+    from lab.harness import Stack
+    names = [n for n in a.models.split(",") if n]
+    out_dir = table4_dir(a.profile)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = {"profile": a.profile, "postures": a.postures, "seed": a.seed, "margin": a.margin,
+               "load_avg": [load_avg()], "models": {}}
+    stack = Stack(arms=1, realtime=False, sid="t4", profile=a.profile)
+    try:
+        for name in names:
+            path = experiment_models(a.profile) / name
+            model = models.load_artifact(path)
+            payload = float(model.metadata.get("model", {}).get("payload_kg", 0.0))
+            qs, err = measure_errors(stack.client, model, fixed_postures(a.postures, a.seed), payload)
+            out = thresholds_of(model, qs, err, a.margin, payload, path)
+            out["profile"] = a.profile
+            target = out_dir / f"thresholds_{payload:g}kg.json"
+            target.write_text(json.dumps(out, indent=2))
+            summary["models"][name] = {k: out[k] for k in ("payload_kg", "thresholds_nm", "max_error_nm", "median_error_nm")}
+            summary["models"][name]["file"] = str(target)
+            log(f"{a.profile} {name}: thresholds {np.round(out['thresholds_nm'], 3).tolist()} Nm -> {target}")
+    finally:
+        stack.close()
+    summary["load_avg"].append(load_avg())
+    out = Path(a.out) if a.out else run_path("table4", a.profile)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(summary, indent=1))
+    print(markdown(summary))
+    return 0
+
+
+PAPER_TABLE4 = {0.0: (4.5, 2.7, 1.0, 0.5, 0.3, 0.2), 1.0: (5.2, 3.5, 1.2, 0.7, 0.4, 0.2),
+                3.0: (5.2, 5.5, 2.0, 1.0, 0.6, 0.3), 5.0: (6.0, 6.0, 2.5, 1.3, 1.0, 0.5)}
+
+
+def markdown(*summaries) -> str:
+    """Table IV beside the paper's: one column per profile and payload."""
+    cols = []
+    for s in summaries:
+        for m in s["models"].values():
+            cols.append((f"{s['profile']} {m['payload_kg']:g} kg", m["thresholds_nm"]))
+    payloads = sorted({m["payload_kg"] for s in summaries for m in s["models"].values()})
+    cols += [(f"paper {p:g} kg", PAPER_TABLE4[p]) for p in payloads if p in PAPER_TABLE4]
+    lines = ["| joint | " + " | ".join(c[0] for c in cols) + " |", "| --- |" + " --- |" * len(cols)]
+    for j in range(6):
+        lines.append(f"| {j + 1} | " + " | ".join(f"{c[1][j]:.2f}" for c in cols) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.handling thresholds", description=__doc__.splitlines()[0])
     add_zenoh_args(p)
+    p.add_argument("--profile", choices=PROFILES, default="ur5", help="robot profile of the stack started here")
+    p.add_argument("--models", default="uniform_0kg,uniform_1kg",
+                   help="without --connect: models of models/experiments/<profile>, comma-separated")
     p.add_argument("--sampler-id", default="s0")
-    p.add_argument("--model", required=True, help="artifact path (stem, .json or directory)")
+    p.add_argument("--model", help="with --connect: artifact path (stem, .json or directory)")
     p.add_argument("--payload-kg", type=float, default=None, help="default: the fixed model's payload")
     p.add_argument("--postures", type=int, default=10)
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--margin", type=float, default=1.0, help="threshold = margin * max error")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", help="with --connect: the thresholds file; without: the summary "
+                                 "(default runs/experiments/table4_<profile>.json)")
     a = p.parse_args(argv)
+    if not a.connect:
+        return run_on_own_stack(a)
+    if not a.model or not a.out:
+        p.error("--connect needs --model and --out")
     model = models.load_artifact(a.model)
     payload = a.payload_kg if a.payload_kg is not None else float(model.metadata.get("model", {}).get("payload_kg", 0.0))
     with zenoh.open(zenoh_config_from_args(a)) as session:
@@ -73,9 +147,7 @@ def main(argv=None) -> int:
             qs, err = measure_errors(client, model, fixed_postures(a.postures, a.seed), payload)
         finally:
             client.close()
-    out = {"thresholds_nm": (a.margin * err.max(axis=0)).tolist(), "max_error_nm": err.max(axis=0).tolist(),
-           "margin": a.margin, "payload_kg": payload, "model": str(a.model),
-           "model_sha256": model.metadata.get("weights_sha256"), "postures": qs.tolist(), "errors_nm": err.tolist()}
+    out = thresholds_of(model, qs, err, a.margin, payload, a.model)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(out, indent=2))
     print(json.dumps({k: out[k] for k in ("payload_kg", "thresholds_nm")}))
