@@ -186,15 +186,36 @@ def _elm_from(arrays: dict, prefix: str, desc: dict, device) -> ELM:
     return e
 
 
+class _OneELM(Model):
+    """A kind made of one ELM stored under the prefix "elm." (its describe() under "elm")."""
+
+    def __init__(self, elm: ELM, metadata: dict | None = None):
+        super().__init__(metadata)
+        self.elm = elm
+
+    def elms(self):
+        return [self.elm]
+
+    def arrays(self):
+        return self.elm.hidden_arrays("elm.")
+
+    def describe(self):
+        return {"elm": self.elm.describe()}
+
+    @classmethod
+    def from_stored(cls, arrays, desc, meta, device=None):
+        return cls(_elm_from(arrays, "elm.", desc.get("elm", {}), device), meta)
+
+
 @register
-class FixedPayloadModel(Model):
+class FixedPayloadModel(_OneELM):
     """q -> tau for one payload (the payload it was trained with, ``payload_kg``)."""
 
     kind = "fixed"
 
     def __init__(self, elm: ELM, payload_kg: float, metadata: dict | None = None):
-        super().__init__(metadata)
-        self.elm, self.payload_kg = elm, float(payload_kg)
+        super().__init__(elm, metadata)
+        self.payload_kg = float(payload_kg)
 
     def predict_torque(self, q, payload_kg=None) -> np.ndarray:
         q = q_array(q)
@@ -203,12 +224,6 @@ class FixedPayloadModel(Model):
             if np.any(np.abs(p - self.payload_kg) > FIXED_PAYLOAD_TOL_KG):
                 raise ModelCallError(f"fixed-payload model for {self.payload_kg} kg asked about another payload")
         return self.elm.predict(q)
-
-    def elms(self):
-        return [self.elm]
-
-    def arrays(self):
-        return self.elm.hidden_arrays("elm.")
 
     def describe(self):
         return {"payload_kg": self.payload_kg, "elm": self.elm.describe()}
@@ -219,15 +234,11 @@ class FixedPayloadModel(Model):
 
 
 @register
-class InputExtensionModel(Model):
+class InputExtensionModel(_OneELM):
     """Method I: (q, payload) -> tau."""
 
     kind = "input_extension"
     parameterised = True
-
-    def __init__(self, elm: ELM, metadata: dict | None = None):
-        super().__init__(metadata)
-        self.elm = elm
 
     def predict_torque(self, q, payload_kg=None) -> np.ndarray:
         q = q_array(q)
@@ -236,49 +247,19 @@ class InputExtensionModel(Model):
         p = payload_array(payload_kg, q.shape[0])
         return self.elm.predict(np.concatenate([q, p[:, None]], axis=1))
 
-    def elms(self):
-        return [self.elm]
-
-    def arrays(self):
-        return self.elm.hidden_arrays("elm.")
-
-    def describe(self):
-        return {"elm": self.elm.describe()}
-
-    @classmethod
-    def from_stored(cls, arrays, desc, meta, device=None):
-        return cls(_elm_from(arrays, "elm.", desc.get("elm", {}), device), meta)
-
 
 @register
-class PayloadPredictorModel(Model):
+class PayloadPredictorModel(_OneELM):
     """(q, tau) -> payload [kg]."""
 
     kind = "payload_predictor"
     predicts_torque = False
     predicts_payload = True
 
-    def __init__(self, elm: ELM, metadata: dict | None = None):
-        super().__init__(metadata)
-        self.elm = elm
-
     def predict_payload(self, q, tau) -> np.ndarray:
         q = q_array(q)
         tau = np.asarray(tau, dtype=np.float64).reshape(q.shape[0], 6)
         return self.elm.predict(np.concatenate([q, tau], axis=1))[:, 0]
-
-    def elms(self):
-        return [self.elm]
-
-    def arrays(self):
-        return self.elm.hidden_arrays("elm.")
-
-    def describe(self):
-        return {"elm": self.elm.describe()}
-
-    @classmethod
-    def from_stored(cls, arrays, desc, meta, device=None):
-        return cls(_elm_from(arrays, "elm.", desc.get("elm", {}), device), meta)
 
 
 class _SpecialistModel(Model):
