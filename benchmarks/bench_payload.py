@@ -2,7 +2,7 @@
 
     python -m benchmarks.bench_payload --json runs/bench_payload.json [--profiles ideal,ur5] [--payloads 20]
         [--model-dir DIR] [--train collect|synthetic] [--train-count 15625] [--hidden 2000] [--postures 4]
-        [--scenario hose]
+        [--scenario hose [--append]]
 
 Per robot profile:
 
@@ -265,16 +265,20 @@ def main(argv=None) -> int:
     ap.add_argument("--no-teleported", dest="teleported", action="store_false",
                     help="skip the teleported rests (entered as the collector enters its postures)")
     ap.add_argument("--scenario", default="", help="unmodelled attachment on the arms (hose, shield, cable)")
+    ap.add_argument("--append", action="store_true", help="add to the entries already in --json")
     a = ap.parse_args(argv)
     log(f"{os.cpu_count()} CPUs, load {os.getloadavg()}")
-    results = {}
+    # --append adds to (or replaces entries of) an existing JSON, e.g. a run with an attachment
+    # beside the plain one; entries are keyed "<profile>" or "<profile>+<scenario>".
+    out = Path(a.json)
+    results = json.loads(out.read_text()) if a.append and out.exists() else {}
     for profile in [p for p in a.profiles.split(",") if p]:
-        results[profile] = run_profile(profile, a)
-        r = results[profile]
-        log(f"[{profile}] mass {r['mass_err_kg']:.4f} kg, CoG {r['cog_err_m'] * 1e3:.2f} mm RMS from {r['postures']} "
+        label = profile + (f"+{a.scenario}" if a.scenario else "")
+        results[label] = r = run_profile(profile, a)
+        log(f"[{label}] mass {r['mass_err_kg']:.4f} kg, CoG {r['cog_err_m'] * 1e3:.2f} mm RMS from {r['postures']} "
             f"postures; torque error ratio {r['torque_err_ratio']}")
-        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(a.json).write_text(json.dumps(results, indent=1, default=float))
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(results, indent=1, default=float))
     return 0
 
 

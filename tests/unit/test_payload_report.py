@@ -20,3 +20,18 @@ def test_render_writes_the_table_and_the_figure(tmp_path):
     assert "| learned (inertial_affine) | 0.012 | 0.012 | 4 | 4 | 0.06 / 0.05 | 1.2 | 1.1 |" in text
     assert "| nominal analytic | 1e-05 |" in text and "| - |" in text            # no ratio for an exact model
     assert "mass met, CoG met, postures met, torque ratio met" in text and "SYNTHETIC" in text
+
+
+def test_both_rest_protocols_and_an_attachment_entry_are_rendered(tmp_path):
+    base = {"payloads": 2, "postures": 4, "train_count": 100, "wall_s": 3.0, "load_avg": [1.0, 1.0, 1.0],
+            "model": {"R": 2000, "lambda": 1e-8}, "goals": {}, "rests": 8, "rests_hunting": 1,
+            "mass_err_kg": 0.05, "cog_err_m": 0.01, "torque_err_ratio": 2.5}
+    res = {"ideal+hose": {**base, "profile": "ideal", "scenario": "hose",
+                          "methods": {"inertial_affine": _method(0.05, 0.01, 2.5)},
+                          "methods_teleported": {"inertial_affine": _method(0.07, 0.02, 2.7)}}}
+    text = render(res, tmp_path)
+    assert "### Profile `ideal`, attachment `hose`" in text
+    assert "--profiles ideal --payloads 2 --train-count 100 --scenario hose --append" in text
+    assert "| learned (inertial_affine), two-sided rests | 0.05 |" in text
+    assert "| learned (inertial_affine), teleported rests | 0.07 |" in text
+    assert "1 of the 16 two-sided arrivals" in text
