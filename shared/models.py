@@ -474,15 +474,12 @@ class _InertialTerms(Model):
 
     predict_torque(q, payload): payload masses (N,) or scalar (at ``default_cog_m``, the simulator's
     default CoG) or rows (N, 4) (mass, CoG); predict_payload(q, tau): the mass of each row by its own
-    least squares (from one posture the mass is determined, the CoG only in part: shared.payload)."""
+    least squares (from one posture the mass is determined, the CoG only in part: shared.payload).
+    A subclass gives ``terms(q) -> (a (N, 6) [Nm], B (N, 6, 4))`` at postures q (N, 6)."""
 
     parameterised = True
     predicts_payload = True
     default_cog_m = DEFAULT_PAYLOAD_COG_M
-
-    def terms(self, q) -> tuple[np.ndarray, np.ndarray]:
-        """(a (N, 6) [Nm], B (N, 6, 4)) at postures q (N, 6)."""
-        raise NotImplementedError
 
     def predict_torque(self, q, payload_kg=None) -> np.ndarray:
         q = q_array(q)
