@@ -243,9 +243,14 @@ class InputExtensionModel(_OneELM):
     def predict_torque(self, q, payload_kg=None) -> np.ndarray:
         q = q_array(q)
         if payload_kg is None:
-            raise ModelCallError("an input-extension model needs payload_kg")
-        p = payload_array(payload_kg, q.shape[0])
-        return self.elm.predict(np.concatenate([q, p[:, None]], axis=1))
+            raise ModelCallError(f"an input-extension model needs {self.payload_needed}")
+        return self.elm.predict(np.concatenate([q, self.payload_columns(payload_kg, q.shape[0])], axis=1))
+
+    payload_needed = "payload_kg"
+
+    def payload_columns(self, payload_kg, n: int) -> np.ndarray:
+        """The payload part of the ELM's input, (n, 1): the masses."""
+        return payload_array(payload_kg, n)[:, None]
 
 
 @register
@@ -561,11 +566,11 @@ class InertialInputExtensionModel(InputExtensionModel):
     kind = "input_extension_inertial"
     default_cog_m = DEFAULT_PAYLOAD_COG_M
 
-    def predict_torque(self, q, payload_kg=None) -> np.ndarray:
-        q = q_array(q)
-        if payload_kg is None:
-            raise ModelCallError("an input-extension model needs a payload (masses or (mass, CoG) rows)")
-        return self.elm.predict(np.concatenate([q, payload_theta(payload_kg, q.shape[0], self.default_cog_m)], axis=1))
+    payload_needed = "a payload (masses or (mass, CoG) rows)"
+
+    def payload_columns(self, payload_kg, n: int) -> np.ndarray:
+        """(n, 4): theta = (m, m c) of each row."""
+        return payload_theta(payload_kg, n, self.default_cog_m)
 
 
 @register

@@ -70,6 +70,18 @@ def load_text(load) -> str:
     return str(load)
 
 
+def profile_sections(out: list, runs: dict, profiles, stem: str, command):
+    """Append each profile's heading to out and yield (profile, JSON) where runs has <stem>_<profile>;
+    where it has not, append the line naming command(profile) instead."""
+    for p in profiles:
+        r = runs.get(f"{stem}_{p}")
+        out += [f"### `{p}`", ""]
+        if not r:
+            out += [missing(f"{stem}_{p}", command(p)), ""]
+            continue
+        yield p, r
+
+
 def missing(stem: str, command: str) -> str:
     return f"*`runs/experiments/{stem}.json` is not there; `{command}` writes it.*\n"
 
@@ -271,13 +283,7 @@ def section_fig5(runs: dict, profiles, img: str = "img") -> list:
            "friction the measured torque at rest lies anywhere in the stiction band, so no offline rule gives "
            "the start force: the map is the passive friction floor min_i tau_s,i / |(J^T d)_i|, and the start "
            "force is measured in process (section \"Friction\").", ""]
-    for p in profiles:
-        r = runs.get(f"fig5_{p}")
-        out.append(f"### `{p}`")
-        out.append("")
-        if not r:
-            out += [missing(f"fig5_{p}", cmd_fig5(p)), ""]
-            continue
+    for p, r in profile_sections(out, runs, profiles, "fig5", cmd_fig5):
         verify = r.get("verify") or {}
         out += [f"Command: `{cmd_fig5(p, len(verify.get('postures', [])))}`; model `{rel(r.get('model', '?'))}` "
                 f"({r.get('payload_kg', '?')} kg), wrist q1, q4, q5, q6 = {r.get('wrist')}, settings' thresholds "
@@ -381,13 +387,7 @@ def section_friction(runs: dict, profiles) -> list:
            "force against the kinetic floor, and the demo push. \"paper, Table IV-like thresholds\": the paper's "
            "rule with 1.1 x the largest rest error over these postures (the Table IV idea); \"paper, low "
            "thresholds\": the paper's rule with the friction-aware rule's thresholds.", ""]
-    for p in profiles:
-        r = runs.get(f"friction_{p}")
-        out.append(f"### `{p}`")
-        out.append("")
-        if not r:
-            out += [missing(f"friction_{p}", cmd_friction(p)), ""]
-            continue
+    for p, r in profile_sections(out, runs, profiles, "friction", cmd_friction):
         out += [markdown(_relativized(r)),
                 f"Command: `{cmd_friction(p, r)}`; load average {load_text(r.get('load_avg'))} (in process, lockstep: the "
                 f"load changes the run time only).", ""]
