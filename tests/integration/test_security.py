@@ -89,13 +89,14 @@ class _Inbox:
         self.event.set()
 
 
-def _put_until_seen(session, key, inbox, payload, timeout_s=10.0) -> bool:
-    """Put repeatedly (declarations take a moment to reach the router) until inbox sees it."""
+def _put_until_seen(session, key, inboxes, payload, timeout_s=10.0) -> bool:
+    """Put repeatedly (declarations take a moment to reach the router) until every inbox saw it."""
+    inboxes = inboxes if isinstance(inboxes, (list, tuple)) else [inboxes]
     pub = session.declare_publisher(key)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         pub.put(payload)
-        if inbox.event.wait(0.1):
+        if all(box.event.wait(0.1) for box in inboxes):
             return True
     return False
 
@@ -107,10 +108,10 @@ def test_roles_at_the_router(secure):
         at_pid = _Inbox(pid, keys.pid_target(SID))
         at_obs = _Inbox(obs, keys.pid_target(SID))
         # The collector's target reaches the PID (and the observer, who may read everything).
-        assert _put_until_seen(col, keys.pid_target(SID), at_pid, target)
-        assert at_obs.event.wait(2.0)
+        assert _put_until_seen(col, keys.pid_target(SID), [at_pid, at_obs], target)
         at_pid.event.clear()
         n = len(at_pid.got)
+        n_obs = len(at_obs.got)
         # An observer's put and a sampler's put on the target key are dropped at the router: the
         # put returns normally, nothing arrives (checked at the receiver, after a collector put
         # sent later on the same key has arrived, so nothing is merely late).
@@ -124,13 +125,17 @@ def test_roles_at_the_router(secure):
         assert b"forbidden" not in at_pid.got[n:]
         # The observer's subscriber sees its own 20 puts (delivered inside its session, never on the
         # network) and none of the sampler's.
-        assert at_obs.got.count(b"forbidden") == 20
+        assert at_obs.got[n_obs:].count(b"forbidden") == 20
         # A sampler cannot publish another sampler's state, nor a teleport (collector's job).
+        # Both subscribers are declared first; once the second one receives, the first one's
+        # declaration has reached the router too (one session's declarations arrive in order).
         at_obs_state = _Inbox(obs, keys.sim_state("other"))
-        for _ in range(20):
-            sim.put(keys.sim_state("other"), b"x")
         own = _Inbox(obs, keys.sim_state(SID))
         assert _put_until_seen(sim, keys.sim_state(SID), own, b"own state")  # its own state is fine
+        for _ in range(20):
+            sim.put(keys.sim_state("other"), b"x")
+        own.event.clear()
+        assert _put_until_seen(sim, keys.sim_state(SID), own, b"own state, later")
         assert not at_obs_state.got
         # An observer cannot query the simulator either.
         assert list(obs.get(keys.sim_static_torque(SID), timeout=0.5)) == []
@@ -270,8 +275,11 @@ def test_each_new_role_puts_only_its_own_keys(secure, user, key_fn):
             zenoh.open(_conf(secure, f"sim-{SID}")) as sim, zenoh.open(_conf(secure, f"pid-{SID}")) as pid:
         receiver = pid if key_fn is keys.pid_target else sim
         at = _Inbox(receiver, key)
+        # First the receiver's subscription is known at the router (an allowed put arrives) ...
+        assert _put_until_seen(col, key, at, b"allowed")
         for _ in range(20):
             who.put(key, b"forbidden")
-        # A put the collector may make, sent later on the same key, arrives: nothing earlier is late.
-        assert _put_until_seen(col, key, at, b"allowed")
+        # ... and an allowed put sent after the forbidden ones arrives: nothing earlier is late.
+        at.event.clear()
+        assert _put_until_seen(col, key, at, b"allowed, later")
         assert b"forbidden" not in at.got
