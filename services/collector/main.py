@@ -192,7 +192,10 @@ class Collector(Service):
             self._write_manifest(complete=False)
         sub = self.session.declare_subscriber(keys.sampler_samples(sid), lambda s, sid=sid: self.events.put(
             ("samples", sid, s.payload.to_bytes())))
-        pub = self.session.declare_publisher(keys.sampler_assign(sid), congestion_control=zenoh.CongestionControl.BLOCK)
+        # DROP, not BLOCK: across hosts a put towards a dead link (cable pulled) blocks the router's
+        # receive from the collector, and every other sampler's work with it, until the dead host is
+        # dropped; a dropped assignment comes back after assign_timeout_s like any unanswered one.
+        pub = self.session.declare_publisher(keys.sampler_assign(sid), congestion_control=zenoh.CongestionControl.DROP)
         self.samplers[sid] = Sampler(sid, ack["capacity"], ack.get("arms", 0), float(ack.get("control_period_s", 0.002)),
                                      sub, pub)
         self.counters["joins"] += 1

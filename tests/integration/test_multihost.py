@@ -155,6 +155,8 @@ def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp
     print(f"host cut off: dropped after {noticed:.1f} s (lease 3 s), {lost['requeued']} postures re-queued; "
           f"sampler a meanwhile {a_at_cut} -> {lost['per_sampler'].get('a', 0)}")
     assert 1.5 < noticed < 30 and "b" not in lost["per_sampler"]
+    # The other host kept collecting meanwhile, and was never dropped itself.
+    assert lost["per_sampler"].get("a", 0) > a_at_cut + 20, (a_at_cut, lost)
     back = progress.wait(lambda p: p["joins"] >= 3, timeout_s=30)  # a, b, and b again
     assert back["losses"] == 1
     data = _complete(col, out)
