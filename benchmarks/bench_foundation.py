@@ -21,6 +21,7 @@ import zenoh
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from shared import codec, keys
+from shared.ur5.profiles import profile as profile_of
 from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import wait_alive
 from lab.harness import StatsWatch
@@ -112,11 +113,11 @@ def b1(arm_counts, seconds, profile="ideal"):
     return rows
 
 
-def pingpong(endpoint: str, size: int, count: int = 5000) -> dict:
+def pingpong(endpoint: str, size: int, count: int = 5000, period_s: float = 0.0) -> dict:
     echo = ServiceProcess("benchmarks.pingpong", "echo", "--connect", endpoint)
     try:
         ping = ServiceProcess("benchmarks.pingpong", "ping", "--connect", endpoint, "--size", str(size),
-                              "--count", str(count))
+                              "--count", str(count), "--period-s", str(period_s))
         ping.proc.wait(120)
         line = ping.output().strip().splitlines()[-1]          # "p50_us=... p99_us=..."
         return {k: float(v) for k, v in (kv.split("=") for kv in line.split())}
@@ -143,8 +144,14 @@ def b2(seconds: float, arms: int = 1, profile: str = "ideal") -> dict:
         ping = pingpong(stack.endpoint, size)
         print(f"  raw Zenoh ping-pong, {size} B: p50 {ping['p50_us']:.0f} us, p99 {ping['p99_us']:.0f} us")
         print(f"  state-to-torque p50 / raw ping-pong p50: {b['latency_p50_us'] / ping['p50_us']:.2f} (goal <= 1.3)")
+        # The same exchange paced at the control period: both ends idle between exchanges, as the
+        # simulator and the PID do (the wake-up from idle is part of every real-time round trip).
+        period = profile_of(profile).control_period_s
+        paced = pingpong(stack.endpoint, size, count=int(min(seconds, 10.0) / period), period_s=period)
+        print(f"  raw Zenoh ping-pong paced at {1 / period:.0f} Hz: p50 {paced['p50_us']:.0f} us, p99 {paced['p99_us']:.0f} us")
+        print(f"  state-to-torque p50 / paced ping-pong p50: {b['latency_p50_us'] / paced['p50_us']:.2f}")
         return dict(rate_hz=rate, p50_us=b["latency_p50_us"], p99_us=b["latency_p99_us"], missed=missed, ticks=ticks,
-                    ping_p50_us=ping["p50_us"])
+                    ping_p50_us=ping["p50_us"], paced_ping_p50_us=paced["p50_us"])
     finally:
         stack.close()
 

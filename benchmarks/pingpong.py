@@ -22,8 +22,18 @@ def echo(session):
         pub.put(sub.recv().payload.to_bytes())
 
 
-def ping(session, count, size):
-    """Round-trip times in seconds of `count` messages of `size` bytes."""
+def _wait_until(deadline: float) -> None:
+    """Sleep, then spin the last 0.3 ms: the simulator's real-time tick wait (services/sim/main.py)."""
+    remaining = deadline - time.monotonic()
+    if remaining > 3e-4:
+        time.sleep(remaining - 3e-4)
+    while time.monotonic() < deadline:
+        pass
+
+
+def ping(session, count, size, period_s=0.0):
+    """Round-trip times in seconds of `count` messages of `size` bytes: back to back, or one every
+    period_s (paced like the simulator's ticks: both processes idle between exchanges)."""
     pub = session.declare_publisher(PING, congestion_control=zenoh.CongestionControl.BLOCK,
                                     priority=zenoh.Priority.REAL_TIME, express=True)
     sub = session.declare_subscriber(PONG, zenoh.handlers.FifoChannel(64))
@@ -33,7 +43,11 @@ def ping(session, count, size):
             raise TimeoutError("no echo")
     msg = b"\0" * size
     rtt = np.empty(count)
+    deadline = time.monotonic()
     for i in range(count + 200):
+        if period_s > 0:
+            deadline += period_s
+            _wait_until(deadline)
         t = time.perf_counter()
         pub.put(msg)
         sub.recv()
@@ -47,13 +61,14 @@ def main():
     p.add_argument("role", choices=["echo", "ping"])
     p.add_argument("--count", type=int, default=5000)
     p.add_argument("--size", type=int, default=216)
+    p.add_argument("--period-s", type=float, default=0.0, help="one ping every so long (0: back to back)")
     add_zenoh_args(p)
     args = p.parse_args()
     with zenoh.open(zenoh_config_from_args(args)) as s:
         if args.role == "echo":
             echo(s)
         else:
-            r = ping(s, args.count, args.size) * 1e6
+            r = ping(s, args.count, args.size, args.period_s) * 1e6
             print(f"p50_us={np.percentile(r, 50):.1f} p99_us={np.percentile(r, 99):.1f}")
 
 
