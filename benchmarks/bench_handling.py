@@ -4,7 +4,8 @@
 
 1. model-server query latency p50/p99 (one posture) against a raw Zenoh query round trip (an echo
    queryable in another process) in the same run, over the same hub;
-2. in-process batched predictions per second (shared.elm model, 1 M postures);
+2. in-process batched predictions per second (shared.elm model, 1 M postures), and the model
+   server's answer to one posture timed in process (back to back, and with pauses);
 3. push onset -> first target update at 500 Hz real time, on the robot profile the model was learned on
    with that profile's hand-guiding settings (deploy/config/handling*.toml): wall time from the WRENCH put to the first
    TARGET seen, and simulator time from the first STATE carrying the wrench to the STATE the target
@@ -12,6 +13,7 @@
 """
 import argparse
 import json
+import os
 import sys
 import tempfile
 import time
@@ -68,6 +70,30 @@ def _lat(session, selector, payload, n):
     return {"p50_us": float(np.percentile(a, 50)), "p99_us": float(np.percentile(a, 99)), "n": n}
 
 
+def bench_answer_in_process(model_dir: Path, name: str, n: int = 2000) -> dict:
+    """The model server's answer to a one-posture query (services.model_server.core.answer_predict),
+    called in this process without Zenoh: back to back, and with 0.3 ms pauses between calls (as the
+    server idles between queries). Its time per query, beside what the server reports over Zenoh."""
+    import logging
+    from services.model_server.core import ModelStore, answer_predict
+    store = ModelStore(model_dir, logging.getLogger("bench"))
+    store.scan()
+    req = encode_request(uniform_postures(1, seed=2))
+    for _ in range(200):
+        answer_predict(store, req, name)
+    out = {}
+    for label, pause_s in (("back_to_back_p50_us", 0.0), ("paused_p50_us", 3e-4)):
+        t = np.empty(n)
+        for i in range(n):
+            if pause_s:
+                time.sleep(pause_s)
+            t0 = time.perf_counter()
+            answer_predict(store, req, name)
+            t[i] = time.perf_counter() - t0
+        out[label] = float(np.percentile(t, 50) * 1e6)
+    return out
+
+
 def bench_predictions_per_s(model, n=1_000_000):
     q = uniform_postures(n, seed=1)
     model.predict_torque(q[:10000])
@@ -89,6 +115,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="", help="write the results as JSON here")
     a = p.parse_args(argv)
     res = {}
+    load0 = round(os.getloadavg()[0], 1)
     model_dir = Path(a.models)
     if not (model_dir / f"{a.model}.json").exists():
         from lab.fixtures import write_synthetic_artifacts
@@ -100,7 +127,8 @@ def main(argv=None) -> int:
     profile = ((model.robot or {}).get("profile") or {}).get("name") or "ideal"
     res["profile"] = profile
     res["in_process"] = bench_predictions_per_s(model)
-    print("in-process:", res["in_process"], flush=True)
+    res["answer_in_process"] = bench_answer_in_process(model_dir, a.model)
+    print("in-process:", res["in_process"], res["answer_in_process"], flush=True)
     port = free_port()
     hub = f"tcp/127.0.0.1:{port}"
     logs = Path(tempfile.mkdtemp(prefix="ahl-bench-"))
@@ -122,6 +150,11 @@ def main(argv=None) -> int:
             res["query_latency"] = {"raw_zenoh_p50_us": pick(raw, "p50_us"), "raw_zenoh_p99_us": pick(raw, "p99_us"),
                                     "model_server_p50_us": pick(srv, "p50_us"), "model_server_p99_us": pick(srv, "p99_us"),
                                     "queries": a.queries}
+            # The server's own time per answered query (decode, checks, forward pass, encode, reply
+            # call) on the thread that received it: how much of the difference is its Python work.
+            server_stats = StatsWatch(s, keys.model_stats()).wait(lambda x: x.get("predict_queries", 0) >= a.queries)
+            res["query_latency"].update(server_handle_p50_us=server_stats["handle_p50_us"],
+                                        server_handle_p99_us=server_stats["handle_p99_us"])
             print("query latency:", res["query_latency"], flush=True)
             # Push onset -> first target update.
             sid = "bh"
@@ -188,6 +221,7 @@ def main(argv=None) -> int:
     finally:
         for pr in reversed(procs):
             pr.stop()
+    res["load_avg"] = [load0, round(os.getloadavg()[0], 1)]
     print(json.dumps(res, indent=2))
     if a.out:
         Path(a.out).write_text(json.dumps(res, indent=2))

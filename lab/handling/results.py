@@ -456,6 +456,15 @@ def section_benchmarks(runs: dict) -> list:
                      f"{fmt(ql.get('model_server_p99_us'), 0)}"])
         rows.append(["raw Zenoh query round trip, p50 / p99 [us]", f"{fmt(ql.get('raw_zenoh_p50_us'), 0)} / "
                      f"{fmt(ql.get('raw_zenoh_p99_us'), 0)}"])
+        if ql.get("raw_zenoh_p50_us") and ql.get("model_server_p50_us"):
+            rows.append(["model server p50 / raw p50", fmt(ql["model_server_p50_us"] / ql["raw_zenoh_p50_us"], 2)])
+        if ql.get("server_handle_p50_us") is not None:
+            rows.append(["the server's own time per query (its stats), p50 / p99 [us]",
+                         f"{fmt(ql.get('server_handle_p50_us'), 0)} / {fmt(ql.get('server_handle_p99_us'), 0)}"])
+    aip = b.get("answer_in_process") or {}
+    if aip:
+        rows.append(["the same answer in process, back to back / with 0.3 ms pauses, p50 [us]",
+                     f"{fmt(aip.get('back_to_back_p50_us'), 0)} / {fmt(aip.get('paused_p50_us'), 0)}"])
     ip = b.get("in_process") or {}
     for k, v in ip.items():
         rows.append([f"in process: {k}", fmt(v, 3) if isinstance(v, (int, float)) else str(v)])
