@@ -44,6 +44,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -275,6 +276,7 @@ def main(argv=None) -> int:
     for profile in [p for p in a.profiles.split(",") if p]:
         label = profile + (f"+{a.scenario}" if a.scenario else "")
         results[label] = r = run_profile(profile, a)
+        r["command"] = "python -m benchmarks.bench_payload " + shlex.join(sys.argv[1:] if argv is None else argv)
         log(f"[{label}] mass {r['mass_err_kg']:.4f} kg, CoG {r['cog_err_m'] * 1e3:.2f} mm RMS from {r['postures']} "
             f"postures; torque error ratio {r['torque_err_ratio']}")
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -78,10 +78,12 @@ def render(results: dict, fig_dir: Path, fig_link: str = "figures") -> str:
         out += [f"### Profile `{r.get('profile', prof)}`" + (f", attachment `{r['scenario']}`" if r.get("scenario") else ""), "",
                 (f"{r['payloads']} payloads, {r['postures']} postures, model R = {model.get('R')}, lambda = "
                  f"{model.get('lambda')} ({source}, {r.get('train_count')} postures per condition); wall "
-                 f"{r.get('wall_s', 0):.0f} s, load {_f((r.get('load_avg') or [np.nan])[0], 1, 2)}. Command: "
-                 f"`python -m benchmarks.bench_payload --json docs/figures/bench_payload.json --profiles "
-                 f"{r.get('profile', prof)} --payloads {r['payloads']} --train-count {r.get('train_count')}"
-                 + (f" --scenario {r['scenario']} --append" if r.get("scenario") else "") + "`."),
+                 f"{r.get('wall_s', 0):.0f} s, load {_f((r.get('load_avg') or [np.nan])[0], 1, 2)}. Command: `"
+                 + (r.get("command") or (f"python -m benchmarks.bench_payload --json docs/figures/bench_payload.json "
+                                         f"--profiles {r.get('profile', prof)} --payloads {r['payloads']} "
+                                         f"--train-count {r.get('train_count')}"
+                                         + (f" --scenario {r['scenario']} --append" if r.get("scenario") else "")))
+                 + "`."),
                 "", ("| method | mass RMS [kg] | max [kg] | CoG RMS [mm] | max [mm] | torque err est / true [Nm] "
                      "| ratio | mass z |"),
                 "| --- | --- | --- | --- | --- | --- | --- | --- |"]
