@@ -1,7 +1,7 @@
 """Payload estimation benchmark: mass and CoG of random payloads from the joint torques at rest.
 
     python -m benchmarks.bench_payload --json runs/bench_payload.json [--profiles ideal,ur5] [--payloads 20]
-        [--model-dir DIR] [--train collect|synthetic] [--train-count 15625] [--hidden 2000] [--postures 4]
+        [--model-dir DIR] [--train collect|synthetic] [--train-count 31250] [--hidden 8000] [--postures 4]
         [--scenario hose [--append]]
 
 Per robot profile:
@@ -257,8 +257,10 @@ def main(argv=None) -> int:
                                                     "trained there when missing")
     ap.add_argument("--data-dir", default="", help="where collect writes the condition datasets")
     ap.add_argument("--train", choices=("collect", "synthetic"), default="collect")
-    ap.add_argument("--train-count", type=int, default=15625, help="postures per condition")
-    ap.add_argument("--hidden", type=int, default=2000)
+    # The learned model's own torque error bounds the estimate: on ideal these sizes reach the goals,
+    # 15,625 postures and R = 2000 did not (docs/handling.md, "Payload estimation").
+    ap.add_argument("--train-count", type=int, default=31250, help="postures per condition")
+    ap.add_argument("--hidden", type=int, default=8000)
     ap.add_argument("--ridge-lambda", type=float, default=1e-8)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--approach-rad", type=float, default=0.02, help="two-sided rests: arrival from this far below "
