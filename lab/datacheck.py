@@ -81,13 +81,7 @@ def read_shards(path, columns=COLUMNS):
             bad.append((p, f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}"))
     if not tables:
         return None, bad
-    table = pa.concat_tables(tables)
-    out = {}
-    for c in columns:
-        arr = table.column(c).to_numpy()
-        out[c] = arr.astype(object) if arr.dtype.kind in "OUS" else arr
-    order = np.argsort(out["posture_id"], kind="stable")
-    return {c: v[order] for c, v in out.items()}, bad
+    return ds.columns_by_posture(tables, list(columns)), bad
 
 
 def quarantine(path, shards) -> list[str]:

@@ -182,7 +182,11 @@ def read_dataset(dataset_dir, columns=None) -> dict[str, np.ndarray]:
     cols = list(COLUMNS if columns is None else columns)
     if "posture_id" not in cols:
         cols = ["posture_id"] + cols
-    tables = [_read_shard(p, cols) for p in paths]
+    return columns_by_posture([_read_shard(p, cols) for p in paths], cols)
+
+
+def columns_by_posture(tables: list, cols: list[str]) -> dict:
+    """Shard tables (each holding cols, posture_id among them) -> {column: array}, rows in posture order."""
     table = pa.concat_tables(tables)
     out = {}
     for c in cols:
