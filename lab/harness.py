@@ -95,14 +95,15 @@ class ServiceProcess:
         self.proc.wait(10)
 
 
-def start_stack(start, session, sid, *sim_args, profile="ideal"):
+def start_stack(start, session, sid, *sim_args, profile="ideal", alive_timeout_s=120.0):
     """A sampler stack (simulator + PID, both on the robot profile) under sid, started with
     start(module, *args, name=...) (the tests' ``services`` fixture); returns (sim, pid) once both
     liveliness tokens are seen."""
     sim = start("services.sim", "--sampler-id", sid, "--profile", profile, *sim_args, name=f"sim-{sid}")
     pid = start("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}")
-    wait_alive(session, keys.alive(sid, "sim"))
-    wait_alive(session, keys.alive(sid, "pid"))
+    # generous: a simulator of hundreds of arms beside a CPU hog takes ~30 s to build its model
+    wait_alive(session, keys.alive(sid, "sim"), alive_timeout_s)
+    wait_alive(session, keys.alive(sid, "pid"), alive_timeout_s)
     return sim, pid
 
 
@@ -128,6 +129,7 @@ class StatsWatch:
     def __init__(self, session: zenoh.Session, key: str):
         self._lock = threading.Lock()
         self.latest: dict | None = None
+        self.received = 0
         self._sub = session.declare_subscriber(key, self._on)
 
     def _on(self, sample) -> None:
@@ -137,16 +139,22 @@ class StatsWatch:
             return
         with self._lock:
             self.latest = stats
+            self.received += 1
 
-    def wait(self, predicate, timeout_s: float = 20.0) -> dict:
+    def wait(self, predicate=lambda s: True, timeout_s: float = 20.0, fresh: bool = False) -> dict:
+        """The newest stats that satisfy predicate. fresh: only stats published after this call - the
+        second message to arrive after it (the first may have been on its way already), so a counter
+        asserted on it counts everything that happened before the call."""
         deadline = time.monotonic() + timeout_s
+        with self._lock:
+            first = self.received + (2 if fresh else 0)
         while time.monotonic() < deadline:
             with self._lock:
-                s = self.latest
-            if s is not None and predicate(s):
+                s, n = self.latest, self.received
+            if s is not None and n >= first and predicate(s):
                 return s
             time.sleep(0.02)
-        raise TimeoutError(f"stats never satisfied the condition; last: {self.latest}")
+        raise TimeoutError(f"stats never satisfied the condition{' (fresh)' if fresh else ''}; last: {self.latest}")
 
     def close(self) -> None:
         self._sub.undeclare()
@@ -237,7 +245,7 @@ class Stack:
         postures = np.asarray(postures, float).reshape(self.arms, 6)
         watch = StatsWatch(self.session, keys.interaction_stats(self.sid))
         try:
-            before = watch.wait(lambda x: True, timeout_s)["teleport_resets"]
+            before = watch.wait(timeout_s=timeout_s, fresh=True)["teleport_resets"]
             epoch = self.client.newest()["status"][:, STATUS_EPOCH].copy()
             self.client.wrench(np.zeros((self.arms, 6)))
             self.client.teleport(postures)

@@ -83,11 +83,12 @@ def sim_events(before: dict, after: dict) -> dict:
     return {k: int(after.get(k, 0)) - int(before.get(k, 0)) for k in SIM_EVENTS}
 
 
-def interaction_stats(stack: Stack, timeout_s: float = 5.0, key=None) -> dict:
-    """The interaction service's (or `key`'s) next stats message (counters, holding, friction state)."""
+def interaction_stats(stack: Stack, timeout_s: float = 20.0, key=None) -> dict:
+    """The interaction service's (or `key`'s) stats, published after this call (counters, holding,
+    friction state): everything before the call is counted in them."""
     watch = StatsWatch(stack.session, key or keys.interaction_stats(stack.sid))
     try:
-        return watch.wait(lambda x: True, timeout_s)
+        return watch.wait(timeout_s=timeout_s, fresh=True)
     finally:
         watch.close()
 

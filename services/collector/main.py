@@ -60,6 +60,7 @@ class ShardThread:
         self.writer, self.log = writer, log
         self.queue: queue.Queue = queue.Queue()
         self.error: Exception | None = None
+        self.rows_written = 0          # rows in shards on disk (only this thread writes it)
         self.thread = threading.Thread(target=self._work, daemon=True, name="shard-writer")
         self.thread.start()
 
@@ -67,6 +68,7 @@ class ShardThread:
         while (batch := self.queue.get()) is not None:
             try:
                 self.writer.write(batch)
+                self.rows_written += len(batch["posture_id"])
             except Exception as e:  # noqa: BLE001 - any write failure ends the run, reported by the loop
                 self.error = e
                 self.log.error("cannot write a shard: %s", e)
@@ -294,7 +296,9 @@ class Collector(Service):
         elapsed = time.monotonic() - self.started
         rate = (done - self.resumed) / elapsed if elapsed > 0 else 0.0
         eta = (self.total - done) / rate if rate > 0 else None
-        return dict(**self.base_stats(), done=done, total=self.total, samples_per_s=rate, eta_s=eta,
+        # done counts rows received; written counts rows in shards on disk (what survives a kill)
+        return dict(**self.base_stats(), done=done, written=self.resumed + self.shards.rows_written,
+                    total=self.total, samples_per_s=rate, eta_s=eta,
                     elapsed_s=elapsed, in_flight=self.work.in_flight, pending=len(self.work.pending),
                     per_sampler={s.sid: s.samples for s in self.samplers.values()}, complete=self.complete)
 

@@ -88,7 +88,7 @@ def test_rogue_model_server_and_bad_metadata_never_move_the_arm(services, sessio
         assert "unsigned" in s["model_untrusted"]
         # 1: malformed metadata (lists, numbers, no models object, bad UTF-8, deep nesting, bad types).
         n_meta = 40 * SCALE
-        meta0 = s["meta_rejected"]
+        meta0 = stats.wait(fresh=True, timeout_s=30)["meta_rejected"]   # a baseline published now, not stale
         publish_bad_meta(session, n_meta, SEED)
         s = stats.wait(lambda s: s["meta_rejected"] >= meta0 + n_meta, timeout_s=30)
         assert inter.alive() and s["model_loads"] == 0 and s["target_updates"] == 0
@@ -142,8 +142,11 @@ def test_model_server_bounds_queries_postures_and_answers(services, session, sig
     assert "outside the joint limits" in refused["errors"][0]
     assert "at most 1024" in too_many["errors"][0]
     assert "beyond the actuator limits" in beyond["errors"][0] and beyond["ok"] == 0
-    s = watch.wait(lambda s: s["predict_torque_beyond_limits"] == 1, timeout_s=10)
     busy = flood["busy"] + flood2["busy"]
+    # predict_queries is counted just after the reply is sent: wait for it too, then assert it exactly
+    s = watch.wait(lambda s: s["predict_torque_beyond_limits"] >= 1
+                   and s["predict_queries"] >= flood["ok"] + flood2["ok"], timeout_s=30)
+    assert s["predict_torque_beyond_limits"] == 1
     assert s["predict_busy"] == busy and s["predict_outside_limits"] == 1 and s["predict_batch_too_large"] == 1
     assert s["predict_queries"] == flood["ok"] + flood2["ok"] and server.alive()
 
@@ -158,7 +161,8 @@ def test_malformed_flood_and_large_static_queries_neither_flap_nor_starve(servic
     sim_w, pid_w = StatsWatch(session, keys.sim_stats(sid)), StatsWatch(session, keys.pid_stats(sid))
     int_w = StatsWatch(session, keys.interaction_stats(sid))
     int_w.wait(lambda s: not s["holding"], timeout_s=30)
-    sim0, pid0, int0 = sim_w.wait(lambda s: True), pid_w.wait(lambda s: True), int_w.wait(lambda s: True)
+    # baselines published after this point (a stale one would miss events just before the flood)
+    sim0, pid0, int0 = (w.wait(fresh=True, timeout_s=30) for w in (sim_w, pid_w, int_w))
     # 6: four malformed STATEs per tick for 2 s while valid ones keep coming at 500 Hz.
     import zenoh
     pub = session.declare_publisher(keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK)
@@ -186,7 +190,7 @@ def test_malformed_flood_and_large_static_queries_neither_flap_nor_starve(servic
     s = sim_w.wait(lambda s: s["static_queries"] >= sim0["static_queries"] + out["ok"], timeout_s=20)
     assert s["static_queries"] - sim0["static_queries"] == out["ok"]
     assert s["brake_events"] == sim0["brake_events"] and not s["braked"]
-    assert inter.alive() and client.wait_state(timeout_s=5)
+    assert inter.alive() and client.wait_state(timeout_s=30, after_seq=s["seq"])   # still publishing after the flood
 
 
 # --- 4: the recorder ----------------------------------------------------------------------------------
@@ -227,8 +231,8 @@ def test_invalid_token_and_a_fake_sampler_do_not_stall_the_collector(services, s
         # The fake joins first and is handed every posture; the real stack comes later.
         progress.wait(lambda p: "fk" in p["per_sampler"] and p["in_flight"] > 0, timeout_s=30)
         start_stack(services, session, "ok", "--arms", "4")
-        assert col.proc.wait(60) == 0, col.output()[-3000:]
-        p = progress.latest
+        assert col.proc.wait(120) == 0, col.output()[-3000:]
+        p = progress.wait(lambda p: p["complete"], timeout_s=30)   # its last message, not the latest one seen yet
         assert p["complete"] and p["timed_out"] > 0 and fake.assigned > 0 and fake.jobs == 1
         assert p["rejected"].get("liveliness", 0) >= 1
     r = check(out)
@@ -256,5 +260,5 @@ def test_the_viewer_binary_ends_with_a_killed_recorder(services, session):
     viewers = [c for c in psutil.Process(rec.pid).children(recursive=True) if "rerun" in " ".join(c.cmdline())]
     assert viewers, "the recorder started no viewer"
     os.kill(rec.pid, signal.SIGKILL)
-    _, alive = psutil.wait_procs(viewers, timeout=10)
+    _, alive = psutil.wait_procs(viewers, timeout=30)
     assert not alive, [p.cmdline() for p in alive]

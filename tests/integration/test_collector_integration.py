@@ -98,7 +98,7 @@ def test_any_number_of_stacks_and_arms_gives_the_same_rows(services, session, tm
     col = _collector(services, out, "fixed_1kg", 2, "--min-samplers", str(n_stacks))
     for n, sid in enumerate(ids):
         _stacks(services, session, [sid], arms=arms, profile=profile)
-        p = progress.wait(lambda p: p["joins"] == n + 1, timeout_s=30)
+        p = progress.wait(lambda p: p["joins"] == n + 1, timeout_s=60)
         if n + 1 < n_stacks:
             assert p["done"] == 0 and p["in_flight"] == 0, p   # --min-samplers: no work before all joined
     assert _wait_exit(col) == 0, col.output()[-2000:]
@@ -123,7 +123,7 @@ def test_a_stalled_collector_and_a_killed_sampler_change_no_row(services, sessio
     for p in procs["b"]:
         p.kill9()
     # What b held goes back to the queue as soon as its liveliness token vanishes.
-    lost = progress.wait(lambda p: p["losses"] == 1, timeout_s=5.0)
+    lost = progress.wait(lambda p: p["losses"] == 1, timeout_s=30)
     assert lost["requeued"] > 0 and "b" not in lost["per_sampler"]
     assert _wait_exit(col) == 0, col.output()[-2000:]
     assert before["done"] < 729
@@ -135,10 +135,11 @@ def test_collector_killed_and_resumed_gives_the_same_rows(services, session, tmp
     out = tmp_path / "ds"
     progress = StatsWatch(session, keys.collector_progress())
     col = _collector(services, out, "fixed_3kg", 3)
-    progress.wait(lambda p: p["done"] > 200, timeout_s=120)
+    # killed once shards are on disk (rows received but not yet written are lost and collected again)
+    written = progress.wait(lambda p: p["written"] >= 192, timeout_s=120)["written"]
     col.kill9()
     partial = ds.read_dataset(out, columns=["posture_id"])["posture_id"]
-    assert 0 < len(partial) < 729
+    assert written <= len(partial) < 729
     col2 = _collector(services, out, "fixed_3kg", 3)
     assert _wait_exit(col2) == 0, col2.output()[-2000:]
     assert "resuming" in col2.output()

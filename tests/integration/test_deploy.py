@@ -1,6 +1,7 @@
 """deploy/ahl starts a sampler stack, records its PIDs and stops exactly those."""
 import os
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -27,6 +28,16 @@ def _gone(pid: int) -> bool:
     return False
 
 
+def _wait_gone(pid: int, timeout_s: float = 30.0) -> bool:
+    """The process has exited within timeout_s (a SIGKILLed one may take a moment to be reaped)."""
+    deadline = time.monotonic() + timeout_s
+    while not _gone(pid):
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.05)
+    return True
+
+
 def _ahl(env, *args):
     return subprocess.run([str(ROOT / "deploy" / "ahl"), *args], env=env, capture_output=True, text=True, timeout=60)
 
@@ -50,7 +61,7 @@ def test_stack_script_starts_and_stops_exactly_its_processes(tmp_path):
         assert _ahl(env, "stack", "stop", "dep").returncode == 0
         assert _ahl(env, "stop", "hub").returncode == 0
         for name, pid in pids.items():
-            assert _gone(pid), f"{name} (pid {pid}) still running"
+            assert _wait_gone(pid), f"{name} (pid {pid}) still running"
         assert bystander.poll() is None  # untouched
         assert not list((tmp_path / "pids").glob("*.pid"))
     finally:

@@ -7,7 +7,7 @@ import pytest
 import zenoh
 
 from lab.datacheck import check
-from shared import keys
+from shared import codec, keys
 from shared.dataset import read_dataset
 from lab.harness import ServiceProcess, free_port, wait_port
 from shared.stack_client import StackClient, wait_alive
@@ -26,20 +26,22 @@ def test_pid_killed_in_realtime_brakes_and_alarms(services, session):
     c = StackClient(session, sid)
     c.teleport(Q_A)
     c.wait_state(timeout_s=20, predicate=lambda m: m["status"][0, 0] >= 1 and np.abs(m["qd"]).max() < 1e-2)
-    before = watch.wait(lambda s: s["tick"] > 500)
+    # baseline published now, brakes off (a loaded PID can be late enough for a short brake)
+    before = watch.wait(lambda s: s["tick"] > 500 and not s["braked"], timeout_s=30, fresh=True)
     pid.kill9()
-    braked = watch.wait(lambda s: s["braked"] and s["brake_events"] > before["brake_events"], timeout_s=10)
+    # published after the kill: not a short brake of before it
+    braked = watch.wait(lambda s: s["braked"] and s["brake_events"] > before["brake_events"], timeout_s=30, fresh=True)
     # Brakes: posture frozen, velocity zero, while no command comes.
-    m1 = c.wait_state()
-    m2 = c.wait_state(after_seq=m1.seq + 100)
+    m1 = c.wait_state(timeout_s=30, after_seq=braked["seq"], predicate=lambda m: codec.braked(m["status"]).all())
+    m2 = c.wait_state(timeout_s=30, after_seq=m1.seq + 100)
     np.testing.assert_array_equal(m2["q"], m1["q"])
     assert np.abs(m2["qd"]).max() == 0.0
     assert "brakes hold the arms" in sim.output()
     # The controller comes back: brakes released, the arm held where it was.
     services("services.pid", "--sampler-id", sid, name=f"pid2-{sid}")
-    released = watch.wait(lambda s: not s["braked"] and s["tick"] > braked["tick"] + 200, timeout_s=20)
+    released = watch.wait(lambda s: not s["braked"] and s["tick"] > braked["tick"] + 200, timeout_s=60)
     assert released["brake_events"] >= braked["brake_events"]
-    m3 = c.wait_state(timeout_s=10, after_seq=c.newest().seq + 200)
+    m3 = c.wait_state(timeout_s=30, after_seq=released["seq"] + 200)   # 200 ticks after the release
     np.testing.assert_allclose(m3["q"], Q_A, atol=1e-2)
 
 
@@ -48,14 +50,16 @@ def test_pid_killed_in_lockstep_holds_the_tick(services, session):
     sim, pid = start_stack(services, session, sid, "--lockstep-timeout-s", "0.2")
     watch = StatsWatch(session, keys.sim_stats(sid))
     c = StackClient(session, sid)
-    c.wait_state(after_seq=100)
+    c.wait_state(timeout_s=30, after_seq=100)
+    # republished also counts the start-up (PID not up yet) and a loaded PID's late answers: baseline now
+    r0 = watch.wait(fresh=True, timeout_s=30)["republished"]
     pid.kill9()
-    s1 = watch.wait(lambda s: s["republished"] >= 2, timeout_s=10)
-    s2 = watch.wait(lambda s: s["republished"] >= s1["republished"] + 3, timeout_s=10)
+    s1 = watch.wait(lambda s: s["republished"] >= r0 + 2, timeout_s=30, fresh=True)   # published after the kill
+    s2 = watch.wait(lambda s: s["republished"] >= s1["republished"] + 3, timeout_s=30)
     # No torque, no step: the same state is offered again and simulated time stands still.
     assert s2["tick"] == s1["tick"] and s2["sim_time_s"] == s1["sim_time_s"] and sim.alive()
     services("services.pid", "--sampler-id", sid, name=f"pid2-{sid}")
-    watch.wait(lambda s: s["tick"] > s2["tick"] + 100, timeout_s=20)
+    watch.wait(lambda s: s["tick"] > s2["tick"] + 100, timeout_s=60)
 
 
 def test_sim_killed_pid_goes_stale_and_stops_commanding(services, session):
@@ -67,9 +71,10 @@ def test_sim_killed_pid_goes_stale_and_stops_commanding(services, session):
     watch.wait(lambda s: s["states"] > 100 and not s["stale"])
     sim.kill9()
     t_kill = time.monotonic()
-    stale = watch.wait(lambda s: s["stale"], timeout_s=10)
+    # published after the kill (a loaded simulator can be late enough for a short stale spell before it)
+    stale = watch.wait(lambda s: s["stale"], timeout_s=30, fresh=True)
     n = len(torques)
-    quiet = watch.wait(lambda s: s["wall_s"] > stale["wall_s"] + 1.0, timeout_s=10)  # one more stats period
+    quiet = watch.wait(lambda s: s["wall_s"] > stale["wall_s"] + 1.0, timeout_s=30)  # one more stats period
     assert len(torques) == n, "the PID kept commanding a dead simulator"
     assert torques and torques[-1] - t_kill < 0.5 and quiet["stale"] and pid.alive()
     assert "sending no torque" in pid.output()
@@ -83,10 +88,11 @@ def test_collector_killed_resumes_without_loss_or_duplicates(services, session, 
     args = ("--dataset-dir", str(out), "--generator", "uniform", "--count", "160", "--progress-period-s", "0.2",
             "--shard-rows", "32", "--log-level", "WARNING")
     col = services("services.collector", *args, name="collector")
-    progress.wait(lambda p: p["done"] > 50, timeout_s=120)
+    # killed once shards are on disk (rows received but not yet written are lost and collected again)
+    written = progress.wait(lambda p: p["written"] >= 64, timeout_s=120)["written"]
     col.kill9()
     partial = read_dataset(out, columns=["posture_id"])["posture_id"]
-    assert 0 < len(partial) < 160
+    assert written <= len(partial) < 160
     col2 = services("services.collector", *args, "--log-level", "INFO", name="collector2")
     assert col2.proc.wait(120) == 0, col2.output()[-2000:]
     assert "resuming" in col2.output()

@@ -46,7 +46,8 @@ def test_sim_and_pid_reject_every_malformed_message(services, session):
     assert p["rejected"] == {"state": COUNT, "target": COUNT}
     assert sim.alive() and pid.alive()
     # Acted on none: same posture and status, the one teleport of the set-up, nothing else applied.
-    after = c.wait_state(timeout_s=30, predicate=lambda m: m.seq > before.seq + 200)
+    # a state 200 ticks after the stats that counted every malformed message (and after before)
+    after = c.wait_state(timeout_s=30, after_seq=max(before.seq, s["seq"]) + 200)
     np.testing.assert_allclose(after["q"], before["q"], atol=1e-4)
     np.testing.assert_array_equal(after["status"], before["status"])
     assert (s["teleports"], s["payload_changes"], s["wrench_changes"], s["static_queries"]) == (1, 0, 0, 0)

@@ -62,7 +62,7 @@ def test_push_follows_stops_and_holds_without_model_server(services, session, mo
     q_a = first["q"][0].copy()
     q_b = client.wait_state(timeout_s=30, predicate=lambda m: m.sim_time_s >= first.sim_time_s + 3.0)["q"][0].copy()
     assert np.abs(q_b - q_a).max() < 1e-3, q_b - q_a
-    assert stats.wait(lambda s: True)["target_updates"] == 0
+    assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0   # none up to now
     # A 30 N push along +x for 1 s: the flange follows along +x, and stops after release.
     report = push(session, PushConfig(sampler_id=sid, direction=(1, 0, 0), force_n=30.0, delay_s=0.2, hold_s=1.0,
                                       after_s=3.0))
@@ -77,12 +77,12 @@ def test_push_follows_stops_and_holds_without_model_server(services, session, mo
     assert np.all(np.abs(np.array(taus)) <= TORQUE_LIMIT_NM + 1e-9)
     # The model server goes away: the service holds the posture and says so.
     server.kill9()
-    s = stats.wait(lambda s: s["holding"] and "gone" in s["hold_reason"], timeout_s=15)
+    s = stats.wait(lambda s: s["holding"] and "gone" in s["hold_reason"], timeout_s=30)
     n_updates = s["target_updates"]
     before = client.newest()["q"][0].copy()
     report = push(session, PushConfig(sampler_id=sid, direction=(1, 0, 0), force_n=30.0, delay_s=0.1, hold_s=0.5,
                                       after_s=1.5))
-    s = stats.wait(lambda s: s["wall_s"] > 0 and s["holding"])
+    s = stats.wait(lambda s: s["holding"], timeout_s=30, fresh=True)   # published after the push
     assert s["target_updates"] == n_updates           # no target moved while holding
     after = client.newest()["q"][0]
     assert np.abs(after - before).max() < 2e-3        # the PID brought it back to the held target
@@ -96,9 +96,10 @@ def test_unannounced_payload_change_is_absorbed(services, session, model_dir):
     q_a = client.newest()["q"][0].copy()
     client.payload(np.array([[2.0, 0.0, 0.0, 0.05]]))   # nobody tells the interaction service
     client.wait_state(timeout_s=10, predicate=lambda m: m["status"][0, codec.STATUS_PAYLOAD_KG] == 2.0)
-    s = stats.wait(lambda s: s["absorbed"] >= 1, timeout_s=30)
+    stats.wait(lambda s: s["absorbed"] >= 1, timeout_s=30)
     # back at rest after the sag
     q_b = client.wait_state(timeout_s=30, predicate=lambda m: np.abs(m["qd"]).max() < 1e-3)["q"][0]
+    s = stats.wait(lambda s: s["absorbed"] >= 1, timeout_s=30, fresh=True)   # counters up to the rest, not the absorption
     assert s["target_updates"] == 0, s
     assert s["absorbed"] >= 1
     assert s["payload_kg"][0] == pytest.approx(2.0, abs=0.25)
@@ -119,11 +120,11 @@ def test_on_ur5_the_friction_aware_rule_holds_still_then_follows_and_stops(servi
     client, stats, _, _ = _stack(services, session, sid, model_dir, "--model-source", "nominal", "--friction-mode", "aware",
                                  "--gain-rad-per-nm-s", "0.004,0.003,0.006,0.1,0.1,0.1", profile="ur5",
                                  thresholds="1.5,1.5,1.5,0.15,0.15,0.15")
-    assert stats.wait(lambda s: s["friction_aware"], timeout_s=10)["friction_mode"] == "aware"
+    assert stats.wait(lambda s: s["friction_aware"], timeout_s=30)["friction_mode"] == "aware"
     start = client.wait_state()
     rest = client.wait_state(timeout_s=20, predicate=lambda m: m.sim_time_s > start.sim_time_s + 3.0)
     assert np.abs(rest["q"][0] - start["q"][0]).max() < 1e-4          # 3 s at rest: no motion
-    assert stats.wait(lambda s: True)["target_updates"] == 0
+    assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0   # none up to now
     report = push(session, PushConfig(sampler_id=sid, profile="step", direction=(1.0, 0.0, 0.0), force_n=30.0,
                                       delay_s=0.2, hold_s=1.0, after_s=3.0))
     assert report["along_push_final_m"] > 0.01, report

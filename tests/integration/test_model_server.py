@@ -59,7 +59,7 @@ def test_service_over_zenoh(services, session, model_dir, tmp_path):
     # A new version of an artifact is picked up without a restart.
     v1 = meta["models"]["fixed_0kg"]["version"]
     models.save_artifact(d / "fixed_0kg", fixed_model(payload_kg=1.0, n=800, hidden=100))
-    deadline = time.monotonic() + 15
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline and (watch.version_of("fixed_0kg") or (v1,))[0] == v1:
         time.sleep(0.05)
     assert watch.version_of("fixed_0kg")[0] == v1 + 1
@@ -68,7 +68,7 @@ def test_service_over_zenoh(services, session, model_dir, tmp_path):
         predict(session, Q, model="fixed_0kg", payload_kg=0.0)   # now a 1 kg model
     assert watch.alive
     server.stop()
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30
     while watch.alive and time.monotonic() < deadline:
         time.sleep(0.02)
     assert not watch.alive

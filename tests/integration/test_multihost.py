@@ -25,7 +25,8 @@ pytestmark = [pytest.mark.integration,
               pytest.mark.skipif(not NETNS_OK, reason=f"network namespaces unavailable: {NETNS_WHY}")]
 ROUTER_CONF = "deploy/zenoh/multihost/router.json5"
 CLIENT_CONF = "deploy/zenoh/multihost/client.json5"
-SMALL = ("--generator", "uniform", "--count", "300")
+SMALL = ("--generator", "uniform")
+COUNT = 300
 ARMS = "8"
 
 
@@ -68,16 +69,17 @@ def watcher(lan):
         yield s
 
 
-def _collector(lan, out, *extra):
-    return lan["client"]("h3", "services.collector", "--dataset-dir", str(out), *SMALL, "--progress-period-s", "0.2",
+def _collector(lan, out, *extra, count=COUNT):
+    return lan["client"]("h3", "services.collector", "--dataset-dir", str(out), *SMALL, "--count", str(count),
+                         "--progress-period-s", "0.2",
                          "--shard-rows", "64", "--min-samplers", "2", *extra, name="collector")
 
 
-def _complete(col, out, timeout_s=180):
+def _complete(col, out, timeout_s=180, count=COUNT):
     assert col.proc.wait(timeout_s) == 0, col.output()[-3000:]
     report = check(out)
     assert report["ok"], report["problems"]
-    assert report["rows"] == 300
+    assert report["rows"] == count
     return read_dataset(out, columns=["posture_id", "sampler"])
 
 
@@ -101,11 +103,11 @@ def test_dataset_across_hosts_and_sampler_host_loss(net, lan, watcher, tmp_path)
     # Host h2's sampler dies (kill -9): its in-flight postures go back to the queue.
     for p in b:
         p.kill9()
-    lost = progress.wait(lambda p: p["losses"] == 1, timeout_s=5.0)
+    lost = progress.wait(lambda p: p["losses"] == 1, timeout_s=30)
     assert lost["requeued"] > 0 and "b" not in lost["per_sampler"]
     data = _complete(col, out)
     assert set(data["sampler"]) == {"a", "b"}
-    assert before["done"] < 300 and all(p.alive() for p in a)
+    assert before["done"] < COUNT and all(p.alive() for p in a)
 
 
 def _two_sampler_hosts(lan, watcher) -> StatsWatch:
@@ -130,7 +132,7 @@ def test_router_restart_is_survived_and_nothing_lost(net, lan, watcher, tmp_path
     print(f"router restarted: collection going again after {time.monotonic() - t_kill:.1f} s; "
           f"losses {after['losses']}, re-queued {after['requeued']}")
     data = _complete(col, out)
-    assert sorted(data["posture_id"].tolist()) == list(range(300))
+    assert sorted(data["posture_id"].tolist()) == list(range(COUNT))
 
 
 def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp_path):
@@ -140,9 +142,12 @@ def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp
     router's teardown of a link with unsent data takes ~10 s more); sampler a keeps working."""
     progress = _two_sampler_hosts(lan, watcher)
     out = tmp_path / "ds"
-    col = _collector(lan, out, "--preset", "fixed_0kg")
+    # Work for well beyond the drop (up to ~13 s) and b's reconnection: with 300 postures sampler a
+    # alone could finish them first, the collector gone before b rejoins.
+    count = 900
+    col = _collector(lan, out, "--preset", "fixed_0kg", count=count)
     progress.wait(lambda p: p["per_sampler"].get("b", 0) > 10, timeout_s=120)
-    a_at_cut = progress.latest["per_sampler"].get("a", 0)
+    a_at_cut = progress.wait(fresh=True, timeout_s=30)["per_sampler"].get("a", 0)   # a baseline of now, not stale
     net.link("h2", False)
     t_cut = time.monotonic()
     try:
@@ -157,7 +162,7 @@ def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp
     assert 1.5 < noticed < 30 and "b" not in lost["per_sampler"]
     # The other host kept collecting meanwhile, and was never dropped itself.
     assert lost["per_sampler"].get("a", 0) > a_at_cut + 20, (a_at_cut, lost)
-    back = progress.wait(lambda p: p["joins"] >= 3, timeout_s=30)  # a, b, and b again
+    back = progress.wait(lambda p: p["joins"] >= 3, timeout_s=60)  # a, b, and b again
     assert back["losses"] == 1
-    data = _complete(col, out)
-    assert sorted(data["posture_id"].tolist()) == list(range(300))
+    data = _complete(col, out, count=count)
+    assert sorted(data["posture_id"].tolist()) == list(range(count))

@@ -120,10 +120,10 @@ def test_a_client_from_the_protocol_document(services, hub):
         bad = list(s.get(f"ahl/{SID}/sim/static_torque", payload=b"AH", timeout=10.0))
         assert bad[0].ok is None and bad[0].err.payload.to_bytes()
         # Stats: JSON once a second; rejected is an object port -> count, rejected_total their sum.
-        st = json.loads(sim_stats.wait(lambda raw: json.loads(raw)["rejected_total"] >= 1, timeout_s=10))
+        st = json.loads(sim_stats.wait(lambda raw: json.loads(raw)["rejected_total"] >= 1, timeout_s=30))
         assert st["service"] == "sim" and st["teleports"] == 1 and st["rejected"] == {"static_torque": 1}
         assert st["rejected_total"] == 1 and st["clock_mode"] == "lockstep" and st["seq"] >= at
-        pt = json.loads(pid_stats.wait(lambda raw: True, timeout_s=10))
+        pt = json.loads(pid_stats.wait(lambda raw: json.loads(raw)["teleport_resets"] >= 1, timeout_s=30))
         assert pt["service"] == "pid" and pt["teleport_resets"] == 1 and pt["rejected_total"] == 0
         for sub in (states.sub, sim_stats.sub, pid_stats.sub):
             sub.undeclare()

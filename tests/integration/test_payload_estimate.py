@@ -65,7 +65,7 @@ def test_nominal_and_learned_models_estimate_mass_and_cog(services, session, lea
     assert est["robot_problem"] is None
     # the arm is back where it started
     client = StackClient(session, "pe")
-    assert np.isfinite(client.wait_state(timeout_s=10)["q"]).all()
+    assert np.isfinite(client.wait_state(timeout_s=30)["q"]).all()
     client.close()
 
 
@@ -74,7 +74,7 @@ def test_the_command_line(services, session, tmp_path):
     save_artifact(tmp_path / "nominal", NominalModel())
     p = services("lab.payload_estimate", "--sampler-id", "pc", "--model", str(tmp_path / "nominal"),
                  "--postures", "2", "--candidates", "300", name="payload_estimate")
-    assert p.proc.wait(120) == 0, p.output()
+    assert p.proc.wait(300) == 0, p.output()
     text = p.output()
     out = json.loads(text[text.index("{"):])
     assert out["postures"] == 2 and out["kind"] == "nominal"

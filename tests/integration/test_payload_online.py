@@ -3,6 +3,7 @@ loopback Zenoh: a 2 kg payload with an off-axis CoG put on unannounced is absorb
 refined at a second rest posture, switched in once confident, and published on its key."""
 import json
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -27,13 +28,20 @@ class PayloadKey:
         with self._lock:
             self.msgs.append(json.loads(sample.payload.to_bytes()))
 
-    def newest(self):
-        with self._lock:
-            return self.msgs[-1] if self.msgs else None
+    def wait(self, predicate, timeout_s=30.0):
+        """The newest message that satisfies predicate."""
+        deadline, msg = time.monotonic() + timeout_s, None
+        while time.monotonic() < deadline:
+            with self._lock:
+                msg = self.msgs[-1] if self.msgs else None
+            if msg is not None and predicate(msg):
+                return msg
+            time.sleep(0.02)
+        raise TimeoutError(f"no matching payload estimate; last: {msg}")
 
 
 def _teleport_and_settle(client, stats, q):
-    before = stats.wait(lambda s: True)["teleport_resets"]
+    before = stats.wait(fresh=True, timeout_s=30)["teleport_resets"]
     epoch = client.newest()["status"][0, codec.STATUS_EPOCH]
     client.teleport(q[None])
     client.wait_state(timeout_s=30, predicate=lambda m: m["status"][0, codec.STATUS_EPOCH] > epoch)
@@ -47,16 +55,16 @@ def test_payload_estimated_online_and_switched_without_moving_the_arm(services, 
     services("services.interaction", "--sampler-id", sid, "--thresholds-nm", THRESHOLDS, "--model-source", "nominal",
              "--payload-mode", "estimated", "--declared-payload-kg", "0", name=f"interaction-{sid}")
     for key in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.interaction_alive(sid)):
-        wait_alive(session, key)
+        wait_alive(session, key, 90)
     client = StackClient(session, sid)
-    client.wait_state(timeout_s=20)
+    client.wait_state(timeout_s=30)
     stats = StatsWatch(session, keys.interaction_stats(sid))
     payload = PayloadKey(session, sid)
     _teleport_and_settle(client, stats, Q0)
-    assert stats.wait(lambda s: True)["target_updates"] == 0
+    assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0
     # Put the payload on, telling nobody: the arm sags, the PID recovers, the service absorbs it.
     client.payload(TRUE[None])
-    s = stats.wait(lambda s: s["absorbed"] >= 1 and s["payload_est_postures"] >= 1, timeout_s=30)
+    s = stats.wait(lambda s: s["absorbed"] >= 1 and s["payload_est_postures"] >= 1, timeout_s=60)
     assert s["target_updates"] == 0, s
     # absorbed from one tick at rest (the PID still recovering the sag: within 0.25 kg, as the inferred
     # mode); the row averaged once still gives the mass (one posture determines it)
@@ -65,7 +73,7 @@ def test_payload_estimated_online_and_switched_without_moving_the_arm(services, 
     assert s["payload_est_in_use"] == 0.0                                  # not yet confident
     # A second rest posture (a person guiding it there; here a teleport): confident, switched in.
     _teleport_and_settle(client, stats, Q1)
-    s = stats.wait(lambda s: s["payload_est_in_use"] == 1.0, timeout_s=30)
+    s = stats.wait(lambda s: s["payload_est_in_use"] == 1.0, timeout_s=60)
     assert s["target_updates"] == 0, s
     assert s["payload_switches"] >= 1 and s["payload_est_postures"] >= 2
     # The ideal simulator's torque at rest is the nominal model's: close to exact (settle and
@@ -73,7 +81,8 @@ def test_payload_estimated_online_and_switched_without_moving_the_arm(services, 
     assert s["payload_est_mass_kg"] == pytest.approx(2.0, abs=0.02)
     np.testing.assert_allclose([s["payload_est_cog_x_m"], s["payload_est_cog_y_m"], s["payload_est_cog_z_m"]],
                                TRUE[1:], atol=5e-3)
-    msg = payload.newest()
+    # the estimate's key is published after the stats of the same loop pass: wait for the switch there too
+    msg = payload.wait(lambda m: m["arms"][0]["in_use"])
     arm = msg["arms"][0]
     assert msg["sampler_id"] == sid and arm["in_use"] and arm["confident"]
     np.testing.assert_allclose(arm["in_use_cog_m"], TRUE[1:], atol=5e-3)
@@ -83,4 +92,4 @@ def test_payload_estimated_online_and_switched_without_moving_the_arm(services, 
     assert replies and replies[0]["arms"][0]["in_use"]
     # the arm did not move by itself: still at Q1 (within the PID's hold), no target ever sent
     assert np.abs(client.newest()["q"][0] - Q1).max() < 5e-3
-    assert stats.wait(lambda s: True)["target_updates"] == 0
+    assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0

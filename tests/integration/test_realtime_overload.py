@@ -4,6 +4,8 @@ An overloaded loop (more arms than one control period of wall time can step) run
 wall clock; every state is still one control period after the previous one, and the overload is
 reported. Beside a CPU hog on both cores a one-arm stack keeps running and holding its posture, and
 what it reports is what its states show."""
+import time
+
 import numpy as np
 import pytest
 
@@ -34,7 +36,12 @@ def test_an_overloaded_loop_slips_and_says_so(services, session):
     assert stats["missed_deadlines"] > 0 and stats["overload_events"] >= 1
     tap = Tap(session, keys.sim_state(sid))
     tap.on = True
-    StackClient(session, sid).wait_state(timeout_s=30, after_seq=stats["seq"] + 40)
+    # Until the tap itself holds enough states (its subscription takes a moment to reach the router, and
+    # the stats may be late: a seq counted from them may be past before the tap receives anything).
+    deadline = time.monotonic() + 60
+    while len(tap.raw) < 50:
+        assert time.monotonic() < deadline, f"the tap got {len(tap.raw)} states in 60 s"
+        time.sleep(0.02)
     tap.on = False
     seq, t = _contiguous(tap.decoded(Kind.STATE))
     assert len(seq) > 10
@@ -51,12 +58,12 @@ def test_beside_a_cpu_hog_a_stack_keeps_running_and_holding(services, session):
     start_stack(services, session, sid, "--clock-mode", "realtime")
     c = StackClient(session, sid)
     c.teleport(Q_A[None])
-    first = c.wait_state(timeout_s=20, predicate=lambda m: m["status"][0, 0] >= 1 and np.abs(m["qd"]).max() < 1e-3)
+    first = c.wait_state(timeout_s=60, predicate=lambda m: m["status"][0, 0] >= 1 and np.abs(m["qd"]).max() < 1e-3)
     watch = StatsWatch(session, keys.sim_stats(sid))
     s1 = watch.wait(lambda s: s["seq"] > first.seq + 500, timeout_s=60)
     s2 = watch.wait(lambda s: s["seq"] > s1["seq"] + 1000, timeout_s=60)
     # What the stats say is what the states show: ticks per wall second, one period each.
-    last = c.wait_state(timeout_s=20)
+    last = c.wait_state(timeout_s=30)
     assert last.sim_time_s == pytest.approx(last.seq * PERIOD_S)
     assert s2["realtime_factor"] == pytest.approx(s2["rate_hz"] * PERIOD_S)
     assert s2["overloaded"] == (s2["realtime_factor"] < 0.95)

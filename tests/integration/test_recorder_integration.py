@@ -1,6 +1,7 @@
 """Recorder and replay as real processes over loopback Zenoh, read back with rerun.chunk.RrdReader."""
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -14,6 +15,7 @@ import zenoh
 
 from shared import codec, keys
 from shared.codec import Kind
+from lab.harness import StatsWatch
 from shared.stack_client import wait_alive
 from shared.zenoh_cli import zenoh_config
 
@@ -106,10 +108,16 @@ def start_recorder(procs, endpoint, tmp, name="recorder", *extra):
     return p, rrd, stats
 
 
+def _recorded(rec_stats: dict, port: str) -> int:
+    """Rows of a port of sampler s0 the recorder has written so far (its stats message)."""
+    return rec_stats["samplers"].get("s0", {}).get("rows", {}).get(port, 0)
+
+
 def test_recorded_rows_equal_published_messages_and_replay_republishes_them(stack, tmp_path):
     procs, endpoint, session = stack
     rec, rrd, stats_path = start_recorder(procs, endpoint, tmp_path)
     wait_alive(session, keys.alive("s0", "recorder"), 60)
+    rec_watch = StatsWatch(session, keys.recorder_stats())
 
     # Our own count of what is published, from the same moment on.
     counts = {"state": [], "torque": []}
@@ -117,21 +125,30 @@ def test_recorded_rows_equal_published_messages_and_replay_republishes_them(stac
             session.declare_subscriber(keys.pid_torque("s0"), lambda s: counts["torque"].append(s.payload.to_bytes()))]
     sim = procs.start("sim", "services.sim", "--connect", endpoint, "--sampler-id", "s0", "--arms", "2")
     pid = procs.start("pid", "services.pid", "--connect", endpoint, "--sampler-id", "s0")
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 120
     while len(counts["torque"]) < 1500:
         assert time.monotonic() < deadline, f"stack too slow: {len(counts['torque'])} torques"
         assert sim.poll() is None and pid.poll() is None, procs.log("sim") + procs.log("pid")
         time.sleep(0.05)
     assert procs.stop(sim) == 0
     assert procs.stop(pid) == 0
-    # The publishers are gone: wait until our counts stop moving (nothing more in flight).
+    # The publishers are gone. First the simulator's last state (the seq of its final stats, in its log)
+    # has reached us, then our counts stop moving (the PID's answers to the last states).
+    final_seq = json.loads(re.search(r"simulator stopped: (\{.*\})", procs.log("sim")).group(1))["seq"]
+    deadline = time.monotonic() + 60
+    while not counts["state"] or codec.decode(counts["state"][-1], Kind.STATE).seq != final_seq:
+        assert time.monotonic() < deadline, f"the simulator's last state (seq {final_seq}) never came"
+        time.sleep(0.02)
     last, still_since = None, time.monotonic()
-    while time.monotonic() - still_since < 0.3:
+    while time.monotonic() - still_since < 1.0:
         now = (len(counts["state"]), len(counts["torque"]))
         if now != last:
             last, still_since = now, time.monotonic()
         time.sleep(0.02)
     n_state, n_torque = len(counts["state"]), len(counts["torque"])
+    # Stop the recorder once it has written (not merely received) as many rows as we counted.
+    rec_watch.wait(lambda r: _recorded(r, "state") >= n_state and _recorded(r, "torque") >= n_torque, timeout_s=60)
+    rec_watch.close()
     assert procs.stop(rec) == 0, procs.log("recorder")
     for s in subs:
         s.undeclare()
@@ -152,8 +169,8 @@ def test_recorded_rows_equal_published_messages_and_replay_republishes_them(stac
     sub2 = session.declare_subscriber(keys.pid_torque("r0"), lambda s: tq.append(s.payload.to_bytes()))
     rp = procs.start("replay", "services.recorder.replay", "--recording", str(rrd), "--sampler-id", "s0", "--as-sampler-id", "r0",
                      "--connect", endpoint, "--wait-subscriber-s", "30")
-    assert rp.wait(120) == 0, procs.log("replay")
-    deadline = time.monotonic() + 20
+    assert rp.wait(300) == 0, procs.log("replay")
+    deadline = time.monotonic() + 60
     while len(got) < n_state or len(tq) < n_torque:
         assert time.monotonic() < deadline, (len(got), n_state, len(tq), n_torque)
         time.sleep(0.05)
@@ -177,6 +194,7 @@ def test_recorder_survives_malformed_messages_and_counts_them(stack, tmp_path):
     procs, endpoint, session = stack
     rec, rrd, stats_path = start_recorder(procs, endpoint, tmp_path, "rec_bad", "--pose-rate-hz", "0")
     wait_alive(session, keys.alive("s0", "recorder"), 60)
+    rec_watch = StatsWatch(session, keys.recorder_stats())
     opts = dict(congestion_control=zenoh.CongestionControl.BLOCK)
     pubs = {fn: session.declare_publisher(fn("s0"), **opts)
             for fn in (keys.sim_state, keys.pid_torque, keys.pid_target, keys.sim_wrench, keys.sim_payload,
@@ -194,6 +212,9 @@ def test_recorder_survives_malformed_messages_and_counts_them(stack, tmp_path):
         pubs[fn].put(raw)
     for i in range(10):
         pubs[keys.sim_state].put(codec.encode(Kind.STATE, i, 0.002 * i, *(np.zeros((1, 6)),) * 4))
+    # Stop the recorder once it has handled all of it (its stats), not merely once it was sent.
+    rec_watch.wait(lambda r: r["rejected_total"] >= 1000 and _recorded(r, "state") >= 10, timeout_s=60)
+    rec_watch.close()
     assert rec.poll() is None, procs.log("rec_bad")
     assert procs.stop(rec) == 0, procs.log("rec_bad")
     stats = json.loads(stats_path.read_text())

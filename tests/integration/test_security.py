@@ -2,7 +2,6 @@
 at the router. Certificates and passwords are generated into the test's tmp dir."""
 import json
 import subprocess
-import threading
 import time
 
 import numpy as np
@@ -67,7 +66,7 @@ def _refused(conf) -> bool:
 
 
 def test_no_or_wrong_credentials_cannot_connect(secure):
-    assert not _refused(_conf(secure, "observer", wait_ms=3000))  # the right password works
+    assert not _refused(_conf(secure, "observer", wait_ms=20000))  # the right password works
     assert _refused(_conf(secure, "observer", password="wrong", wait_ms=1500))
     no_user = _conf(secure, "observer", wait_ms=1500)
     no_user.insert_json5("transport/auth/usrpwd", "{}")
@@ -81,23 +80,25 @@ def test_no_or_wrong_credentials_cannot_connect(secure):
 class _Inbox:
     def __init__(self, session, key):
         self.got = []
-        self.event = threading.Event()
         self.sub = session.declare_subscriber(key, self._on)
 
     def _on(self, sample):
         self.got.append(sample.payload.to_bytes())
-        self.event.set()
 
 
-def _put_until_seen(session, key, inboxes, payload, timeout_s=10.0) -> bool:
-    """Put repeatedly (declarations take a moment to reach the router) until every inbox saw it."""
+def _put_until_seen(session, key, inboxes, payload, timeout_s=30.0) -> bool:
+    """Put repeatedly (declarations take a moment to reach the router) until every inbox saw this
+    payload (not merely something: an earlier put may still be arriving)."""
     inboxes = inboxes if isinstance(inboxes, (list, tuple)) else [inboxes]
     pub = session.declare_publisher(key)
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         pub.put(payload)
-        if all(box.event.wait(0.1) for box in inboxes):
-            return True
+        again = time.monotonic() + 0.1
+        while time.monotonic() < again:
+            if all(payload in box.got for box in inboxes):
+                return True
+            time.sleep(0.005)
     return False
 
 
@@ -109,17 +110,22 @@ def test_roles_at_the_router(secure):
         at_obs = _Inbox(obs, keys.pid_target(SID))
         # The collector's target reaches the PID (and the observer, who may read everything).
         assert _put_until_seen(col, keys.pid_target(SID), [at_pid, at_obs], target)
-        at_pid.event.clear()
         n = len(at_pid.got)
         n_obs = len(at_obs.got)
         # An observer's put and a sampler's put on the target key are dropped at the router: the
         # put returns normally, nothing arrives (checked at the receiver, after a collector put
-        # sent later on the same key has arrived, so nothing is merely late).
+        # sent later on the same key has arrived, so nothing is merely late: and sent only once the
+        # router has handled the forbidden puts, as it handles one session's messages in order).
         # (session.put, not a declared publisher: that one would not even send without a matching
         # subscriber declared to it, and here the router itself must drop the message.)
         for who in (obs, sim):
             for _ in range(20):
                 who.put(keys.pid_target(SID), b"forbidden")
+        # What the sampler sent after them (its own state: a put too, so not ahead of them) has reached
+        # the router; the observer's, its subscription to that state (a declaration: those go at a
+        # higher priority, so this orders the observer's puts only once they have left its session).
+        after = _Inbox(obs, keys.sim_state(SID))
+        assert _put_until_seen(sim, keys.sim_state(SID), after, b"after the forbidden puts")
         marker = codec.encode(Kind.TARGET, 8, 0.0, Q)
         assert _put_until_seen(col, keys.pid_target(SID), at_pid, marker)
         assert b"forbidden" not in at_pid.got[n:]
@@ -134,7 +140,6 @@ def test_roles_at_the_router(secure):
         assert _put_until_seen(sim, keys.sim_state(SID), own, b"own state")  # its own state is fine
         for _ in range(20):
             sim.put(keys.sim_state("other"), b"x")
-        own.event.clear()
         assert _put_until_seen(sim, keys.sim_state(SID), own, b"own state, later")
         assert not at_obs_state.got
         # An observer cannot query the simulator either.
@@ -158,7 +163,7 @@ def test_full_sampling_flow_under_the_profile(secure, tmp_path):
         col = start("services.collector", "collector", "--dataset-dir", out, "--generator", "uniform", "--count", "40",
                     "--preset", "random_0_5kg", "--progress-period-s", "0", "--shard-rows", "16")
         procs.append(col)
-        assert col.proc.wait(120) == 0, col.output()[-3000:]
+        assert col.proc.wait(300) == 0, col.output()[-3000:]
         report = check(out)
         assert report["ok"] and report["rows"] == 40, report
     finally:
@@ -200,12 +205,12 @@ def test_hand_guiding_demo_under_the_profile(secure, tmp_path):
                           "--force-n", "30", "--delay-s", "0.2", "--hold-s", "1.0", "--after-s", "2.0",
                           "--min-follow-m", "0.01", "--log-level", "WARNING")
             procs.append(push)
-            assert push.proc.wait(60) == 0, push.output()[-3000:]
+            assert push.proc.wait(180) == 0, push.output()[-3000:]
             report = json.loads(push.output()[push.output().index("{"):])
             assert report["along_push_final_m"] > 0.01 and report["stopped"], report
-            s = stats.wait(lambda s: s["target_updates"] > 10)
+            s = stats.wait(lambda s: s["target_updates"] > 10, timeout_s=60)
             rec = StatsWatch(op, keys.recorder_stats()).wait(
-                lambda r: r["samplers"].get(SID, {}).get("rows", {}).get("state", 0) > 500, timeout_s=20)
+                lambda r: r["samplers"].get(SID, {}).get("rows", {}).get("state", 0) > 500, timeout_s=60)
             assert rec["rejected_total"] == 0
             client.close()
             stats.close()
@@ -221,18 +226,18 @@ class _Replier:
         self.q = [session.declare_queryable(k, lambda q, lab=label: q.reply(q.key_expr, lab)) for k in keys_]
 
 
-def _labels(session, key, timeout_s=1.0) -> list[bytes]:
+def _labels(session, key, timeout_s=5.0) -> list[bytes]:
     return [r.ok.payload.to_bytes() for r in session.get(key, target=zenoh.QueryTarget.ALL, timeout=timeout_s)
             if r.ok is not None]
 
 
-def _asked_until(session, key, label, timeout_s=10.0) -> list[bytes]:
-    """Query (every queryable) until the legitimate label answers; returns every label seen then."""
+def _asked_until(session, key, label, timeout_s=30.0) -> list[bytes]:
+    """Query (every queryable) until the legitimate label answers; returns every label seen then and
+    in one more query."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         got = _labels(session, key)
         if label in got:
-            time.sleep(0.3)            # late declarations have had their time: ask once more
             return got + _labels(session, key)
         time.sleep(0.1)
     raise TimeoutError(f"{key}: the legitimate replier never answered")
@@ -251,18 +256,28 @@ def test_rogue_repliers_are_never_asked(secure):
                   _Replier(human, [static, *model_keys], b"rogue")]
         obs_token = obs.liveliness().declare_token(keys.model_alive())        # not the observer's to hold
         legit = [_Replier(sim, [static], b"sim"), _Replier(server, model_keys, b"server")]
+        # Every rogue declaration has reached the router (which handles one session's messages in
+        # order): a put each rogue sent after them has, and an observer subscription declared after
+        # its own queryables and token, which that put reached.
+        for who, key in ((pid, keys.pid_stats(SID)), (human, keys.sim_wrench(SID))):
+            assert _put_until_seen(who, key, _Inbox(obs, key), b"after the declarations"), key
         assert set(_asked_until(op, static, b"sim")) == {b"sim"}
         for k in model_keys:
             assert set(_asked_until(inter, k, b"server")) == {b"server"}, k
         # The model server's token: only the model server's own counts.
         assert list(inter.liveliness().get(keys.model_alive(), timeout=1.0)) == []
         token = server.liveliness().declare_token(keys.model_alive())
-        wait_alive(inter, keys.model_alive(), 10)
+        wait_alive(inter, keys.model_alive(), 30)
         token.undeclare()
         obs_token.undeclare()
         for r in rogues + legit:
             for q in r.q:
                 q.undeclare()
+
+
+# a key each role may put (deploy/zenoh/secure/profile.py), by user name less "-<sid>"
+OWN_KEY = {"interaction": keys.interaction_stats, "human": keys.sim_wrench, "model-server": lambda sid: keys.model_stats(),
+           "recorder": lambda sid: keys.recorder_stats(), "replay": keys.sim_state}
 
 
 @pytest.mark.parametrize("user, key_fn", [
@@ -272,14 +287,18 @@ def test_rogue_repliers_are_never_asked(secure):
 def test_each_new_role_puts_only_its_own_keys(secure, user, key_fn):
     key = key_fn(SID)
     with zenoh.open(_conf(secure, user)) as who, zenoh.open(_conf(secure, "collector")) as col, \
-            zenoh.open(_conf(secure, f"sim-{SID}")) as sim, zenoh.open(_conf(secure, f"pid-{SID}")) as pid:
+            zenoh.open(_conf(secure, f"sim-{SID}")) as sim, zenoh.open(_conf(secure, f"pid-{SID}")) as pid, \
+            zenoh.open(_conf(secure, "observer")) as obs:
         receiver = pid if key_fn is keys.pid_target else sim
         at = _Inbox(receiver, key)
         # First the receiver's subscription is known at the router (an allowed put arrives) ...
         assert _put_until_seen(col, key, at, b"allowed")
         for _ in range(20):
             who.put(key, b"forbidden")
-        # ... and an allowed put sent after the forbidden ones arrives: nothing earlier is late.
-        at.event.clear()
+        # ... the router has handled them (a put of its own key that `who` sent after them has reached
+        # an observer: one session's messages are handled in order) ...
+        own = OWN_KEY[user.removesuffix(f"-{SID}")](SID)
+        assert _put_until_seen(who, own, _Inbox(obs, own), b"after the forbidden puts"), own
+        # ... and an allowed put sent after that arrives: nothing earlier is late.
         assert _put_until_seen(col, key, at, b"allowed, later")
         assert b"forbidden" not in at.got

@@ -25,10 +25,10 @@ def _settled(client, after_seq, ticks=400):
 def test_lockstep_reaches_posture_with_static_torque(services, session):
     start_stack(services, session, "lk", "--arms", "2")
     c = StackClient(session, "lk")
-    start = c.wait_state()
+    start = c.wait_state(timeout_s=30)
     payload = np.array([[0.0, 0, 0, 0.05], [3.0, 0.0, 0.02, 0.06]])
     c.payload(payload)
-    c.wait_state(predicate=lambda m: m["status"][1, 1] == 3.0)
+    c.wait_state(timeout_s=30, predicate=lambda m: m["status"][1, 1] == 3.0)
     q = np.vstack([Q_A, Q_A + [0.3, 0.2, -0.3, 0.2, 0.1, 0.0]])
     c.teleport(q)
     m = _settled(c, start.seq)
@@ -46,14 +46,14 @@ def test_realtime_clock_tracks_wall_clock(services, session):
     start_stack(services, session, "rt", "--clock-mode", "realtime")
     watch = StatsWatch(session, keys.sim_stats("rt"))
     c = StackClient(session, "rt")
-    first = c.wait_state()
+    first = c.wait_state(timeout_s=30)
     t0 = time.monotonic()
     # Run a few seconds of wall time, then compare the simulator's clock with it.
-    last = c.wait_state(timeout_s=20, predicate=lambda m: time.monotonic() - t0 > 3.0)
+    last = c.wait_state(timeout_s=30, predicate=lambda m: time.monotonic() - t0 > 3.0)
     wall = time.monotonic() - t0
     sim = last.sim_time_s - first.sim_time_s
     assert abs(sim - wall) < 0.15 * wall, (sim, wall)
-    stats = watch.wait(lambda s: s["tick"] > 1000)
+    stats = watch.wait(lambda s: s["tick"] > 1000, timeout_s=60)
     assert stats["clock_mode"] == "realtime" and not stats["braked"]
     assert stats["latency_p50_us"] is not None
 
@@ -102,13 +102,13 @@ def test_garbage_on_every_key_is_counted_and_ignored(services, session):
         for reply in session.get(keys.sim_static_torque("gb"), payload=raw, timeout=5.0):
             errors += reply.ok is None
     assert errors == n
-    s = sim_stats.wait(lambda s: s["rejected_total"] >= 5 * n)
+    s = sim_stats.wait(lambda s: s["rejected_total"] >= 5 * n, timeout_s=60)
     assert s["rejected"] == {"torque": n, "teleport": n, "payload": n, "wrench": n, "static_torque": n}
-    p = pid_stats.wait(lambda s: s["rejected_total"] >= 2 * n)
+    p = pid_stats.wait(lambda s: s["rejected_total"] >= 2 * n, timeout_s=60)
     assert p["rejected"] == {"target": n, "state": n}
     assert sim.alive() and pid.alive()
     # Still running, acting on none of it: same posture, no teleport, no payload, no push.
-    after = c.wait_state(predicate=lambda m: m.seq > before.seq + 200)
+    after = c.wait_state(timeout_s=30, predicate=lambda m: m.seq > before.seq + 200)
     np.testing.assert_allclose(after["q"], before["q"], atol=1e-4)  # still settling by ~1e-6
     np.testing.assert_array_equal(after["status"], before["status"])
     assert s["teleports"] == 1 and s["payload_changes"] == 0 and s["wrench_changes"] == 0
@@ -117,13 +117,18 @@ def test_garbage_on_every_key_is_counted_and_ignored(services, session):
 def test_commands_take_effect_at_the_tick_they_name(services, session):
     """A TELEPORT, a PAYLOAD and a TARGET whose header seq names a later tick apply exactly there."""
     start_stack(services, session, "tb")
+    sim_stats = StatsWatch(session, keys.sim_stats("tb"))
     c = StackClient(session, "tb", keep_states=True)
-    now = c.wait_state()
-    at = now.seq + 400
+    now = c.wait_state(timeout_s=30)
+    # Far enough ahead that the commands reach the simulator before that tick even on loaded cores
+    # (a lockstep stack runs thousands of ticks a second); checked below on its stats.
+    at = now.seq + 5000
     c.payload(np.array([[1.5, 0.0, 0.0, 0.05]]), seq=at)
     c.teleport(Q_A[None], seq=at)
     c.target((Q_A + 0.02)[None], seq=at + 200)
-    c.wait_state(timeout_s=30, predicate=lambda m: m.seq > at + 600)
+    c.wait_state(timeout_s=60, predicate=lambda m: m.seq > at + 600)
+    # both simulator commands came before their tick and waited for it (none was late)
+    assert sim_stats.wait(lambda s: s["seq"] > at, timeout_s=30)["scheduled_commands"] == 2
     states = []
     while not c.kept.empty():
         states.append(codec.decode(c.kept.get()))
