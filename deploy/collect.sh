@@ -15,6 +15,9 @@ trap '"$ROOT/deploy/ahl" stop-all >/dev/null' EXIT
 "$ROOT/deploy/ahl" hub start >/dev/null
 for n in $(seq 0 $((samplers - 1))); do "$ROOT/deploy/ahl" stack start "s$n" --arms "$arms" >/dev/null; done
 if [ -n "${AHL_RECORD:-}" ]; then "$ROOT/deploy/ahl" record s0 "$AHL_RECORD" >/dev/null; fi
+# An arm with joint friction (every profile but ideal) is rested at from both sides: each row is the
+# centre of the friction band, with its half-width (docs/data.md). Flags given win over this.
+SIDES=(--sides 2); [ "${AHL_PROFILE:-ur5}" = ideal ] && SIDES=()
 "$PY" -m services.collector --connect "tcp/127.0.0.1:$AHL_HUB_PORT" --preset "$preset" \
-  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "$@"
+  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "${SIDES[@]}" "$@"
 "$PY" -m lab.datacheck "$DATA/$preset"

@@ -319,7 +319,8 @@ class RogueSampleReplier(_Closing):
                 meta[:, codec.META_TOKEN] = msg["meta"][:, codec.META_TOKEN]
                 meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = 100, 1
                 meta[:, codec.META_SAMPLE_APPROACH] = msg["meta"][:, codec.META_ASSIGN_APPROACH]
-                self._pub.put(codec.encode(Kind.SAMPLES, 1, 0.0, msg["q"], tau, np.full((n, 6), self._value), pay, meta))
+                self._pub.put(codec.encode(Kind.SAMPLES, 1, 0.0, msg["q"], tau, np.full((n, 6), self._value), pay, meta,
+                                           np.full((n, 6), -1.0)))
                 self.answered += n
 
     def close(self):

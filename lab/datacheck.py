@@ -30,8 +30,10 @@ import pyarrow as pa
 
 from shared import dataset as ds
 from shared.dataset import (
+    BAND_COLUMNS,
     COLUMNS,
     content_hash,
+    get_band,
     get_q,
     get_tau,
     get_tau_static,
@@ -58,17 +60,33 @@ def _per_joint(v) -> np.ndarray:
     return np.where(np.isfinite(a), np.abs(a), 0.0) if a.size == 6 else np.zeros(6)
 
 
+def _profile_fields(robot: dict | None):
+    """get(field) -> (6,) of a robot description's profile (nested or flat), or None without one."""
+    prof = (robot or {}).get("profile") if isinstance(robot, dict) else None
+    if not isinstance(prof, dict):
+        return None
+    nested = {**(prof.get("joints") or {}), **(prof.get("sensing") or {})} if isinstance(prof.get("joints"), dict) else {}
+    return lambda k: _per_joint(prof.get(k, nested.get(k, 0.0)))
+
+
 def profile_allowance(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
     """Per row and joint (N, 6) [Nm]: how far the dataset's robot profile lets a settled measurement
     lie from the static torque (see the module docstring). 0 for the ideal robot."""
-    prof = (robot or {}).get("profile") if isinstance(robot, dict) else None
-    if not isinstance(prof, dict):
+    get = _profile_fields(robot)
+    if get is None:
         return np.zeros_like(tau_static)
-    nested = {**(prof.get("joints") or {}), **(prof.get("sensing") or {})} if isinstance(prof.get("joints"), dict) else {}
-    get = lambda k: _per_joint(prof.get(k, nested.get(k, 0.0)))
     friction = np.maximum.reduce([get("coulomb_nm"), get("stiction_nm"), get("frictionloss_nm")])
     fixed = friction + get("torque_offset_nm") + get("torque_quantum_nm") + NOISE_SIGMAS * get("torque_noise_std_nm")
     return fixed[None, :] + get("torque_gain_error")[None, :] * np.abs(tau_static)
+
+
+def sensed_static(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
+    """(N, 6) [Nm]: what the dataset's robot's torque sensing reports of the static torque (gain
+    error and offset; the static torque itself for the ideal robot): the centre of the friction band."""
+    get = _profile_fields(robot)
+    if get is None:
+        return tau_static
+    return (1.0 + get("torque_gain_error"))[None, :] * tau_static + get("torque_offset_nm")[None, :]
 
 
 def read_shards(path, columns=COLUMNS):
@@ -122,10 +140,16 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
     extra = np.setdiff1d(unique, np.arange(total))
     if extra.size:
         problems.append(f"{extra.size} ids outside 0..{total - 1}")
-    numeric = [c for c in COLUMNS if data[c].dtype.kind == "f"]
+    two_sided = (manifest.get("config") or {}).get("sides", 1) == 2
+    numeric = [c for c in COLUMNS if data[c].dtype.kind == "f" and (two_sided or c not in BAND_COLUMNS)]
     nan_cols = [c for c in numeric if np.isnan(data[c]).any()]
     if nan_cols:
         problems.append(f"NaN in {nan_cols}")
+    band = get_band(data)
+    if two_sided and (band < 0).any():
+        problems.append(f"{int((band < 0).any(axis=1).sum())} rows with a negative friction band")
+    if not two_sided and np.isfinite(band).any():
+        problems.append("a one-sided dataset with friction band values")
     q, tau, static = get_q(data), get_tau(data), get_tau_static(data)
     outside = ~in_workspace(q, tol_rad=WORKSPACE_TOL_RAD)
     if outside.any():
@@ -160,6 +184,13 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
         "noise_floor_rms_nm": np.sqrt((err ** 2).mean(axis=0)).round(6).tolist() if len(err) else None,
         "noise_floor_max_nm": np.abs(err).max(axis=0).round(6).tolist() if len(err) else None,
         "tau_static_tol_nm": tau_static_tol_nm, "tau_static_off_rows": int(off.any(axis=1).sum()),
+        # where in the friction band the rows sit: mean of (tau - tau_static) sign(tau_static) per joint,
+        # and the same against what the sensing reports of the static torque (the band's centre)
+        "gravity_side_bias_nm": (((tau - static) * np.sign(static))[settled]).mean(axis=0).round(4).tolist()
+        if settled.any() else None,
+        "friction_side_bias_nm": (((tau - sensed_static(manifest.get("robot"), static)) * np.sign(static))[settled])
+        .mean(axis=0).round(4).tolist() if settled.any() else None,
+        "band_half_width_median_nm": np.median(band, axis=0).round(4).tolist() if two_sided and len(band) else None,
         "tau_min_nm": tau.min(axis=0).round(3).tolist(), "tau_max_nm": tau.max(axis=0).round(3).tolist(),
         "payload_kg": [float(data["payload_kg"].min()), float(data["payload_kg"].max())],
         "unreadable_shards": [str(p) for p, _ in bad_shards], "quarantined": moved,
@@ -184,6 +215,11 @@ def print_report(r: dict) -> None:
         print("  joint            " + "".join(f"{j:>10}" for j in range(1, 7)))
         print("  |tau-static| RMS " + "".join(f"{v:10.5f}" for v in r["noise_floor_rms_nm"]))
         print("  |tau-static| max " + "".join(f"{v:10.5f}" for v in r["noise_floor_max_nm"]))
+    if r.get("gravity_side_bias_nm") is not None:
+        print("  gravity-side bias" + "".join(f"{v:10.5f}" for v in r["gravity_side_bias_nm"]))
+        print("  friction-side    " + "".join(f"{v:10.5f}" for v in r["friction_side_bias_nm"]))
+    if r.get("band_half_width_median_nm") is not None:
+        print("  band half-width  " + "".join(f"{v:10.5f}" for v in r["band_half_width_median_nm"]))
     print("  tau min [Nm]     " + "".join(f"{v:10.2f}" for v in r["tau_min_nm"]))
     print("  tau max [Nm]     " + "".join(f"{v:10.2f}" for v in r["tau_max_nm"]))
 

@@ -9,12 +9,15 @@ max - min of the recorded torque over the repeats; the noise part is measured al
 one and the same approach (spread from sensor noise alone).
 
     python -m lab.friction_band --profile ur5 [--postures 256] [--repeats 8] [--out FILE.json]
+    python -m lab.friction_band --profile ur5 --where uniform_0kg uniform_5kg ...   # whole presets
 
 The band is the noise floor of this profile's datasets: a learner cannot predict from q alone which
-end of the band a sample sits at. ``gravity_slope`` per joint is the regression slope of the recorded
-torque on the exact static torque (None where the static torque does not vary): above 1, the recorded
-torque leans to the gravity side of the band (the PID starts each posture with its integrator at
-zero, so the arm first sags and arrives against gravity, whatever the approach velocity).
+end of the band a sample sits at (a two-sided dataset records the band's centre instead: docs/data.md).
+``gravity_slope`` per joint is the regression slope of the recorded torque on the exact static torque
+(None where the static torque does not vary): above 1 + the sensing gain error, the recorded torque
+leans to the gravity side of the band (as when the PID restarts each posture with its integrator at
+zero: the arm first sags and arrives against gravity, whatever the approach velocity; the profiles
+with friction restart it holding the static torque instead).
 """
 from __future__ import annotations
 
@@ -56,7 +59,7 @@ def band(profile: str, postures: int = 256, repeats: int = 8, seed: int = 41, ar
     offset = (tau[:, 0] - static[:, 0]).mean(axis=1)                    # band centre vs exact static torque
     ts, tr = static[:, 0].reshape(-1, 6), tau[:, 0].reshape(-1, 6)
     var = ts.var(axis=0)
-    # > 1: the recorded torque leans to the gravity side of the band (the arm arrives against gravity)
+    # > 1 + gain error: the recorded torque leans to the gravity side of the band
     slope = np.where(var > 1e-6, ((ts - ts.mean(0)) * (tr - tr.mean(0))).mean(0) / np.maximum(var, 1e-12), np.nan)
     r = lambda a, f: np.round(f(a, axis=0), 4).tolist()                 # noqa: E731
     return dict(profile=profile, postures=postures, repeats=repeats, seed=seed, approach_speed_radps=rule.approach_speed_radps,
@@ -68,6 +71,27 @@ def band(profile: str, postures: int = 256, repeats: int = 8, seed: int = 41, ar
                 gravity_slope=[None if not np.isfinite(v) else round(float(v), 4) for v in slope])
 
 
+def where_rows_sit(profile: str, preset: str, sides: int, arms: int = 256) -> dict:
+    """A whole collector preset sampled in process (one-sided or two-sided): simulated time per
+    posture, the unsettled share and, per joint over the settled rows, the gravity-side bias (mean of
+    (tau - tau_static) sign(tau_static)) and the friction-side bias (the same against what the
+    profile's sensing reports of the static torque, (1 + gain) tau_static + offset: the band's centre)."""
+    from lab.sampling_reference import sample_in_process
+    from shared.ur5.profiles import profile as robot_profile
+    prof = robot_profile(profile)
+    cfg = CollectorConfig.with_preset({"preset": preset, "sides": sides})
+    rows, wall = sample_in_process(cfg, SimConfig(profile=profile), arms=arms)
+    r = [rows[i] for i in sorted(rows)]
+    tau, static = np.array([x["tau"] for x in r]), np.array([x["tau_static"] for x in r])
+    ok, ticks = np.array([x["settled"] for x in r]), np.array([x["settle_ticks"] for x in r])
+    sensed = (1 + np.asarray(prof.torque_gain_error)) * static + np.asarray(prof.torque_offset_nm)
+    side = lambda ref: np.round(((tau - ref) * np.sign(static))[ok].mean(axis=0), 4).tolist()  # noqa: E731
+    return dict(profile=profile, preset=preset, sides=sides, postures=len(r), loop_wall_s=wall,
+                simulated_s_per_posture=float(ticks.mean() * prof.control_period_s),
+                unsettled_fraction=float((~ok).mean()), gravity_side_bias_nm=side(static),
+                friction_side_bias_nm=side(sensed))
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.friction_band", description=__doc__.splitlines()[0])
     p.add_argument("--profile", choices=PROFILE_NAMES, default="ur5")
@@ -76,7 +100,25 @@ def main(argv=None) -> int:
     p.add_argument("--seed", type=int, default=41)
     p.add_argument("--payload-kg", type=float, default=0.0)
     p.add_argument("--out", type=Path, default=None, help="JSON file (default runs/experiments/friction_band_PROFILE.json)")
+    p.add_argument("--where", nargs="+", metavar="PRESET", default=None,
+                   help="instead: where in the band the rows of these whole presets sit, one- and two-sided "
+                        "(a markdown table row each; JSON lines with --out)")
     a = p.parse_args(argv)
+    if a.where:
+        print("| preset | sides | simulated s / posture | unsettled | gravity-side bias J2..J5 [Nm] | friction side J2..J5 [Nm] |")
+        print("| --- | --- | --- | --- | --- | --- |")
+        lines = []
+        for preset in a.where:
+            for sides in (1, 2):
+                w = where_rows_sit(a.profile, preset, sides)
+                lines.append(json.dumps(w))
+                f = lambda v: ", ".join(f"{x:.2f}" for x in v[1:5])  # noqa: E731
+                print(f"| {preset} | {sides} | {w['simulated_s_per_posture']:.3f} | {100 * w['unsettled_fraction']:.2f} % | "
+                      f"{f(w['gravity_side_bias_nm'])} | {f(w['friction_side_bias_nm'])} |", flush=True)
+        if a.out:
+            a.out.parent.mkdir(parents=True, exist_ok=True)
+            a.out.write_text("\n".join(lines) + "\n")
+        return 0
     if a.repeats < 3 or a.postures < 1:
         p.error("need --repeats >= 3 and --postures >= 1")
     out = a.out or Path("runs/experiments") / f"friction_band_{a.profile}.json"

@@ -22,6 +22,7 @@ from services.collector.core import CollectorConfig
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
+from shared.codec import STATUS_PAYLOAD
 from shared.ur5.profiles import PROFILE_NAMES, profile
 from shared.workspace import Q_BOUNDS_RAD, q3_bounds
 
@@ -42,13 +43,13 @@ def corners(name: str, seconds: float = 3.0, seed: int = 0) -> dict:
     masks = np.random.default_rng(seed).integers(0, 64, k)
     sim.start_episodes(np.arange(k), q, np.zeros((k, 4)), np.arange(k),
                        np.array([approach_velocity(int(m), 0.05) for m in masks]))
-    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.ones(k, bool), 0.0)
+    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.ones(k, bool), 0.0, sim.status()[:, STATUS_PAYLOAD])
     inside = np.zeros(k, bool)
     since = np.full(k, np.nan)
     overshoot = np.zeros(k)
     for t in range(1, int(round(seconds / period)) + 1):
         sim.step(tau)
-        tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(k, bool), period)
+        tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(k, bool), period, sim.status()[:, STATUS_PAYLOAD])
         dev = np.abs(sim.q - q).max(axis=1)
         overshoot = np.maximum(overshoot, dev)
         ok = (dev < 1e-3) & (np.abs(sim.qd).max(axis=1) < 1e-3)

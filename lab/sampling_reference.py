@@ -17,6 +17,7 @@ from services.collector.core import CollectorConfig, plan, settle_rule
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import Assignment, Episodes, start_due
+from shared.codec import STATUS_PAYLOAD
 
 TOKEN = 1
 
@@ -41,7 +42,7 @@ def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig 
     q_plan, pay_plan = np.asarray(q_rows, float), np.asarray(payload_rows, float)
     todo = list(range(len(q_plan)) if ids is None else ids)
     sim, pid = Simulator(sim_cfg), PidCore(pid_cfg, arms)
-    ep = Episodes(arms, sim_cfg.control_period_s, sim_cfg.sampling_queue_depth)
+    ep = Episodes(arms, sim_cfg.control_period_s, sim_cfg.sampling_queue_depth, friction=sim_cfg.robot.has_friction)
     ep.set_job(TOKEN, rule)
     period = sim_cfg.control_period_s
     rows, nxt = {}, 0
@@ -56,7 +57,7 @@ def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig 
     refill()
     epochs = sim.teleport_epoch.copy()
     tau_meas = sim.measured_tau()   # the state of tick 0, as the service publishes it
-    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(arms, bool), 0.0)
+    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(arms, bool), 0.0, sim.status()[:, STATUS_PAYLOAD])
     t0 = time.perf_counter()        # the loop only (the models are built)
     while len(rows) < len(todo):
         sim.step(tau)
@@ -67,13 +68,13 @@ def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig 
         moved = sim.teleport_epoch != epochs
         epochs = sim.teleport_epoch.copy()
         q_meas = sim.measured_q()
-        tau = pid.on_state(q_meas, sim.qd.copy(), moved, period)
+        tau = pid.on_state(q_meas, sim.qd.copy(), moved, period, sim.status()[:, STATUS_PAYLOAD])
         fin = ep.observe(q_meas, sim.qd, tau_meas, sim.applied_tau)
         if len(fin):
             static = sim.static_torque(fin.q, fin.payload)
             for j in range(len(fin)):
                 rows[int(fin.posture_id[j])] = dict(q=fin.q[j], tau=fin.tau[j], tau_static=static[j],
                                                     settle_ticks=int(fin.ticks[j]), settled=bool(fin.settled[j]),
-                                                    payload=fin.payload[j], approach=int(fin.approach[j]))
+                                                    payload=fin.payload[j], approach=int(fin.approach[j]), band=fin.band[j])
         refill()
     return rows, time.perf_counter() - t0

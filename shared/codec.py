@@ -69,11 +69,13 @@ FIELDS = {
     # approach mask (-1: at rest; bit j: joint j arrives moving +, else -), 0 x 3).
     Kind.ASSIGN: (("q", "payload", "meta"), 6),
     # SAMPLES: q [rad] and tau [Nm] at equilibrium, the exact static torque of q [Nm], the payload as
-    # assigned, meta (posture id, job token, settle ticks, settled 0/1, approach mask, 0). K = samples.
-    Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta"), 6),
+    # assigned, meta (posture id, job token, settle ticks, settled 0/1, approach mask, 0), band (the
+    # friction band's half-width of a two-sided rest [Nm]; -1: one-sided). K = samples.
+    Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta", "band"), 6),
 }
 NAN_ROWS_ALLOWED = frozenset({Kind.TARGET, Kind.TELEPORT, Kind.PAYLOAD})
 STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5), 5
+STATUS_PAYLOAD = slice(1, 5)      # the payload row: mass kg, CoG xyz m
 # PREDICT_REQUEST.param columns; INTERACTION.info columns: payload used by the model [kg], holding
 # (1: posture frozen, e.g. model server gone or state stale), model version (a counter), payload
 # estimate of the last inference [kg] (NaN-free: -1 when none), ticks since the last target update, 0.

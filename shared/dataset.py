@@ -22,6 +22,9 @@ Columns (``COLUMNS``; one row per posture):
     split                 string   "train" or "test" (see assign_split)
     tau_static1..6        float64  exact simulator static torque at q [Nm]: for analysis (noise floor)
                                    only, NEVER a training input
+    band1..band6          float64  two-sided rows: half the difference of the torques at rest arriving
+                                   from either side [Nm] (the friction band's half-width there); NaN
+                                   for one-sided rows
 
 Writing (the collector's API)::
 
@@ -32,8 +35,9 @@ Writing (the collector's API)::
 ``ShardWriter.write`` validates the batch (all columns, equal lengths, dtypes), writes a temp file in
 ``shards/`` and ``os.replace``s it to ``shard-<sampler>-<uuid8>-<n>.parquet``: readers never see a
 partial shard; names are unique per writer. ``split`` may be omitted from the batch when the writer was
-given ``split_seed``: it is then filled in by ``assign_split``; ``approach`` may be omitted (-1: at rest).
-Shards of schema version 1 (no ``approach`` column) read with approach -1.
+given ``split_seed``: it is then filled in by ``assign_split``; ``approach`` may be omitted (-1: at rest),
+and so may ``band1..6`` (NaN). Shards of schema version 1 (no ``approach`` column) read with approach
+-1; shards before version 3 (no band columns) read with band NaN.
 
 Reading::
 
@@ -59,13 +63,14 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-SCHEMA_VERSION = 2
-READABLE_SCHEMA_VERSIONS = (1, 2)    # 1: before the approach column
+SCHEMA_VERSION = 3
+READABLE_SCHEMA_VERSIONS = (1, 2, 3)    # 1: before the approach column; 2: before the band columns
 N_JOINTS = 6
 Q_COLUMNS = tuple(f"q{i}" for i in range(1, N_JOINTS + 1))
 TAU_COLUMNS = tuple(f"tau{i}" for i in range(1, N_JOINTS + 1))
 TAU_STATIC_COLUMNS = tuple(f"tau_static{i}" for i in range(1, N_JOINTS + 1))
 COG_COLUMNS = ("cog_x_m", "cog_y_m", "cog_z_m")
+BAND_COLUMNS = tuple(f"band{i}" for i in range(1, N_JOINTS + 1))
 SPLITS = ("train", "test")
 
 # column -> numpy dtype kind used for validation and the arrow type
@@ -78,6 +83,7 @@ _SCHEMA = (
     + [("sampler", pa.string()), ("settle_s", pa.float64()), ("settled", pa.bool_()), ("split", pa.string()),
        ("approach", pa.int64())]
     + [(c, pa.float64()) for c in TAU_STATIC_COLUMNS]
+    + [(c, pa.float64()) for c in BAND_COLUMNS]
 )
 COLUMNS = tuple(name for name, _ in _SCHEMA)
 ARROW_SCHEMA = pa.schema(_SCHEMA)
@@ -144,6 +150,9 @@ class ShardWriter:
             batch["split"] = assign_split(batch["posture_id"], self.split_seed)
         if "approach" not in batch and "posture_id" in batch:
             batch["approach"] = np.full(len(np.asarray(batch["posture_id"])), -1, dtype=np.int64)
+        for c in BAND_COLUMNS:
+            if c not in batch and "posture_id" in batch:
+                batch[c] = np.full(len(np.asarray(batch["posture_id"])), np.nan)
         n = _validate_batch(batch)
         if n == 0:
             return None
@@ -197,18 +206,27 @@ def columns_by_posture(tables: list, cols: list[str]) -> dict:
 
 
 def _read_shard(path: Path, cols: list[str]) -> pa.Table:
-    """One shard's columns; a schema-1 shard (no approach column) reads with approach = -1."""
-    names = pq.read_schema(path).names
-    if "approach" in cols and "approach" not in names:
-        table = pq.read_table(path, columns=[c for c in cols if c != "approach"])
-        table = table.append_column("approach", pa.array(np.full(table.num_rows, -1, dtype=np.int64)))
-        return table.select(cols)
-    return pq.read_table(path, columns=cols)
+    """One shard's columns; an older shard reads its missing columns with approach = -1 (schema 1)
+    and band NaN (schemas 1, 2)."""
+    names = set(pq.read_schema(path).names)
+    missing = [c for c in cols if c not in names and (c == "approach" or c in BAND_COLUMNS)]
+    if not missing:
+        return pq.read_table(path, columns=cols)
+    table = pq.read_table(path, columns=[c for c in cols if c not in missing])
+    for c in missing:
+        fill = np.full(table.num_rows, -1, dtype=np.int64) if c == "approach" else np.full(table.num_rows, np.nan)
+        table = table.append_column(c, pa.array(fill))
+    return table.select(cols)
 
 
 def select(data: dict, mask) -> dict[str, np.ndarray]:
     """Rows of data where mask (bool or index array)."""
     return {c: v[mask] for c, v in data.items()}
+
+
+def get_band(data) -> np.ndarray:
+    """(N, 6) friction band half-widths [Nm] (NaN where a row is one-sided)."""
+    return np.stack([np.asarray(data[c], dtype=np.float64) for c in BAND_COLUMNS], axis=1)
 
 
 def get_q(data) -> np.ndarray:
@@ -275,6 +293,8 @@ def content_hash(data: dict) -> str:
         if c == "sampler" or c not in data:
             continue
         col = np.asarray(data[c])[order]
+        if c in BAND_COLUMNS and np.isnan(col).all():
+            continue      # not measured (one-sided, or written before the band columns): as before them
         h.update(c.encode() + b"\0")
         if col.dtype.kind in "OUS":
             h.update("\0".join(map(str, col.tolist())).encode())

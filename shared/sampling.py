@@ -28,6 +28,7 @@ class SettleRule:
     settle_timeout_s: float = 3.0
     fixed_wait_s: float = 3.5
     approach_speed_radps: float = 0.0     # 0: each posture is entered at rest
+    sides: int = 1                        # 2: each posture is rested at from both sides (its approach, then the opposite)
 
     def __post_init__(self):
         require(self.mode in SETTLE_MODES, f"mode must be one of {SETTLE_MODES}, got {self.mode!r}")
@@ -37,6 +38,8 @@ class SettleRule:
         v = self.approach_speed_radps
         require(isinstance(v, (int, float)) and np.isfinite(v) and 0 <= v <= 1.0,
                 f"approach_speed_radps must be in 0..1 rad/s, got {v!r}")
+        require(self.sides in (1, 2), f"sides must be 1 or 2, got {self.sides!r}")
+        require(self.sides == 1 or v > 0, "sides = 2 needs an approach (approach_speed_radps > 0)")
 
     def ticks(self, period_s: float) -> tuple[int, int, int]:
         """(window, timeout, fixed wait) in ticks of period_s."""

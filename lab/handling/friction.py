@@ -33,6 +33,7 @@ from services.interaction.core import InteractionConfig, InteractionCore
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
+from shared.codec import STATUS_PAYLOAD
 from shared.ur5 import dh
 
 
@@ -77,7 +78,8 @@ class GuidedArms:
         pay = np.tile([payload_kg, 0.0, 0.0, 0.05], (k, 1))
         self.sim.start_episodes(np.arange(k), self.q0, pay, np.arange(k),
                                 np.array([approach_velocity(int(m), approach_speed_radps) for m in masks]))
-        self.tau = self.pid.on_state(self.sim.measured_q(), self.sim.qd.copy(), np.ones(k, bool), 0.0)
+        self.tau = self.pid.on_state(self.sim.measured_q(), self.sim.qd.copy(), np.ones(k, bool), 0.0,
+                                     self.sim.status()[:, STATUS_PAYLOAD])
         self.guiding = False
         self.run(settle_s)
         self.guiding = True
@@ -93,7 +95,8 @@ class GuidedArms:
             self.sim.set_wrench(wrench)
         self.sim.step(self.tau)
         q, qd, tau_meas = self.sim.measured_q(), self.sim.qd.copy(), self.sim.measured_tau()
-        self.tau = self.pid.on_state(q, qd, np.zeros(self.k, bool), self.period)
+        self.tau = self.pid.on_state(q, qd, np.zeros(self.k, bool), self.period,
+                                     self.sim.status()[:, STATUS_PAYLOAD])
         if self.guiding:
             qp = self.core.prediction_posture(q)
             tau_hat = self.model.predict_torque(qp, np.full(self.k, self.payload_kg))

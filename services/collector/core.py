@@ -60,7 +60,7 @@ COG_STREAM = 0xC06
 # What a dataset *is*: a resumed run must agree on these with the manifest it finds.
 IDENTITY_FIELDS = ("generator", "values_per_joint", "count", "seed", "payload_kg_min", "payload_kg_max",
                    "payload_cog_m", "payload_cog_max_m", "settle_mode", "fixed_wait_s", "settle_timeout_s",
-                   "qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad", "approach_speed_radps")
+                   "qd_tol_radps", "dtau_tol_nm", "window_s", "pos_tol_rad", "approach_speed_radps", "sides")
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,7 @@ class CollectorConfig:
     window_s: float = field(default=0.01, metadata={"help": "equilibrium: the tolerances held for this long (simulated time)"})
     pos_tol_rad: float = field(default=1e-3, metadata={"help": "equilibrium: every |q - posture| below this"})
     approach_speed_radps: float = field(default=0.05, metadata={"help": "each posture is entered moving at this speed per joint, directions drawn from the seed (0: at rest); with joint friction the approach decides where in the friction band the arm stops"})
+    sides: int = field(default=1, metadata={"help": "2: rest at each posture from its approach and from the opposite one, record the mean and the friction band's half-width (twice the sampling time)"})
     shard_rows: int = field(default=2048, metadata={"help": "rows per shard written"})
     assign_timeout_s: float = field(default=60.0, metadata={"help": "wall time after which an unanswered posture goes back to the queue"})
     min_samplers: int = field(default=1, metadata={"help": "hand out no work before this many samplers have joined"})
@@ -104,6 +105,8 @@ class CollectorConfig:
                      "assign_timeout_s"):
             require(getattr(self, name) > 0, f"{name} must be > 0")
         require(0 <= self.approach_speed_radps <= 1.0, "approach_speed_radps must be in 0..1 rad/s")
+        require(self.sides in (1, 2), f"sides must be 1 or 2, got {self.sides}")
+        require(self.sides == 1 or self.approach_speed_radps > 0, "sides = 2 needs approach_speed_radps > 0")
         require(self.shard_rows >= 1 and self.min_samplers >= 1, "shard_rows and min_samplers must be >= 1")
 
     @classmethod
@@ -121,7 +124,7 @@ class CollectorConfig:
 
 def settle_rule(cfg: CollectorConfig) -> SettleRule:
     return SettleRule(cfg.settle_mode, cfg.qd_tol_radps, cfg.dtau_tol_nm, cfg.window_s, cfg.pos_tol_rad,
-                      cfg.settle_timeout_s, cfg.fixed_wait_s, cfg.approach_speed_radps)
+                      cfg.settle_timeout_s, cfg.fixed_wait_s, cfg.approach_speed_radps, cfg.sides)
 
 
 def random_cogs(n: int, radius_m: float, seed: int) -> np.ndarray:

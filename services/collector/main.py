@@ -83,7 +83,7 @@ class ShardThread:
 
 
 def _batch(rows: list[dict]) -> dict:
-    q, tau, pay, static = (np.array([r[a] for r in rows]) for a in ("q", "tau", "payload", "tau_static"))
+    q, tau, pay, static, band = (np.array([r[a] for r in rows]) for a in ("q", "tau", "payload", "tau_static", "band"))
     batch = {"posture_id": np.array([r["posture_id"] for r in rows], dtype=np.int64), "payload_kg": pay[:, 0],
              "cog_x_m": pay[:, 1], "cog_y_m": pay[:, 2], "cog_z_m": pay[:, 3],
              "sampler": np.array([r["sampler"] for r in rows], dtype=object),
@@ -91,6 +91,7 @@ def _batch(rows: list[dict]) -> dict:
              "approach": np.array([r["approach"] for r in rows], dtype=np.int64)}
     for j in range(6):
         batch[f"q{j + 1}"], batch[f"tau{j + 1}"], batch[f"tau_static{j + 1}"] = q[:, j], tau[:, j], static[:, j]
+        batch[f"band{j + 1}"] = band[:, j]
     return batch
 
 
@@ -260,7 +261,8 @@ class Collector(Service):
             pid = int(pid_f)
             if pid != pid_f or not 0 <= pid < self.total or \
                     not np.array_equal(msg["payload"][i, :4], self.payload_plan[pid]) or \
-                    meta[i, codec.META_SAMPLE_APPROACH] != self.approach_plan[pid]:
+                    meta[i, codec.META_SAMPLE_APPROACH] != self.approach_plan[pid] or \
+                    not self._band_ok(msg["band"][i]):
                 self.counters["refused"] += 1
                 self.rejections.reject(f"samples/{sid}", f"sample {pid_f} does not match the plan")
                 continue
@@ -274,6 +276,7 @@ class Collector(Service):
             settled = bool(meta[i, codec.META_SETTLED])
             self.rows.append({"posture_id": pid, "q": msg["q"][i].copy(), "tau": msg["tau"][i].copy(),
                               "tau_static": msg["tau_static"][i].copy(), "payload": self.payload_plan[pid],
+                              "band": msg["band"][i].copy() if self.cfg.sides == 2 else np.full(6, np.nan),
                               "sampler": sid, "settled": settled, "approach": int(self.approach_plan[pid]),
                               "settle_s": meta[i, codec.META_SETTLE_TICKS] * smp.period_s})
             self.counters["samples"] += 1
@@ -282,6 +285,12 @@ class Collector(Service):
         if len(self.rows) >= self.cfg.shard_rows:
             self.flush()
         self.feed()
+
+    def _band_ok(self, band: np.ndarray) -> bool:
+        """A two-sided job's sample carries a finite band >= 0 on every joint, a one-sided one -1."""
+        if self.cfg.sides == 2:
+            return bool(np.all(np.isfinite(band)) and np.all(band >= 0))
+        return bool(np.all(band == -1.0))
 
     def check_timeouts(self) -> None:
         late = self.work.expire(time.monotonic(), self.cfg.assign_timeout_s)

@@ -8,6 +8,11 @@ it), and it is clamped so Ki * integral alone never exceeds the torque limit. An
 (the arm sticks a little off its target; the integral would ramp until it breaks away, again and
 again); 0 (the ideal profile) integrates everything.
 
+Entry hold (the robot profile's pid_entry_hold, or entry_hold): an arm put at a posture restarts
+with its integral at Ki^-1 times the nominal static torque there with the payload its STATUS reports
+(shared/ur5/statics.py), not at zero: the loop starts as a controller that carried the arm in, with no
+sag first.
+
 Gains: a triple pole at omega on the robot profile's nominal joint inertias (armature included),
 Kp = 3 I w^2, Ki = I w^3, Kd = 3 I w (shared/ur5/profiles.py); each can be set instead.
 """
@@ -34,6 +39,7 @@ class PidConfig:
     ki_nm_per_rad_s: tuple[float, ...] = field(default=(), metadata={"help": "integral gains (empty: the profile's)"})
     kd_nms_per_rad: tuple[float, ...] = field(default=(), metadata={"help": "derivative gains, on measurement (empty: the profile's)"})
     integral_deadband_rad: tuple[float, ...] = field(default=(), metadata={"help": "per joint: no integration while |error| is below this (empty: the profile's)"})
+    entry_hold: bool | None = field(default=None, metadata={"help": "an arm put at a posture restarts with the integral holding the nominal static torque (empty: the profile's)"})
     torque_limit_nm: tuple[float, ...] = field(default=tuple(TORQUE_LIMIT_NM), metadata={"help": "saturation"})
     control_period_s: float | None = field(default=None, metadata={"help": "the simulator's control period: dt of one tick, must match the simulator's (empty: the profile's)"})
     watchdog_timeout_s: float = field(default=0.05, metadata={"help": "state older than this in sim time or wall time is stale"})
@@ -52,6 +58,8 @@ class PidConfig:
                            tuple(float(x) for x in np.broadcast_to(np.asarray(deadband, float), (N_JOINTS,))))
         if self.control_period_s is None:
             object.__setattr__(self, "control_period_s", prof.control_period_s)
+        if self.entry_hold is None:
+            object.__setattr__(self, "entry_hold", bool(prof.pid_entry_hold))
         require(min(self.integral_deadband_rad) >= 0, "integral_deadband_rad must be >= 0")
         require(-20 <= self.nice <= 0, f"nice must be in -20..0, got {self.nice}")
         for name in ("kp_nm_per_rad", "ki_nm_per_rad_s", "kd_nms_per_rad", "torque_limit_nm"):
@@ -73,7 +81,9 @@ def target_in_limits(target: np.ndarray) -> np.ndarray:
 class PidCore:
     """State of K arms' PID loops. Call update(q, qd, dt) once per tick."""
 
-    def __init__(self, cfg: PidConfig, arms: int):
+    def __init__(self, cfg: PidConfig, arms: int, static=None):
+        """static(q (N, 6), payload (N, 4)) -> (N, 6): the nominal static torque the entry hold loads
+        (default: shared.ur5.statics.StaticTorque of the plain arm, built on first use)."""
         self.cfg = cfg
         self.arms = arms
         self.kp = np.asarray(cfg.kp_nm_per_rad)
@@ -88,11 +98,26 @@ class PidCore:
         self.integral = np.zeros((arms, N_JOINTS))
         self.target = np.full((arms, N_JOINTS), np.nan)  # NaN: latch the current posture on next update
         self._holding = True
+        self._static = static
 
-    def reset(self, arms_mask=None, q=None) -> None:
-        """Zero the integral of the masked arms; their target becomes q (or 'hold current')."""
+    def entry_integral(self, q: np.ndarray, payload: np.ndarray) -> np.ndarray:
+        """(N, 6): the integral whose Ki term is the nominal static torque of postures q with payload
+        rows (mass kg, CoG xyz m), within the integral clamp."""
+        if self._static is None:
+            from shared.ur5.statics import StaticTorque
+            self._static = StaticTorque()
+        tau = self._static(q, payload)
+        ki = np.where(self.ki > 0, self.ki, 1.0)
+        return np.clip(np.where(self.ki > 0, tau / ki, 0.0), -self.integral_max, self.integral_max)
+
+    def reset(self, arms_mask=None, q=None, payload=None) -> None:
+        """Restart the masked arms' loops: target q (or 'hold current'), integral zero - or, with the
+        entry hold and q and the payload rows (K, 4) given, holding the static torque at q."""
         mask = np.ones(self.arms, bool) if arms_mask is None else np.asarray(arms_mask, bool)
         self.integral[mask] = 0.0
+        if self.cfg.entry_hold and q is not None and payload is not None and mask.any():
+            qm = np.asarray(q, dtype=float).reshape(self.arms, -1)[mask]
+            self.integral[mask] = self.entry_integral(qm, np.asarray(payload, dtype=float).reshape(self.arms, -1)[mask, :4])
         self.target[mask] = np.nan if q is None else np.asarray(q, dtype=float).reshape(self.arms, -1)[mask]
         self._holding = self._holding or q is None
 
@@ -106,12 +131,14 @@ class PidCore:
         self._holding = self._holding or bool(np.isnan(target[ok]).any())
         return ok
 
-    def on_state(self, q: np.ndarray, qd: np.ndarray, moved: np.ndarray, dt_s: float) -> np.ndarray:
+    def on_state(self, q: np.ndarray, qd: np.ndarray, moved: np.ndarray, dt_s: float,
+                 payload: np.ndarray) -> np.ndarray:
         """One tick from a state: arms that moved (their teleport epoch changed) restart their loop at
-        the posture they were put in (integral zero, target = that posture), then update. The
-        service does the same, with the targets due at that state set between the two."""
+        the posture they were put in (target = that posture; see reset for the integral; payload: the
+        STATE's payload columns), then update. The service does the same, with the targets due at
+        that state set between the two."""
         if moved.any():
-            self.reset(moved, q)
+            self.reset(moved, q, payload)
         return self.update(q, qd, dt_s)
 
     def update(self, q: np.ndarray, qd: np.ndarray, dt_s: float) -> np.ndarray:

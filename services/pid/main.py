@@ -19,7 +19,7 @@ import zenoh
 
 from services.pid.core import PidConfig, PidCore, target_in_limits
 from shared import codec, keys
-from shared.codec import STATUS_EPOCH, CodecError, Kind
+from shared.codec import STATUS_EPOCH, STATUS_PAYLOAD, CodecError, Kind
 from shared.service import Service, parse, serve
 
 SERVICE = "pid"
@@ -123,7 +123,8 @@ class PidService(Service):
                                "set the same period on both", period, (msg.sim_time_s - self._last_sim_time) / ticks)
         moved = epochs != self._epochs
         if moved.any():
-            self.core.reset(moved, q)      # as PidCore.on_state does; targets due now come after
+            # as PidCore.on_state does; targets due now come after
+            self.core.reset(moved, q, msg["status"][:, STATUS_PAYLOAD])
             self.counters["teleport_resets"] += int(moved.sum())
             self._epochs = epochs.copy()
         self._apply_targets(msg.seq)

@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 
 from shared import codec, keys
-from shared.codec import STATUS_COG, STATUS_EPOCH, STATUS_PAYLOAD_KG, CodecError, Kind
+from shared.codec import STATUS_COG, STATUS_EPOCH, STATUS_PAYLOAD, STATUS_PAYLOAD_KG, CodecError, Kind
 from shared.config import require
 from services.recorder.entities import (
     GLOBAL_EVENTS, body_path, events_path, signal_path, stats_path, world_path, wrench_arrow_path,
@@ -96,8 +96,7 @@ def _state_events(rec: "RecorderCore", s: "SamplerLog", msg: codec.Message) -> N
         epoch_changed = np.flatnonzero(status[:, STATUS_EPOCH] != s.last_status[:, STATUS_EPOCH])
         for k in epoch_changed:
             rec.event(s, msg.sim_time_s, f"arm {k}: teleported (epoch {int(status[k, STATUS_EPOCH])})")
-        pay = slice(STATUS_PAYLOAD_KG, STATUS_COG.stop)
-        for k in np.flatnonzero(np.any(status[:, pay] != s.last_status[:, pay], axis=1)):
+        for k in np.flatnonzero(np.any(status[:, STATUS_PAYLOAD] != s.last_status[:, STATUS_PAYLOAD], axis=1)):
             cog = status[k, STATUS_COG]
             rec.event(s, msg.sim_time_s, f"arm {k}: payload now {status[k, STATUS_PAYLOAD_KG]:.3f} kg, "
                                          f"CoG ({cog[0]:.3f}, {cog[1]:.3f}, {cog[2]:.3f}) m")

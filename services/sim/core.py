@@ -200,6 +200,7 @@ class Simulator:
         self._latency = r.latency_ticks
         self._fifo = np.zeros((max(self._latency, 1), k, N_JOINTS))
         self._fifo_at = 0
+        self._nominal_static = None     # the plain arm's static torque (entry hold), built on first use
 
     def _body(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)
@@ -418,12 +419,25 @@ class Simulator:
         q[arms] = q_rows
         qd[arms] = 0.0 if qd_rows is None else qd_rows
         self._filter_fresh[arms] = True
-        self._fifo[:, arms] = 0.0
+        self._fifo[:, arms] = self._entry_command(arms)
         self.data.qacc_warmstart.reshape(self.arms, N_JOINTS)[arms] = 0.0
         self.teleport_epoch[arms] += 1
         self._refresh_status()
         self.noise_key[arms] = noise_keys
         self.noise_count[arms] = 0
+
+    def _entry_command(self, arms) -> np.ndarray | float:
+        """What the command latency line holds as an episode starts: nothing, or with the profile's
+        PID entry hold the nominal static torque at the posture as the encoders report it (what the
+        PID restarts with, services/pid/core.py): the controller that carried the arm in was holding it."""
+        if not self.robot.pid_entry_hold or not self._latency:
+            return 0.0
+        if self._nominal_static is None:
+            self._nominal_static = StaticTorque()
+        q = self.q[arms]
+        if self._encoder_step:
+            q = np.round(q / self._encoder_step) * self._encoder_step
+        return self._nominal_static(q, self.payload[arms])
 
     def set_wrench(self, wrench: np.ndarray) -> None:
         self.wrench = np.asarray(wrench, dtype=float).reshape(self.arms, 6).copy()

@@ -126,7 +126,8 @@ class SimService(Service):
         # Sampling: lockstep only (there a posture's row is a function of the configuration alone).
         self.episodes = None
         if cfg.clock_mode == "lockstep":
-            self.episodes = Episodes(cfg.arms, cfg.control_period_s, cfg.sampling_queue_depth)
+            self.episodes = Episodes(cfg.arms, cfg.control_period_s, cfg.sampling_queue_depth,
+                                     friction=cfg.robot.has_friction)
             self.declare(session.declare_queryable(keys.sampler_job(sid), lambda q: self.commands.put(("job", q))))
             self.declare(session.declare_subscriber(keys.sampler_assign(sid),
                                                     lambda s: self.commands.put(("assign", s.payload.to_bytes()))))
@@ -304,7 +305,7 @@ class SimService(Service):
             meta[:, codec.META_SAMPLE_APPROACH] = fin.approach
             self._samples_seq += 1
             self.pub_samples.put(codec.encode(Kind.SAMPLES, self._samples_seq, self.sim.sim_time_s, fin.q, fin.tau,
-                                              static, pay, meta))
+                                              static, pay, meta, fin.band))
             self.counters["samples"] += len(fin)
 
     def _on_torques(self, batch: list[bytes]) -> None:

@@ -31,7 +31,9 @@ transcription, N = nothing published, our assumption):
 * the PID's tuning: a triple pole at 40 rad/s on the nominal inertias with this armature, and an
   integral deadband of 0.2 mrad (J1-J3) / 1 mrad (wrists): wider than the hop a joint makes when it
   breaks away (about 2 (tau_s - tau_c) / Kp), so the stick-slip hunting of an integrator on a joint
-  with stiction ends (services/pid/core.py).
+  with stiction ends (services/pid/core.py); and the entry hold (pid_entry_hold): an arm put at a
+  posture restarts with the integrator holding the static torque there, so the approach, not
+  gravity, decides where in its friction band the arm stops (docs/data.md).
 
 ``ur5_cb3``: the same arm on a CB3, a 125 Hz tick (P: client library PR #85, ROS driver #233), the
 command acting one tick (8 ms) later, and the PID's pole at 20 rad/s.
@@ -78,6 +80,11 @@ class RobotProfile:
     pid_nominal_inertia_kgm2: tuple = (1.0, 2.5, 0.65, 0.11, 0.10, 0.10)
     pid_omega_radps: float = 40.0
     pid_integral_deadband_rad: tuple = (0.0,) * 6
+    # An arm put at a posture (a teleport, a sampling episode) restarts its loop with the integrator
+    # already holding the nominal static torque there (as if the controller had carried the arm in):
+    # no sag first, so with friction the arm comes to rest on the side its approach decides, not
+    # always against gravity. False: the integral restarts at zero (the paper's).
+    pid_entry_hold: bool = False
 
     def __post_init__(self):
         require(self.name in PROFILE_NAMES or self.name.startswith("custom"),
@@ -181,6 +188,7 @@ PROFILES = {
         pid_nominal_inertia_kgm2=(2.7, 4.2, 2.35, 0.11, 0.10, 0.10),
         pid_omega_radps=40.0,
         pid_integral_deadband_rad=(2e-4, 2e-4, 2e-4, 1e-3, 1e-3, 1e-3),
+        pid_entry_hold=True,
     ),
 }
 # The same arm on a CB3 controller: a 125 Hz tick, the command acting one tick later, and the PID

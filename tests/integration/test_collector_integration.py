@@ -28,8 +28,10 @@ def reference():
     for preset, n in (("fixed_3kg", 3), ("random_0_5kg", 3), ("fixed_1kg", 2)):
         out[(preset, n)] = sample_in_process(CollectorConfig.with_preset({"preset": preset, "values_per_joint": n}),
                                              arms=16)[0]
-    out[("ur5", "fixed_1kg", 2)] = sample_in_process(CollectorConfig.with_preset({"preset": "fixed_1kg", "values_per_joint": 2}),
-                                                     SimConfig(profile="ur5"), arms=16)[0]
+    # ur5 as deploy/collect.sh samples it: two-sided
+    out[("ur5", "fixed_1kg", 2)] = sample_in_process(
+        CollectorConfig.with_preset({"preset": "fixed_1kg", "values_per_joint": 2, "sides": 2}),
+        SimConfig(profile="ur5"), arms=16)[0]
     return out
 
 
@@ -61,6 +63,7 @@ def assert_equal_to_reference(out, ref: dict) -> dict:
     data = ds.read_dataset(out)
     assert report["rows"] == len(ref) and sorted(data["posture_id"].tolist()) == sorted(ref)
     q, tau, static, cog = ds.get_q(data), ds.get_tau(data), ds.get_tau_static(data), ds.get_cog(data)
+    band = ds.get_band(data)
     for n, pid in enumerate(data["posture_id"]):
         r = ref[int(pid)]
         np.testing.assert_array_equal(q[n], r["q"])
@@ -69,6 +72,7 @@ def assert_equal_to_reference(out, ref: dict) -> dict:
         np.testing.assert_array_equal(np.r_[data["payload_kg"][n], cog[n]], r["payload"])
         assert data["settle_s"][n] == r["settle_ticks"] * PERIOD_S and bool(data["settled"][n]) == r["settled"]
         assert data["approach"][n] == r["approach"]
+        np.testing.assert_array_equal(band[n], np.where(r["band"] >= 0, r["band"], np.nan))
     assert ds.read_manifest(out)["content_hash"] == report["content_hash"]
     return report
 
@@ -95,7 +99,8 @@ def test_any_number_of_stacks_and_arms_gives_the_same_rows(services, session, tm
     ids = [f"s{i}" for i in range(n_stacks)]
     out = tmp_path / "ds"
     progress = StatsWatch(session, keys.collector_progress())
-    col = _collector(services, out, "fixed_1kg", 2, "--min-samplers", str(n_stacks))
+    col = _collector(services, out, "fixed_1kg", 2, "--min-samplers", str(n_stacks),
+                     *(() if profile == "ideal" else ("--sides", "2")))
     for n, sid in enumerate(ids):
         _stacks(services, session, [sid], arms=arms, profile=profile)
         p = progress.wait(lambda p: p["joins"] == n + 1, timeout_s=60)
@@ -105,6 +110,9 @@ def test_any_number_of_stacks_and_arms_gives_the_same_rows(services, session, tm
     assert_equal_to_reference(out, reference[("fixed_1kg", 2) if profile == "ideal" else (profile, "fixed_1kg", 2)])
     robot = ds.read_manifest(out)["robot"]
     assert robot["profile"]["name"] == profile, robot
+    if profile != "ideal":      # two-sided: every row has its band, J1 (no gravity) wide open
+        band = ds.get_band(ds.read_dataset(out))
+        assert np.isfinite(band).all() and (band >= 0).all() and np.median(band[:, 0]) > 1.0, band
 
 
 def test_a_stalled_collector_and_a_killed_sampler_change_no_row(services, session, tmp_path, reference):

@@ -86,3 +86,36 @@ def test_a_truncated_shard_is_reported_and_repaired(dataset, capsys):
     r = check(dataset)
     assert r["unreadable_shards"] == [] and len(r["problems"]) == 1
     assert r["problems"][0].startswith("20 of 60 posture ids missing")
+
+
+def _set_sides(path, sides):
+    m = json.loads((path / ds.MANIFEST_NAME).read_text())
+    m["config"]["sides"] = sides
+    (path / ds.MANIFEST_NAME).write_text(json.dumps(m))
+
+
+def test_the_band_columns_follow_the_sides(dataset):
+    # one-sided: band NaN everywhere, and a band value is a problem
+    assert check(dataset)["ok"] and check(dataset)["band_half_width_median_nm"] is None
+    _rewrite(dataset, lambda t: t.update({"band1": [0.5] * len(t["band1"])}))
+    assert any("one-sided" in p for p in check(dataset)["problems"])
+    # two-sided: every band finite and >= 0
+    _set_sides(dataset, 2)
+    _rewrite(dataset, lambda t: t.update({c: [0.5] * len(t[c]) for c in ds.BAND_COLUMNS}))
+    r = check(dataset)
+    assert r["ok"], r["problems"]
+    assert r["band_half_width_median_nm"] == [0.5] * 6
+    _rewrite(dataset, lambda t: t.update({"band2": [-0.1] * len(t["band2"])}))
+    assert any("negative friction band" in p for p in check(dataset)["problems"])
+    _rewrite(dataset, lambda t: t.update({"band2": [float("nan")] * len(t["band2"])}))
+    assert any("NaN" in p for p in check(dataset)["problems"])
+
+
+def test_the_bias_report_says_where_in_the_band_the_rows_sit(dataset):
+    # every measured torque 0.3 Nm further along gravity than the static torque
+    _rewrite(dataset, lambda t: t.update({f"tau{j}": (np.asarray(t[f"tau_static{j}"]) +
+                                                       0.3 * np.sign(t[f"tau_static{j}"])).tolist()
+                                          for j in range(2, 6)}))
+    r = check(dataset)
+    np.testing.assert_allclose(r["gravity_side_bias_nm"][1:5], 0.3, atol=1e-9)
+    np.testing.assert_allclose(r["friction_side_bias_nm"][1:5], 0.3, atol=1e-9)   # ideal sensing: the same

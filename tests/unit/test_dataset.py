@@ -21,7 +21,7 @@ def _batch(ids, payload=1.0):
 
 
 def test_columns_and_schema():
-    assert ds.COLUMNS[0] == "posture_id" and len(ds.COLUMNS) == len(set(ds.COLUMNS)) == 28
+    assert ds.COLUMNS[0] == "posture_id" and len(ds.COLUMNS) == len(set(ds.COLUMNS)) == 34
     assert "tau_static6" in ds.COLUMNS and "split" in ds.COLUMNS
 
 

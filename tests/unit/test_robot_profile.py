@@ -7,6 +7,7 @@ from lab.pid_settling import table_one_corners
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
+from shared.codec import STATUS_PAYLOAD
 from shared.ur5.profiles import PROFILES, profile
 
 Q_A = np.array([0.5, -1.2, 2.0, -1.0, 0.3, 0.2])
@@ -181,11 +182,12 @@ def test_retuned_pid_holds_every_table_one_corner(name, within_s):
     masks = np.random.default_rng(0).integers(0, 64, k)
     sim.start_episodes(np.arange(k), q, np.zeros((k, 4)), np.arange(k),
                        np.array([approach_velocity(int(m), 0.05) for m in masks]))
-    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.ones(k, bool), 0.0)
+    # as the PID service restarts an arm: with the payload of its STATE (the profile's entry hold)
+    tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.ones(k, bool), 0.0, sim.status()[:, STATUS_PAYLOAD])
     reached = np.full(k, np.inf)
     for t in range(1, int(round(3.0 / period)) + 1):
         sim.step(tau)
-        tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(k, bool), period)
+        tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(k, bool), period, sim.status()[:, STATUS_PAYLOAD])
         ok = (np.abs(sim.q - q).max(axis=1) < 1e-3) & (np.abs(sim.qd).max(axis=1) < 1e-3)
         reached[ok & np.isinf(reached)] = t * period
     assert np.isfinite(sim.q).all()
