@@ -31,6 +31,8 @@ a payload change is absorbed as above, in mass and CoG.
 """
 from __future__ import annotations
 
+import dataclasses
+
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -72,7 +74,8 @@ class InteractionConfig:
     max_lead_rad: float = field(default=0.05, metadata={"help": "target stays within this of the measured posture"})
     predict_at: str = field(default="measured", metadata={"help": "measured | target: posture the model is evaluated at"})
     rest_velocity_radps: float = field(default=0.02, metadata={"help": "payload inference only below this joint speed"})
-    confirm_max_s: float = field(default=0.5, metadata={"help": "inferred mode: an error that appears at rest waits at most this long for the arm to come to rest before it is followed"})
+    confirm_max_s: float = field(default=3.0, metadata={"help": "inferred and estimated modes: an error that appears while the arm is quiet waits at most this long for the arm to settle before it is followed"})
+    absorb_rest_s: float = field(default=0.1, metadata={"help": "inferred and estimated modes: such an error is decided (payload or push) once the arm has been at rest this long"})
     quiet_s: float = field(default=0.3, metadata={"help": "payload inference only this long after the last target update"})
     payload_smoothing: float = field(default=1.0, metadata={"help": "weight of a new payload estimate (1 = adopt at once)"})
     max_dt_s: float = field(default=0.01, metadata={"help": "longer gaps between states are counted as this"})
@@ -116,6 +119,8 @@ class InteractionConfig:
                                                     0 <= self.payload_range_kg[0] <= self.payload_range_kg[1]),
                 f"payload_range_kg must be empty or (min, max) with 0 <= min <= max, got {self.payload_range_kg}")
         require(self.threshold_scale > 0, "threshold_scale must be > 0")
+        require(self.confirm_max_s > 0 and 0 < self.absorb_rest_s < self.confirm_max_s,
+                "need 0 < absorb_rest_s < confirm_max_s")
         require(self.max_lead_rad > 0, "max_lead_rad must be > 0")
         require(0 < self.payload_smoothing <= 1, "payload_smoothing must be in (0, 1]")
         require(self.max_dt_s > 0 and self.state_timeout_s > 0 and self.model_timeout_s > 0, "timeouts must be > 0")
@@ -196,23 +201,41 @@ class InteractionCore:
         self.payload_estimate = np.full(arms, -1.0)
         self.idle_s = np.full(arms, np.inf)   # time since this arm's target last moved
         self.pending_s = np.zeros(arms)       # inferred mode: how long an unexplained error has waited
+        self.rest_s = np.zeros(arms)          # how long the arm has been at rest since an error appeared
         self.idle_ticks = np.zeros(arms, dtype=np.int64)
         self.workspace_ok = np.ones(arms, bool)
         # estimated mode: mass and CoG online; its payload in use is what tau_hat must be predicted at
         self.online = PayloadEstimator(cfg, arms, self.threshold) if cfg.payload_mode == "estimated" else None
         self.friction: FrictionAwareRule | None = None    # friction_mode aware, once the robot is known
+        self.robot = None                                   # the arm's RobotProfile, once known
+
+    def forget_robot_profile(self) -> None:
+        """A new simulator: nothing of the old one's robot applies until set_robot_profile again."""
+        self.robot, self.friction = None, None
+
+    def rest_tolerance_nm(self, k: int, tau_meas) -> np.ndarray:
+        """(6,) how far a torque of arm k at rest may be from a model that explains it: the threshold
+        plus the robot's rest band at that torque (friction holds a stuck joint anywhere in it)."""
+        band = 0.0 if self.robot is None else self.robot.rest_band_nm(tau_meas)
+        return self.threshold[k] + band
 
     def set_robot_profile(self, robot_profile: dict) -> None:
-        """friction_mode aware: take the arm's Coulomb friction from its profile (the "profile" entry
-        of a robot description) and the PID's gains and integral deadband from the named profile's
-        tuning (a "custom-<name>" profile: <name>'s). A profile without friction needs no rule."""
-        from shared.ur5.profiles import PROFILE_NAMES, profile
-        if self.cfg.friction_mode != "aware" or not isinstance(robot_profile, dict):
-            return
+        """The arm's robot profile (the "profile" entry of a robot description): its rest band (how
+        far a torque at rest may lie from the static torque: friction, sensing) for the payload
+        decisions; and, friction_mode aware, the arm's Coulomb friction with the PID's gains and
+        integral deadband from the named profile's tuning (a "custom-<name>" profile: <name>'s)."""
+        from shared.ur5.profiles import PROFILE_NAMES, RobotProfile, profile
+        if not isinstance(robot_profile, dict):
+            raise ValueError("the robot profile is not a JSON object")
         name = str(robot_profile.get("name", ""))
         base = name[len("custom-"):] if name.startswith("custom-") else name
         if base not in PROFILE_NAMES:
             raise ValueError(f"unknown robot profile {name!r}")
+        # the named profile's values, with what the description gives over them (validated)
+        given = {f.name: robot_profile[f.name] for f in dataclasses.fields(RobotProfile) if f.name in robot_profile}
+        self.robot = RobotProfile.from_json({**profile(base).to_json(), **given})
+        if self.cfg.friction_mode != "aware":
+            return
         tuning = profile(base)
         kp, _, kd = tuning.pid_gains()
         coulomb = tuple(float(x) for x in robot_profile.get("coulomb_nm", tuning.coulomb_nm))
@@ -232,6 +255,24 @@ class InteractionCore:
         if self.friction is not None:
             self.friction.reset()
         return self.target.copy()
+
+    def undecided(self, fresh, over, qd, dt: float) -> np.ndarray:
+        """Payload or push? An error that appears while the arm is not being guided (fresh, per arm)
+        is a new payload (the arm sags, the PID recovers, then the torque is explained by some
+        payload) or a push (no payload explains it). It is decided once the arm has been at rest
+        (|qd| < rest_velocity_radps) for absorb_rest_s since the error appeared (a sag starts from
+        rest, and during it the torque is no equilibrium: the payload it would suggest is wrong);
+        until then, at most confirm_max_s, the arm is held: neither absorbed nor followed (over
+        cleared). Returns the arms to decide now; the caller sets pending_s to inf for a push."""
+        at_rest = np.abs(qd).max(axis=1) < self.cfg.rest_velocity_radps
+        self.pending_s[~fresh] = 0.0
+        self.rest_s = np.where(fresh & at_rest, self.rest_s + dt, 0.0)
+        waiting = fresh & (self.pending_s < self.cfg.confirm_max_s)
+        decide = waiting & (self.rest_s >= self.cfg.absorb_rest_s)
+        hold = waiting & ~decide
+        self.pending_s[hold] += dt
+        over[hold] = False
+        return np.flatnonzero(decide)
 
     def prediction_posture(self, q) -> np.ndarray:
         """The posture the model is evaluated at this tick (cfg.predict_at)."""
@@ -255,17 +296,8 @@ class InteractionCore:
         over = np.abs(error) > self.threshold
         absorbed = np.zeros(self.arms, bool)
         if self.cfg.payload_mode == "inferred" and predict is not None:
-            # An error that appears while the arm is not being guided is either a new payload (the arm
-            # sags, the PID recovers, then the torque is explained by some payload) or a push (no
-            # payload explains it). Decide only at rest; until then, at most confirm_max_s, hold.
-            at_rest = np.abs(qd).max(axis=1) < self.cfg.rest_velocity_radps
             fresh = over.any(axis=1) & (self.idle_s >= self.cfg.quiet_s)
-            self.pending_s[~fresh] = 0.0
-            for k in np.flatnonzero(fresh & ~at_rest):
-                if self.pending_s[k] < self.cfg.confirm_max_s:
-                    self.pending_s[k] += dt
-                    over[k] = False          # not yet: neither absorbed nor followed
-            for k in np.flatnonzero(fresh & at_rest):
+            for k in self.undecided(fresh, over, qd, dt):
                 qp = self.prediction_posture(q)[k]
                 p = estimate(qp, tau_meas[k]) if estimate is not None else None
                 if p is None or not np.isfinite(p):   # no estimate (e.g. NaN where b(q) = 0): search
@@ -274,7 +306,7 @@ class InteractionCore:
                 p = float(np.clip(p, *self.payload_range_kg))
                 self.payload_estimate[k] = p
                 tau_p = predict(qp[None], np.array([p]))[0]
-                if np.all(np.abs(tau_p - tau_meas[k]) <= self.threshold[k]):
+                if np.all(np.abs(tau_p - tau_meas[k]) <= self.rest_tolerance_nm(k, tau_meas[k])):
                     a = self.cfg.payload_smoothing
                     self.payload_kg[k] = (1 - a) * self.payload_kg[k] + a * p
                     tau_hat[k] = tau_p if a == 1.0 else predict(qp[None], self.payload_kg[k:k + 1])[0]
@@ -282,6 +314,8 @@ class InteractionCore:
                     over[k] = False   # explained by the payload: not a push
                     absorbed[k] = True
                     self.pending_s[k] = 0.0
+                else:
+                    self.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
         if self.online is not None and terms is not None:
             absorbed |= self.online.step(self, q, qd, tau_meas, tau_hat, error, over, dt, terms)
         over &= self.workspace_ok[:, None]

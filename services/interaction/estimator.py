@@ -29,7 +29,9 @@ now within every joint's threshold, theta_use becomes the estimate (``in_use``; 
 arm.
 
 Payload change (as the inferred mode): an error above a threshold that appears while the arm is quiet
-is held (at most confirm_max_s) until the arm is at rest (|qd| < rest_velocity_radps); then, if the
+is held (at most confirm_max_s) until the arm has been at rest (|qd| < rest_velocity_radps) for
+absorb_rest_s since it appeared (InteractionCore.undecided: a payload's sag has to be over, or its
+transient torque suggests a wrong payload); then, if the
 rows held and this posture are explained within the thresholds by one payload, that payload is
 adopted (the same payload, seen at a new posture); else, if this posture alone is explained by a
 payload (the nearest to theta_use), it is adopted and the rows are dropped (a new payload); either way
@@ -126,17 +128,25 @@ class PayloadEstimator:
         return rows_from_theta(self.theta_use, self.default_cog_m)
 
     # --- estimation ----------------------------------------------------------------------------
-    def _fit(self, k: int, extra=()) -> PayloadEstimate | None:
-        rows = list(self.rows[k]) + list(extra)
+    def _fit(self, k: int, extra=(), sigma=None, with_rows: bool = True) -> PayloadEstimate | None:
+        """The rows held (unless not with_rows) and extra ones, weighted by 1 / sigma (default: the
+        estimator's sigma)."""
+        rows = (list(self.rows[k]) if with_rows else []) + list(extra)
         if not rows:
             return None
         a = np.array([r[1] for r in rows])
         b = np.array([r[2] for r in rows])
         tau = np.array([r[3] for r in rows])
-        return estimate_theta(a, b, tau, self.sigma, prior_theta=self.theta_use[k], prior_std=PRIOR_STD)
+        return estimate_theta(a, b, tau, self.sigma if sigma is None else sigma, prior_theta=self.theta_use[k],
+                              prior_std=PRIOR_STD)
 
-    def _explains(self, est: PayloadEstimate, k: int) -> bool:
-        return bool(np.all(np.abs(est.residual_nm) <= self.threshold[k]))
+    def _explaining_fit(self, k: int, extra, tol_nm, with_rows: bool = True) -> PayloadEstimate | None:
+        """A fit whose every residual lies within tol_nm, or None."""
+        for sigma in (None, tol_nm):
+            est = self._fit(k, extra, sigma=sigma, with_rows=with_rows)
+            if bool(np.all(np.abs(est.residual_nm) <= tol_nm)):
+                return est
+        return None
 
     def _take_row(self, k: int, q, tau, terms) -> None:
         a, b = terms(q[None])
@@ -158,24 +168,26 @@ class PayloadEstimator:
         cfg = self.cfg
         qp = core.prediction_posture(q)
         speed = np.abs(qd).max(axis=1)
-        at_rest = speed < cfg.rest_velocity_radps
         quiet = core.idle_s >= cfg.quiet_s
         absorbed = np.zeros(self.arms, bool)
         fresh = over.any(axis=1) & quiet & core.workspace_ok
-        core.pending_s[~fresh] = 0.0
-        for k in np.flatnonzero(fresh & ~at_rest):
-            if core.pending_s[k] < cfg.confirm_max_s:
-                core.pending_s[k] += dt
-                over[k] = False              # not yet: neither absorbed nor followed
-        for k in np.flatnonzero(fresh & at_rest):
+        for k in core.undecided(fresh, over, qd, dt):
+            # At a settled rest a torque is explained within the threshold plus the rest band (a
+            # joint held by friction rests anywhere in it).
+            tol = core.rest_tolerance_nm(k, tau_meas[k])
             a, b = terms(qp[k:k + 1])
+            if np.all(np.abs(a[0] + b[0] @ self.theta_use[k] - tau_meas[k]) <= tol):
+                over[k] = False              # the payload in use explains it: at rest in the band
+                continue
+            # Is there a payload within tol? The fit weighted by 1 / sigma (the estimate's own), else by
+            # 1 / tol (each joint's share of its allowance) - with the rows held, else this rest alone.
             now = (qp[k].copy(), a[0], b[0], tau_meas[k].copy())
-            est = self._fit(k, [now])
-            if not self._explains(est, k):   # not the same payload as the rows': a new one?
-                est = estimate_theta(a, b, tau_meas[k:k + 1], self.sigma, prior_theta=self.theta_use[k],
-                                     prior_std=PRIOR_STD)
-                if not self._explains(est, k):
-                    continue                 # no payload explains it: a push
+            est = self._explaining_fit(k, [now], tol)
+            if est is None:                  # not the same payload as the rows': a new one?
+                est = self._explaining_fit(k, [now], tol, with_rows=False)
+                if est is None:
+                    core.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
+                    continue
                 self.rows[k] = []
             self._use(k, est.theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=False)
             self.estimate[k], self.confident[k] = est, False

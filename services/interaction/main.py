@@ -245,7 +245,7 @@ class InteractionService(Service):
                                  np.flatnonzero(~self.core.workspace_ok).tolist())
         if self._last_sim_time is not None and msg.sim_time_s < self._last_sim_time:
             self.sim_robot = None          # a new simulator: ask again what it simulates
-            self.core.friction = None
+            self.core.forget_robot_profile()
             self._robot_fetch.start()
         if (epochs != self._epochs).any() or (self._last_wall_gap(now) > self.cfg.state_timeout_s):
             if (epochs != self._epochs).any():
@@ -253,10 +253,11 @@ class InteractionService(Service):
             self.core.reset(q)          # the PID latched the new posture as its target too
             self._epochs = epochs.copy()
             self._settle_until = now + SETTLE_S
-        if self.cfg.friction_mode == "aware" and self.core.friction is None and self.sim_robot is not None:
+        if self.core.robot is None and self.sim_robot is not None:
             try:
                 self.core.set_robot_profile(self.sim_robot.get("profile"))
-                self.log.info("friction-aware guiding on the %s profile", (self.sim_robot.get("profile") or {}).get("name"))
+                if self.core.friction is not None:
+                    self.log.info("friction-aware guiding on the %s profile", self.core.robot.name)
             except ValueError as e:
                 self.rejections.reject("sim_robot", e)
         self._braked = bool(braked(msg["status"]).any())

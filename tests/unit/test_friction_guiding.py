@@ -7,7 +7,7 @@ from lab.handling.friction import GuidedArms, demo_push, drift, passive_floor, s
 from services.interaction.core import InteractionConfig, InteractionCore
 from services.interaction.friction import FrictionAwareRule, FrictionSettings
 from shared.models import NominalModel
-from shared.ur5.profiles import PROFILES
+from shared.ur5.profiles import PROFILES, profile
 
 UR5 = PROFILES["ur5"]
 Q = np.array([[1.0, -1.2, 1.9, -1.5, 0.3, 0.2]])
@@ -56,8 +56,9 @@ def test_a_joint_moving_against_its_error_is_not_a_push_and_guiding_ends():
 def test_the_core_uses_the_rule_once_it_knows_the_robot():
     core = InteractionCore(InteractionConfig(**ARMED), 1)
     core.reset(Q)
-    core.set_robot_profile({"name": "custom-ur5", "coulomb_nm": [4.0] * 6})
-    assert core.friction is not None and core.friction.tc.tolist() == [4.0] * 6
+    core.set_robot_profile({"name": "custom-ur5", "coulomb_nm": [4.0] * 3 + [1.0] * 3})
+    assert core.friction is not None and core.friction.tc.tolist() == [4.0] * 3 + [1.0] * 3
+    assert core.robot.coulomb_nm == (4.0,) * 3 + (1.0,) * 3 and core.robot.stiction_nm == profile("ur5").stiction_nm
     r = core.tick(Q, np.zeros((1, 6)), np.zeros((1, 6)), np.full((1, 6), 30.0), 0.002)
     assert not r.changed                            # at rest: no update, however large the error
     off = InteractionCore(InteractionConfig(thresholds_nm=tuple(T), gain_rad_per_nm_s=tuple(BETA)), 1)
@@ -66,6 +67,8 @@ def test_the_core_uses_the_rule_once_it_knows_the_robot():
     assert off.friction is None and off.tick(Q, np.zeros((1, 6)), np.zeros((1, 6)), np.full((1, 6), 30.0), 0.002).changed
     with pytest.raises(ValueError, match="unknown robot profile"):
         core.set_robot_profile({"name": "ur10"})
+    with pytest.raises(ValueError, match="stiction_nm"):       # friction above its break-away: refused
+        core.set_robot_profile({"name": "custom-ur5", "coulomb_nm": [9.0] * 6})
 
 
 def test_passive_floor_is_the_first_break_away():

@@ -104,15 +104,37 @@ def test_fit_payload_grid_recovers_linear_payload():
     assert p == pytest.approx(1.37, abs=1e-9)   # quadratic cost: the parabola step is exact
 
 
+def _at_rest(c, seconds=0.2, dt=0.002):
+    """The arm still and explained for a while (as it is before anything happens to it)."""
+    for _ in range(int(round(seconds / dt))):
+        tau = _linear_model(Q0, c.payload_kg)
+        assert not c.tick(Q0, np.zeros((1, 6)), tau, tau, dt, predict=_linear_model).changed
+    return c
+
+
+def _decided(c, tick, max_ticks=100):
+    """Tick until the error that appeared is decided (absorbed or followed); nothing moves before.
+    Returns (ticks taken, that tick's result)."""
+    for n in range(1, max_ticks + 1):
+        r = tick()
+        if r.absorbed[0] or r.changed:
+            return n, r
+    raise AssertionError(f"undecided after {max_ticks} ticks")
+
+
 def test_inferred_payload_change_is_absorbed_push_is_not():
-    c = _core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0)
+    c = _at_rest(_core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0))
     tau_2kg = _linear_model(Q0, [2.0])
-    r = c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model)
-    # error = 0 - (-20) = 20 Nm on joint 2 > T, but a 2 kg payload explains it exactly: absorbed.
+    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
+                                      predict=_linear_model))
+    # error = 0 - (-20) = 20 Nm on joint 2 > T, but a 2 kg payload explains it exactly: absorbed, once
+    # the arm has been at rest absorb_rest_s (0.1 s) since the error appeared.
+    assert n == pytest.approx(50, abs=1)
     assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=1e-6)
     # A push on joint 1 (no payload explains joint 1 torque: slope 0) is followed.
     push = tau_2kg - np.array([[3.0, 0, 0, 0, 0, 0]])
-    r = c.tick(Q0, np.zeros((1, 6)), push, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model)
+    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), push, _linear_model(Q0, c.payload_kg), 0.002,
+                                      predict=_linear_model))
     assert not r.absorbed[0] and r.changed and r.active[0, 0]
     np.testing.assert_allclose(r.target[0, 0] - Q0[0, 0], 0.02 * 3.0 * 0.002)
 
@@ -120,17 +142,17 @@ def test_inferred_payload_change_is_absorbed_push_is_not():
 def test_a_nan_payload_estimate_is_not_acted_on():
     """An estimator that cannot answer (NaN, as the affine inversion where no joint feels the payload)
     falls back to the search in the torque model's payload space: the 2 kg payload is still absorbed."""
-    c = _core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0)
+    c = _at_rest(_core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0))
     tau_2kg = _linear_model(Q0, [2.0])
-    r = c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model,
-               estimate=lambda q, tau: float("nan"))
+    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
+                                      predict=_linear_model, estimate=lambda q, tau: float("nan")))
     assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=0.05)
 
 
 def test_inference_waits_for_quiet():
-    c = _core(payload_mode="inferred", quiet_s=0.3)
+    c = _at_rest(_core(payload_mode="inferred", quiet_s=0.3))
     push = np.array([[-3.0, 0, 0, 0, 0, 0]])
-    c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model)  # moves: idle 0
+    _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))  # moves
     tau_1kg = _linear_model(Q0, [1.0])
     r = c.tick(Q0, np.zeros((1, 6)), tau_1kg, np.zeros((1, 6)), 0.002, predict=_linear_model)
     assert not r.absorbed[0] and r.changed   # right after a push: treated as a push
@@ -172,23 +194,39 @@ def test_config_validation():
 
 def test_inferred_mode_decides_only_once_the_sag_has_settled():
     # A new payload makes the arm sag first: while it moves, the service neither follows nor
-    # absorbs; once it is at rest and the payload explains the torque, it absorbs it.
-    c = _core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0,
-              rest_velocity_radps=0.02, confirm_max_s=0.5)
+    # absorbs; nor in the first absorb_rest_s at rest, where the torque of the sag's end (here one no
+    # payload explains: a joint 1 torque) is no equilibrium; then the payload explains it: absorbed.
+    c = _at_rest(_core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0,
+                       rest_velocity_radps=0.02, confirm_max_s=0.5, absorb_rest_s=0.05))
     tau_2kg = _linear_model(Q0, [2.0])
+    transient = tau_2kg + np.array([[4.0, 0, 0, 0, 0, 0]])
     sagging = np.full((1, 6), 0.1)
     for _ in range(10):
         r = c.tick(Q0, sagging, tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model)
         assert not r.changed and not r.absorbed[0]
     assert c.pending_s[0] == pytest.approx(0.02)   # 10 ticks of 2 ms waited
+    for n in range(24):                           # at rest for 0.048 s: still waiting
+        r = c.tick(Q0, np.zeros((1, 6)), transient if n < 5 else tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
+                   predict=_linear_model)
+        assert not r.changed and not r.absorbed[0], n
     r = c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002, predict=_linear_model)
     assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=1e-6)
 
 
 def test_inferred_mode_follows_a_moving_push_after_the_confirm_time():
-    c = _core(payload_mode="inferred", quiet_s=0.0, confirm_max_s=0.01)
+    c = _at_rest(_core(payload_mode="inferred", quiet_s=0.0, confirm_max_s=0.01, absorb_rest_s=0.005))
     push = np.array([[-3.0, 0, 0, 0, 0, 0]])   # joint 1: no payload explains it
     moving = np.full((1, 6), 0.1)
     changed = [c.tick(Q0, moving, push, np.zeros((1, 6)), 0.002, predict=_linear_model).changed for _ in range(8)]
     # 0.01 s of waiting = 5 ticks held, then followed.
     assert changed == [False] * 5 + [True] * 3
+
+
+def test_a_push_at_rest_is_decided_after_the_rest_time_and_followed():
+    # At rest from the start, a push: nothing moves for absorb_rest_s (the arm might be at the turn
+    # of a payload's sag), then joint 1's torque, which no payload explains, is followed.
+    c = _at_rest(_core(payload_mode="inferred", quiet_s=0.0, payload_range_kg=(0.0, 5.0), absorb_rest_s=0.02))
+    push = np.array([[-3.0, 0, 0, 0, 0, 0]])
+    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))
+    assert n == 10 and r.changed and r.active[0, 0] and not r.absorbed[0]
+    assert c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model).changed   # and on

@@ -27,6 +27,12 @@ def _core(**kw):
     cfg = InteractionConfig(payload_mode="estimated", thresholds_nm=T, declared_payload_kg=0.0, quiet_s=0.0, **kw)
     c = InteractionCore(cfg, 1)
     c.reset(Q0)
+    # the arm has rested a while with nothing on it (absorb_rest_s: decisions are taken at once)
+    for _ in range(60):
+        tau = dh.static_torque(Q0, 0.0)
+        assert not c.tick(Q0, np.zeros((1, 6)), tau, NOM.predict_torque(Q0, c.online.rows_in_use()), 0.002,
+                          terms=_terms).changed
+    c.online.reset()
     return c
 
 
@@ -36,14 +42,27 @@ def _tick(c, q, qd=0.0, tau=None, dt=0.002):
     return c.tick(q, np.full((1, 6), qd), tau, tau_hat, dt, terms=_terms)
 
 
+def _decided(c, tick, max_ticks=100):
+    """Tick until the error that appeared is decided (absorbed or followed); nothing moves before.
+    Returns (ticks taken, that tick's result)."""
+    for n in range(1, max_ticks + 1):
+        r = tick()
+        if r.absorbed[0] or r.changed:
+            return n, r
+    raise AssertionError(f"undecided after {max_ticks} ticks")
+
+
 def test_a_payload_put_on_is_absorbed_then_refined_at_a_second_rest_and_switched_without_moving():
     assert in_workspace(np.vstack([Q0, Q1])).all()
     c = _core()
-    r = _tick(c, Q0)
+    n, r = _decided(c, lambda: _tick(c, Q0))
+    # decided once the arm has been at rest absorb_rest_s (0.1 s) since the error appeared
+    assert n == pytest.approx(0.1 / 0.002, abs=1)
     # 2 kg at the flange: ~15 Nm more on joint 2 than the 0 kg in use; at rest and quiet: absorbed.
     assert r.absorbed[0] and not r.changed
-    # one posture determines the mass (rank 3: shared.payload) but not the moment along gravity
-    assert c.payload_kg[0] == pytest.approx(2.0, abs=1e-4)
+    # one posture determines the mass (rank 3: shared.payload) but not the moment along gravity (the
+    # decision's fit, weighted by the thresholds against a weak prior: within 1 g)
+    assert c.payload_kg[0] == pytest.approx(2.0, abs=1e-3)
     assert not c.online.in_use[0] and not c.online.confident[0]
     np.testing.assert_allclose(r.error, 0.0, atol=1e-3)
     # 0.2 s still at Q0 (100 ticks of 2 ms): one row, not yet confident (one posture)
@@ -70,7 +89,7 @@ def test_a_push_no_payload_explains_is_followed():
     # A torque on joint 1 (the vertical axis): gravity, so any payload, moves no joint 1.
     c = _core()
     tau = dh.static_torque(Q0, 0.0) - np.array([[3.0, 0, 0, 0, 0, 0]])
-    r = _tick(c, Q0, tau=tau)
+    n, r = _decided(c, lambda: _tick(c, Q0, tau=tau))
     assert not r.absorbed[0] and r.changed and r.active[0, 0]
     np.testing.assert_allclose(r.target[0, 0] - Q0[0, 0], 0.02 * 3.0 * 0.002)   # beta * error * dt
     assert c.payload_kg[0] == 0.0
@@ -78,7 +97,7 @@ def test_a_push_no_payload_explains_is_followed():
 
 def test_rows_only_when_still_and_one_per_rest():
     c = _core()
-    _tick(c, Q0)                                   # absorbs the payload
+    _decided(c, lambda: _tick(c, Q0))              # absorbs the payload
     for _ in range(150):
         _tick(c, Q0, qd=0.01)                      # above estimate_rest_velocity_radps (0.005): no row
     assert c.online.rows[0] == []
