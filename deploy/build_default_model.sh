@@ -39,3 +39,10 @@ if [ "${AHL_WITH_PREDICTOR:-0}" = 1 ]; then
 fi
 echo "== models in $OUT ($((SECONDS - t0)) s):"
 ls "$OUT"/*.json
+# The parameterised model's payload estimate on fresh postures (the eval set's test split).
+"$PY" - "$OUT/param.json" <<'PY'
+import json, sys
+m = json.load(open(sys.argv[1]))
+e = m["eval_datasets"][0]
+print("param model: payload RMSE %.3f kg over %d %s postures of %s" % (m["metrics"]["payload_rmse_kg"], e["rows"], e["split"], e["path"]))
+PY

@@ -55,6 +55,18 @@ def _children(pid: int) -> list[tuple[int, str]]:
 
 def pytest_configure(config):
     config._ahl_subreaper = _become_subreaper()
+    _warm_matplotlib()
+
+
+def _warm_matplotlib() -> None:
+    """Build matplotlib's font cache now, outside any test: with an empty cache (a fresh machine)
+    its first use runs fc-list, which the fast tier's no-process rule would refuse."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.font_manager  # noqa: F401
+    except ImportError:
+        pass
 
 
 def pytest_collection_modifyitems(config, items):

@@ -42,6 +42,7 @@ SERVICE = "sim"
 LATENCY_WINDOW = 65536  # 131 s at 500 Hz
 COMMAND_HORIZON_TICKS = 500_000   # a command for a later tick may name one at most this far ahead
 MAX_SCHEDULED = 64
+STATIC_CHUNK = 32      # postures of a static-torque query computed between two yields of the GIL
 
 
 class StaticWorker:
@@ -62,6 +63,16 @@ class StaticWorker:
             query.reply_err(b"busy: too many static-torque queries waiting")
             query.drop()
 
+    def _static_yielding(self, q, payload) -> np.ndarray:
+        """The static torques in chunks, giving the interpreter lock away between them: a 1024-posture
+        query holds it for ~10 ms otherwise, and the real-time tick waits on it (a brake under a
+        flood of such queries)."""
+        out = np.empty_like(q)
+        for i in range(0, len(q), STATIC_CHUNK):
+            out[i:i + STATIC_CHUNK] = self.static(q[i:i + STATIC_CHUNK], payload[i:i + STATIC_CHUNK])
+            time.sleep(0)
+        return out
+
     def _work(self) -> None:
         while True:
             query = self.queue.get()
@@ -75,7 +86,7 @@ class StaticWorker:
                     raise CodecError("posture outside the joint limits")
                 if (problem := payload_problem(msg["payload"][:, :4])) is not None:
                     raise CodecError(problem)
-                tau = self.static(msg["q"], msg["payload"])
+                tau = self._static_yielding(msg["q"], msg["payload"])
                 query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, msg.sim_time_s, tau))
                 self.counters["static_queries"] += 1
             except CodecError as e:
