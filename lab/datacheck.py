@@ -49,24 +49,26 @@ QUARANTINE_DIR = "quarantine"
 NOISE_SIGMAS = 6.0
 
 
-def _per_joint(v) -> np.ndarray:
-    """A profile value as 6 per-joint floats (a scalar is broadcast, anything else is 0)."""
+def _per_joint(v, signed: bool = False) -> np.ndarray:
+    """A profile value as 6 per-joint floats, their magnitudes unless signed (a scalar is broadcast,
+    anything else is 0)."""
     try:
         a = np.asarray(v, dtype=float).reshape(-1)
     except (TypeError, ValueError):
         return np.zeros(6)
     if a.size == 1:
         a = np.full(6, a[0])
-    return np.where(np.isfinite(a), np.abs(a), 0.0) if a.size == 6 else np.zeros(6)
+    return np.where(np.isfinite(a), a if signed else np.abs(a), 0.0) if a.size == 6 else np.zeros(6)
 
 
 def _profile_fields(robot: dict | None):
-    """get(field) -> (6,) of a robot description's profile (nested or flat), or None without one."""
+    """get(field, signed=False) -> (6,) of a robot description's profile (nested or flat), or None
+    without one."""
     prof = (robot or {}).get("profile") if isinstance(robot, dict) else None
     if not isinstance(prof, dict):
         return None
     nested = {**(prof.get("joints") or {}), **(prof.get("sensing") or {})} if isinstance(prof.get("joints"), dict) else {}
-    return lambda k: _per_joint(prof.get(k, nested.get(k, 0.0)))
+    return lambda k, signed=False: _per_joint(prof.get(k, nested.get(k, 0.0)), signed)
 
 
 def profile_allowance(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
@@ -86,7 +88,7 @@ def sensed_static(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
     get = _profile_fields(robot)
     if get is None:
         return tau_static
-    return (1.0 + get("torque_gain_error"))[None, :] * tau_static + get("torque_offset_nm")[None, :]
+    return (1.0 + get("torque_gain_error", True))[None, :] * tau_static + get("torque_offset_nm", True)[None, :]
 
 
 def read_shards(path, columns=COLUMNS):

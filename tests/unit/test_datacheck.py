@@ -119,3 +119,16 @@ def test_the_bias_report_says_where_in_the_band_the_rows_sit(dataset):
     r = check(dataset)
     np.testing.assert_allclose(r["gravity_side_bias_nm"][1:5], 0.3, atol=1e-9)
     np.testing.assert_allclose(r["friction_side_bias_nm"][1:5], 0.3, atol=1e-9)   # ideal sensing: the same
+
+
+def test_the_friction_side_bias_takes_the_sensing_out(dataset):
+    # rows measured exactly as a sensor with signed gain errors and offsets reports the static torque
+    gain, offset = np.array([0.0, 0.01, -0.02, 0.01, -0.01, 0.0]), np.array([0.0, -0.09, 0.05, 0.02, -0.01, 0.0])
+    m = json.loads((dataset / ds.MANIFEST_NAME).read_text())
+    m["robot"] = {"profile": {"name": "custom-ur5", "torque_gain_error": gain.tolist(), "torque_offset_nm": offset.tolist()}}
+    (dataset / ds.MANIFEST_NAME).write_text(json.dumps(m))
+    _rewrite(dataset, lambda t: t.update({f"tau{j + 1}": ((1 + gain[j]) * np.asarray(t[f"tau_static{j + 1}"]) + offset[j])
+                                          .tolist() for j in range(6)}))
+    r = check(dataset)
+    np.testing.assert_allclose(r["friction_side_bias_nm"], 0.0, atol=1e-9)      # the band's centre
+    assert abs(r["gravity_side_bias_nm"][2]) > 0.01                            # the sensing, not friction
