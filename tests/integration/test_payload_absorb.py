@@ -2,8 +2,8 @@
 Zenoh, on both robot profiles: twelve arms at twelve Table I postures each get a payload of 0-5 kg
 with a CoG within 0.15 m of the flange (one of them 2 kg at (0.05, 0, 0.08) m), all at once, telling
 nobody. The arms sag, the PID recovers, the interaction service absorbs every payload without a
-target update (no arm more than 1 mrad from its posture after the sag), and on the ideal arm a push
-afterwards is still followed."""
+target update (every arm back at its posture after the sag, within 1 mrad on the ideal arm and
+within the PID's own hold band on ur5), and on the ideal arm a push afterwards is still followed."""
 import numpy as np
 import pytest
 
@@ -12,6 +12,7 @@ from services.virtual_human.core import PushConfig
 from services.virtual_human.main import push
 from shared import codec, keys
 from shared.stack_client import StackClient, wait_alive
+from shared.ur5.profiles import profile
 from shared.workspace import uniform_postures
 
 pytestmark = pytest.mark.integration
@@ -22,6 +23,18 @@ SETTINGS = {
     "ur5": ("--thresholds-nm", "1.5,1.5,1.5,0.15,0.15,0.15", "--friction-mode", "aware",
             "--gain-rad-per-nm-s", "0.004,0.003,0.006,0.1,0.1,0.1"),
 }
+
+
+def hold_band_rad(name: str) -> np.ndarray:
+    """(6,) how far from its target the PID leaves a joint at rest: 1 mrad on a rigid arm; with
+    friction its integral deadband plus the hop of a break-away, 2 (tau_s - tau_c) / Kp (a wrist of
+    ur5: 1 + 1.1 mrad; J1-J3 0.2 + 0.15 mrad)."""
+    prof = profile(name)
+    if not prof.has_friction:
+        return np.full(6, 1e-3)
+    kp = np.asarray(prof.pid_gains()[0])
+    hop = 2 * (np.asarray(prof.stiction_nm) - np.asarray(prof.coulomb_nm)) / kp
+    return np.asarray(prof.pid_integral_deadband_rad) + hop
 
 
 def random_payloads(n: int, seed: int) -> np.ndarray:
@@ -62,8 +75,8 @@ def test_unannounced_payloads_are_absorbed_without_moving_the_arm(services, sess
                              and np.abs(m["qd"]).max() < 1e-3)
     s = stats.wait(timeout_s=30, fresh=True)
     assert s["target_updates"] == updates, s                   # no target moved for a payload
-    dev = np.abs(late["q"] - q_ref).max(axis=1)
-    assert dev.max() < 1e-3, dev                                # back within 1 mrad after the sag
+    dev = np.abs(late["q"] - q_ref)
+    assert (dev < hold_band_rad(profile)).all(), dev            # the PID brought every arm back after its sag
     assert s["absorbed"] >= 1, s
     if profile == "ideal":
         # And a push is still followed: 30 N along +y on arm 0, for 1 s. (On ur5 a push the friction
