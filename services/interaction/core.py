@@ -20,10 +20,11 @@ beta is a rate (rad/(Nm s)), not the paper's per-tick factor, so the behaviour d
 rate at which states arrive; the paper's per-tick beta at 500 Hz is beta * 0.002 s.
 
 Payload inference (beyond the paper): when the error exceeds a threshold while the arm is quiet (no
-target update for ``quiet_s``, joint speeds below ``rest_velocity_radps``), the payload is estimated
+target update for ``quiet_s``), the arm is held until it has been at rest (joint speeds below
+``rest_velocity_radps``) for ``absorb_rest_s`` since (``undecided``); then the payload is estimated
 from (q, tau) and, if the model at that payload explains the measured torque within the thresholds
-on every joint, the estimate is adopted and the target does not move: an unannounced payload change is
-absorbed. Otherwise the error is a push and the target follows it.
+plus the robot's rest band on every joint, the estimate is adopted and the target does not move: an
+unannounced payload change is absorbed. Otherwise the error is a push and the target follows it.
 
 Payload estimation (mode ``estimated``, estimator.py): mass and CoG from the rows taken at the rest
 postures a person guides the arm to; the payload in use switches once the estimate is confident, and
@@ -31,9 +32,7 @@ a payload change is absorbed as above, in mass and CoG.
 """
 from __future__ import annotations
 
-import dataclasses
-
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -232,7 +231,7 @@ class InteractionCore:
         if base not in PROFILE_NAMES:
             raise ValueError(f"unknown robot profile {name!r}")
         # the named profile's values, with what the description gives over them (validated)
-        given = {f.name: robot_profile[f.name] for f in dataclasses.fields(RobotProfile) if f.name in robot_profile}
+        given = {f.name: robot_profile[f.name] for f in fields(RobotProfile) if f.name in robot_profile}
         self.robot = RobotProfile.from_json({**profile(base).to_json(), **given})
         if self.cfg.friction_mode != "aware":
             return
