@@ -45,7 +45,8 @@ def add_config_args(parser: argparse.ArgumentParser, cls, settings_flag: bool = 
     for f in dataclasses.fields(cls):
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         group.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_parser_for(hints[f.name]),
-                           default=None, help=f"{f.metadata.get('help', '')} (default: {default})")
+                           # argparse %-formats help strings: a literal % must be doubled
+                           default=None, help=f"{f.metadata.get('help', '')} (default: {default})".replace("%", "%%"))
 
 
 def load_file(cls, path) -> dict:

@@ -50,3 +50,19 @@ def test_deploy_config_files_load():
     for f in files:
         for cls in (SimConfig, PidConfig):
             _parse(cls, ["--settings", str(f)])
+
+
+def test_every_service_config_renders_its_help():
+    """--help of every service: its fields' help texts go through argparse's %-formatting (a literal
+    % in one, '+1 %', once made `python -m services.sim --help` fail)."""
+    from services.collector.core import CollectorConfig
+    from services.interaction.core import InteractionConfig
+    from services.virtual_human.core import PushConfig
+    for cls in (SimConfig, PidConfig, CollectorConfig, InteractionConfig, PushConfig):
+        parser = argparse.ArgumentParser()
+        add_config_args(parser, cls)
+        text = parser.format_help()
+        assert "--sampler-id" in text or cls is CollectorConfig, cls
+    parser = argparse.ArgumentParser()
+    add_config_args(parser, SimConfig)
+    assert "(0.01 = +1 %)" in parser.format_help()
