@@ -112,20 +112,10 @@ def _at_rest(c, seconds=0.2, dt=0.002):
     return c
 
 
-def _decided(c, tick, max_ticks=100):
-    """Tick until the error that appeared is decided (absorbed or followed); nothing moves before.
-    Returns (ticks taken, that tick's result)."""
-    for n in range(1, max_ticks + 1):
-        r = tick()
-        if r.absorbed[0] or r.changed:
-            return n, r
-    raise AssertionError(f"undecided after {max_ticks} ticks")
-
-
-def test_inferred_payload_change_is_absorbed_push_is_not():
+def test_inferred_payload_change_is_absorbed_push_is_not(decided):
     c = _at_rest(_core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0))
     tau_2kg = _linear_model(Q0, [2.0])
-    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
+    n, r = decided(lambda: c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
                                       predict=_linear_model))
     # error = 0 - (-20) = 20 Nm on joint 2 > T, but a 2 kg payload explains it exactly: absorbed, once
     # the arm has been at rest absorb_rest_s (0.1 s) since the error appeared.
@@ -133,26 +123,26 @@ def test_inferred_payload_change_is_absorbed_push_is_not():
     assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=1e-6)
     # A push on joint 1 (no payload explains joint 1 torque: slope 0) is followed.
     push = tau_2kg - np.array([[3.0, 0, 0, 0, 0, 0]])
-    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), push, _linear_model(Q0, c.payload_kg), 0.002,
+    n, r = decided(lambda: c.tick(Q0, np.zeros((1, 6)), push, _linear_model(Q0, c.payload_kg), 0.002,
                                       predict=_linear_model))
     assert not r.absorbed[0] and r.changed and r.active[0, 0]
     np.testing.assert_allclose(r.target[0, 0] - Q0[0, 0], 0.02 * 3.0 * 0.002)
 
 
-def test_a_nan_payload_estimate_is_not_acted_on():
+def test_a_nan_payload_estimate_is_not_acted_on(decided):
     """An estimator that cannot answer (NaN, as the affine inversion where no joint feels the payload)
     falls back to the search in the torque model's payload space: the 2 kg payload is still absorbed."""
     c = _at_rest(_core(payload_mode="inferred", declared_payload_kg=0.0, payload_range_kg=(0.0, 5.0), quiet_s=0.0))
     tau_2kg = _linear_model(Q0, [2.0])
-    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
+    n, r = decided(lambda: c.tick(Q0, np.zeros((1, 6)), tau_2kg, _linear_model(Q0, c.payload_kg), 0.002,
                                       predict=_linear_model, estimate=lambda q, tau: float("nan")))
     assert r.absorbed[0] and not r.changed and c.payload_kg[0] == pytest.approx(2.0, abs=0.05)
 
 
-def test_inference_waits_for_quiet():
+def test_inference_waits_for_quiet(decided):
     c = _at_rest(_core(payload_mode="inferred", quiet_s=0.3))
     push = np.array([[-3.0, 0, 0, 0, 0, 0]])
-    _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))  # moves
+    decided(lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))  # moves
     tau_1kg = _linear_model(Q0, [1.0])
     r = c.tick(Q0, np.zeros((1, 6)), tau_1kg, np.zeros((1, 6)), 0.002, predict=_linear_model)
     assert not r.absorbed[0] and r.changed   # right after a push: treated as a push
@@ -222,11 +212,11 @@ def test_inferred_mode_follows_a_moving_push_after_the_confirm_time():
     assert changed == [False] * 5 + [True] * 3
 
 
-def test_a_push_at_rest_is_decided_after_the_rest_time_and_followed():
+def test_a_push_at_rest_is_decided_after_the_rest_time_and_followed(decided):
     # At rest from the start, a push: nothing moves for absorb_rest_s (the arm might be at the turn
     # of a payload's sag), then joint 1's torque, which no payload explains, is followed.
     c = _at_rest(_core(payload_mode="inferred", quiet_s=0.0, payload_range_kg=(0.0, 5.0), absorb_rest_s=0.02))
     push = np.array([[-3.0, 0, 0, 0, 0, 0]])
-    n, r = _decided(c, lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))
+    n, r = decided(lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))
     assert n == 10 and r.changed and r.active[0, 0] and not r.absorbed[0]
     assert c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model).changed   # and on

@@ -42,20 +42,10 @@ def _tick(c, q, qd=0.0, tau=None, dt=0.002):
     return c.tick(q, np.full((1, 6), qd), tau, tau_hat, dt, terms=_terms)
 
 
-def _decided(c, tick, max_ticks=100):
-    """Tick until the error that appeared is decided (absorbed or followed); nothing moves before.
-    Returns (ticks taken, that tick's result)."""
-    for n in range(1, max_ticks + 1):
-        r = tick()
-        if r.absorbed[0] or r.changed:
-            return n, r
-    raise AssertionError(f"undecided after {max_ticks} ticks")
-
-
-def test_a_payload_put_on_is_absorbed_then_refined_at_a_second_rest_and_switched_without_moving():
+def test_a_payload_put_on_is_absorbed_then_refined_at_a_second_rest_and_switched_without_moving(decided):
     assert in_workspace(np.vstack([Q0, Q1])).all()
     c = _core()
-    n, r = _decided(c, lambda: _tick(c, Q0))
+    n, r = decided(lambda: _tick(c, Q0))
     # decided once the arm has been at rest absorb_rest_s (0.1 s) since the error appeared
     assert n == pytest.approx(0.1 / 0.002, abs=1)
     # 2 kg at the flange: ~15 Nm more on joint 2 than the 0 kg in use; at rest and quiet: absorbed.
@@ -85,19 +75,19 @@ def test_a_payload_put_on_is_absorbed_then_refined_at_a_second_rest_and_switched
     assert rep[0]["in_use"] and rep[0]["postures"] == 2 and rep[0]["mass_kg"] == pytest.approx(2.0, abs=1e-6)
 
 
-def test_a_push_no_payload_explains_is_followed():
+def test_a_push_no_payload_explains_is_followed(decided):
     # A torque on joint 1 (the vertical axis): gravity, so any payload, moves no joint 1.
     c = _core()
     tau = dh.static_torque(Q0, 0.0) - np.array([[3.0, 0, 0, 0, 0, 0]])
-    n, r = _decided(c, lambda: _tick(c, Q0, tau=tau))
+    n, r = decided(lambda: _tick(c, Q0, tau=tau))
     assert not r.absorbed[0] and r.changed and r.active[0, 0]
     np.testing.assert_allclose(r.target[0, 0] - Q0[0, 0], 0.02 * 3.0 * 0.002)   # beta * error * dt
     assert c.payload_kg[0] == 0.0
 
 
-def test_rows_only_when_still_and_one_per_rest():
+def test_rows_only_when_still_and_one_per_rest(decided):
     c = _core()
-    _decided(c, lambda: _tick(c, Q0))              # absorbs the payload
+    decided(lambda: _tick(c, Q0))              # absorbs the payload
     for _ in range(150):
         _tick(c, Q0, qd=0.01)                      # above estimate_rest_velocity_radps (0.005): no row
     assert c.online.rows[0] == []
