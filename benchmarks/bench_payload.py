@@ -9,7 +9,7 @@ Per robot profile:
 1. The model (kind inertial_affine), loaded from ``--model-dir/<profile>/inertial_affine`` when there,
    else trained: ``collect`` (default) records the five (mass, CoG) conditions of the collector's
    INERTIAL_CONDITIONS presets (``--train-count`` uniform postures each) through a lockstep stack of
-   that profile (64 arms) and the collector, and trains with the trainer's CLI (``--hidden``,
+   that profile (64 arms) and the collector (two-sided on friction profiles: centred rows), and trains with the trainer's CLI (``--hidden``,
    ``--ridge-lambda``; evaluated on a held-out condition set); ``synthetic`` (ideal only) uses the
    nominal static torque, which equals the ideal simulator's. The LS identification baseline
    (inertial_identification) and Method I extended by the CoG (input_extension_inertial: a torque
@@ -87,7 +87,9 @@ def random_payloads(n: int, seed: int) -> np.ndarray:
 def collect_presets(profile: str, out: Path, count: int, scenario: str = "", arms: int = 64,
                     presets=INERTIAL_CONDITIONS + (METHOD_I_PRESET,)) -> list[Path]:
     """Datasets of the collector presets (count postures each) of a profile through a lockstep stack
-    and the collector."""
+    and the collector; two-sided on an arm with joint friction (every profile but ideal), as
+    deploy/collect.sh collects: each row the centre of the friction band."""
+    sides = ["--sides", "1" if profile == "ideal" else "2"]
     dirs = [out / p for p in presets]
     stack = Stack(arms=arms, realtime=False, sid=f"col-{profile}", log_dir=out / "logs", profile=profile,
                   scenario=scenario)
@@ -95,7 +97,7 @@ def collect_presets(profile: str, out: Path, count: int, scenario: str = "", arm
         for preset, d in zip(presets, dirs):
             log(f"[{profile}] collect {preset}: {count} postures")
             col = ServiceProcess("services.collector", "--connect", stack.hub.endpoint, "--preset", preset,
-                                 "--count", str(count), "--dataset-dir", str(d), "--min-samplers", "1",
+                                 "--count", str(count), "--dataset-dir", str(d), "--min-samplers", "1", *sides,
                                  "--progress-period-s", "0", "--log-level", "WARNING", log_dir=out / "logs")
             col.proc.wait()
             if col.proc.returncode != 0:

@@ -6,6 +6,9 @@
 #                      mass), trained on 8000 uniform postures at 0 kg and at 3 kg
 # Uniform, not the paper's grid: a grid has only n values per joint, and an ELM trained on it is
 # accurate at those values only (between them its error reached tens of Nm: docs/handling_results.md).
+#   friction_band      (friction profiles: the data is two-sided) the friction band's half-width per
+#                      joint as a function of (q, payload), from both datasets: per-posture
+#                      thresholds for the interaction service (--band-model, docs/handling.md)
 #   payload            (only with AHL_WITH_PREDICTOR=1) payload predictor (q, tau) -> kg, Method I,
 #                      on 3000 uniform postures with payloads uniform in 0..5 kg
 # Re-running reuses collected data (the collector resumes); set AHL_REBUILD=1 to start over.
@@ -32,6 +35,10 @@ KEY="$OUT/model.key"
   --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_0kg" --sign-key "$KEY"
 "$PY" -m lab.trainer train --kind model_space_linear --data "$DATA/fixed_0kg" "$DATA/fixed_3kg" --out "$OUT/param" \
   --hidden 750 --ridge-lambda 1e-5 --eval "$DATA/fixed_3kg" --sign-key "$KEY"
+if [ "${AHL_PROFILE:-ur5}" != ideal ]; then
+  "$PY" -m lab.trainer train --kind friction_band --data "$DATA/fixed_0kg" "$DATA/fixed_3kg" --out "$OUT/friction_band" \
+    --hidden 300 --ridge-lambda 1e-4 --eval "$DATA/fixed_3kg" --sign-key "$KEY"
+fi
 if [ "${AHL_WITH_PREDICTOR:-0}" = 1 ]; then
   AHL_RUN_DIR="$ROOT/runs/build-default-random" bash "$ROOT/deploy/collect.sh" random_0_5kg 1 256 --generator uniform --count 3000
   "$PY" -m lab.trainer train --kind payload_predictor --data "$DATA/random_0_5kg" --out "$OUT/payload" \

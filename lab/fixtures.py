@@ -35,11 +35,12 @@ def robot_of(profile: str) -> dict:
 
 def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed: int,
                            cog_m=(0.0, 0.0, 0.05), sampler: str = "synthetic", split_seed: int | None = None,
-                           shard_rows: int = 8192) -> dict:
+                           shard_rows: int = 8192, band_nm=None) -> dict:
     """SYNTHETIC dataset: tau = nominal static torque + N(0, noise_std^2) noise.
 
     postures (N, 6) [rad]; payload_kg scalar or (N,); noise_std_nm scalar or (6,) per joint [Nm];
-    cog_m (3,) or (N, 3). tau_static = the noise-free nominal static torque. The split uses
+    cog_m (3,) or (N, 3); band_nm (N, 6) the rows' friction band half-widths (a two-sided dataset;
+    None: one-sided). tau_static = the noise-free nominal static torque. The split uses
     assign_split(posture_id, split_seed if given else seed). Returns the manifest."""
     q = np.asarray(postures, dtype=np.float64)
     n = q.shape[0]
@@ -64,6 +65,9 @@ def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed
             batch[ds.TAU_STATIC_COLUMNS[j]] = tau_static[sl, j]
         for k, c in enumerate(ds.COG_COLUMNS):
             batch[c] = cog[sl, k]
+        if band_nm is not None:
+            for j, c in enumerate(ds.BAND_COLUMNS):
+                batch[c] = np.asarray(band_nm, np.float64)[sl, j]
         writer.write(batch)
     config = {"synthetic": True, "generator": "lab.fixtures.make_synthetic_dataset",
               "noise_std_nm": noise.tolist(), "payload_kg": "per-row" if np.ptp(p) > 0 else float(p[0]),
@@ -125,6 +129,20 @@ def write_synthetic_artifacts(model_dir, hidden=1000, n=8000, param=True, sign=T
         for js in out:
             trust.sign_artifact(js, trust_key(d))
     return out
+
+
+def constant_band_model(profile: str = "ur5", margin_nm=0.0) -> models.FrictionBandModel:
+    """A friction band model that says the band is the profile's break-away torque (stiction) on
+    every joint at every posture (+ margin_nm): where a joint at rest can sit at most, made for that
+    profile's robot. No data: a stand-in for one learned from a two-sided dataset."""
+    from shared.elm import ELM
+    from shared.ur5.profiles import profile as robot_profile
+    elm = ELM.create(7, 4, 0)
+    elm.set_readout(np.zeros((6, 4)))
+    band = np.asarray(robot_profile(profile).stiction_nm, float) + margin_nm
+    meta = {"synthetic": True, "provenance": models.provenance([], robot_of(profile), {
+        "source": "lab.fixtures.constant_band_model (the profile's stiction)"})}
+    return models.FrictionBandModel(elm, band, np.zeros(6, bool), meta)
 
 
 def rogue_artifact(model_dir, name="fixed_0kg", readout_scale=1.5, hidden=200, n=1500, key_file=None) -> Path:

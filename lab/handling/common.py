@@ -117,12 +117,14 @@ def _py(*args):
 
 def collect(out: Path, scenario: str = "", preset: str = "fixed_0kg", generator: str = "uniform", count: int = 4096,
             values_per_joint: int = 4, arms: int = 64, profile: str = "ideal") -> Path:
-    """A dataset through the real services: lockstep sim (+ scenario) + PID on the profile + the collector."""
+    """A dataset through the real services: lockstep sim (+ scenario) + PID on the profile + the collector;
+    two-sided on an arm with joint friction (every profile but ideal), as deploy/collect.sh collects."""
+    sides = 1 if profile == "ideal" else 2
     stack = Stack(arms=arms, scenario=scenario, realtime=False, sid=f"c{scenario or 'none'}", profile=profile)
     try:
         _py("-m", "services.collector", "--connect", stack.hub.endpoint, "--preset", preset, "--generator", generator,
             "--count", count, "--values-per-joint", values_per_joint, "--dataset-dir", out, "--min-samplers", 1,
-            "--progress-period-s", 10)
+            "--progress-period-s", 10, "--sides", sides)
     finally:
         stack.close()
     return out
@@ -145,15 +147,35 @@ def train_fixed(data: Path, out: Path, hidden=1500, ridge_lambda=1e-5):
         "--hidden", hidden, "--ridge-lambda", ridge_lambda, "--sign-key", key)
 
 
+def two_sided(data: Path) -> bool:
+    try:
+        return int(json.loads((data / "manifest.json").read_text())["config"].get("sides", 1)) == 2
+    except (OSError, KeyError, ValueError, AttributeError):
+        return False
+
+
+def train_band(datas, out: Path, hidden=300, ridge_lambda=1e-4):
+    """The friction band model (kind friction_band) of two-sided datasets, signed like train_fixed."""
+    key = Path(out).parent / "model.key"
+    _py("-m", "lab.trainer", "keygen", "--key", key, "--if-missing")
+    _py("-m", "lab.trainer", "train", "--kind", "friction_band", "--data", *datas, "--out", out,
+        "--hidden", hidden, "--ridge-lambda", ridge_lambda, "--sign-key", key)
+
+
 def cmd_models(a) -> int:
     """Uniform-posture datasets (the collector presets, shared with the learning report; collected
-    when missing or smaller than --count) and fixed models for drift, fig5, friction and thresholds."""
+    when missing or smaller than --count, two-sided on friction profiles) and fixed models for drift,
+    fig5, friction and thresholds; on two-sided data also the friction band model of both."""
     out_dir = experiment_models(a.profile)
     out_dir.mkdir(parents=True, exist_ok=True)
+    datas = []
     for name in ("uniform_0kg", "uniform_1kg"):
         data = data_dir(a.profile, name)
-        if a.collect or _rows(data) < a.count:
+        if a.collect or _rows(data) < a.count or (a.profile != "ideal" and not two_sided(data)):
             log(f"{a.profile}: collect {name} (preset: uniform postures)")
             collect(data, "", name, "uniform", a.count, profile=a.profile)
         train_fixed(data, out_dir / name, a.hidden)
+        datas.append(data)
+    if all(two_sided(d) for d in datas):
+        train_band(datas, out_dir / "friction_band")
     return 0

@@ -5,6 +5,13 @@ The simulator's payload is set to the model's payload, the arm is brought to ten
 measured posture, and the maximum absolute error per joint becomes the threshold (times --margin).
 Writes a JSON thresholds file that `python -m services.interaction --thresholds-file FILE` reads.
 
+With a friction band model (``--band-model``, kind friction_band; on its own stack the profile's
+models/experiments/<profile>/friction_band when there) the same errors also give thresholds per
+posture: band(q, payload) + margin, the margin per joint = --margin x the largest excess of an
+error over the band at its posture (0 where every error lies inside the band). The file then holds
+``band_margin_nm`` and ``band_model`` beside ``thresholds_nm``: the interaction service with
+``--band-model`` and this file takes the margin from it. Table IV is reported both ways.
+
 On a stack of its own (a lockstep sim + PID on the robot profile), for the profile's experiment
 models (models/experiments/<profile>/uniform_0kg and uniform_1kg, `python -m lab.handling models`):
 
@@ -63,11 +70,35 @@ def measure_errors(client: StackClient, model, postures, payload_kg: float, cog_
     return np.array(qs), np.array(errors)
 
 
-def thresholds_of(model, qs, err, margin: float, payload: float, model_path) -> dict:
-    return {"thresholds_nm": (margin * err.max(axis=0)).tolist(), "max_error_nm": err.max(axis=0).tolist(),
-            "median_error_nm": np.median(err, axis=0).tolist(), "margin": margin, "payload_kg": payload,
-            "model": str(model_path), "model_sha256": model.metadata.get("weights_sha256"),
-            "postures": qs.tolist(), "errors_nm": err.tolist()}
+def thresholds_of(model, qs, err, margin: float, payload: float, model_path, band=None, band_path=None) -> dict:
+    out = {"thresholds_nm": (margin * err.max(axis=0)).tolist(), "max_error_nm": err.max(axis=0).tolist(),
+           "median_error_nm": np.median(err, axis=0).tolist(), "margin": margin, "payload_kg": payload,
+           "model": str(model_path), "model_sha256": model.metadata.get("weights_sha256"),
+           "postures": qs.tolist(), "errors_nm": err.tolist()}
+    if band is not None:
+        out.update(band_thresholds(band, qs, err, margin, payload, band_path))
+    return out
+
+
+def band_thresholds(band, qs, err, margin: float, payload: float, band_path) -> dict:
+    """Per-posture thresholds from a friction band model: the margin over the band that the errors
+    need (margin x the largest excess per joint), the band and the thresholds at each posture."""
+    b = band.predict_band(qs, payload)
+    band_margin = margin * np.maximum(err - b, 0.0).max(axis=0)
+    per_posture = b + band_margin
+    return {"band_model": str(band_path), "band_model_sha256": band.metadata.get("weights_sha256"),
+            "band_margin_nm": band_margin.tolist(), "band_nm": b.tolist(),
+            "per_posture_thresholds_nm": per_posture.tolist(),
+            "per_posture_median_nm": np.median(per_posture, axis=0).tolist(),
+            "per_posture_min_nm": per_posture.min(axis=0).tolist(),
+            "per_posture_max_nm": per_posture.max(axis=0).tolist()}
+
+
+def load_band(path):
+    band = models.load_artifact(path)
+    if not isinstance(band, models.FrictionBandModel):
+        raise SystemExit(f"{path}: --band-model needs a friction_band artifact, got {band.kind!r}")
+    return band
 
 
 def run_on_own_stack(a) -> int:
@@ -78,6 +109,8 @@ def run_on_own_stack(a) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     summary = {"profile": a.profile, "postures": a.postures, "seed": a.seed, "margin": a.margin,
                "load_avg": [load_avg()], "models": {}}
+    band_path = a.band_model or (experiment_models(a.profile) / "friction_band")
+    band = load_band(band_path) if (a.band_model or Path(f"{band_path}.json").exists()) else None
     stack = Stack(arms=1, realtime=False, sid="t4", profile=a.profile)
     try:
         for name in names:
@@ -85,11 +118,13 @@ def run_on_own_stack(a) -> int:
             model = models.load_artifact(path)
             payload = float(model.metadata.get("model", {}).get("payload_kg", 0.0))
             qs, err = measure_errors(stack.client, model, fixed_postures(a.postures, a.seed), payload)
-            out = thresholds_of(model, qs, err, a.margin, payload, path)
+            out = thresholds_of(model, qs, err, a.margin, payload, path, band, band_path)
             out["profile"] = a.profile
             target = out_dir / f"thresholds_{payload:g}kg.json"
             target.write_text(json.dumps(out, indent=2))
-            summary["models"][name] = {k: out[k] for k in ("payload_kg", "thresholds_nm", "max_error_nm", "median_error_nm")}
+            summary["models"][name] = {k: out[k] for k in ("payload_kg", "thresholds_nm", "max_error_nm", "median_error_nm",
+                                                           "band_margin_nm", "per_posture_median_nm",
+                                                           "per_posture_min_nm", "per_posture_max_nm") if k in out}
             summary["models"][name]["file"] = str(target)
             log(f"{a.profile} {name}: thresholds {np.round(out['thresholds_nm'], 3).tolist()} Nm -> {target}")
     finally:
@@ -107,16 +142,23 @@ PAPER_TABLE4 = {0.0: (4.5, 2.7, 1.0, 0.5, 0.3, 0.2), 1.0: (5.2, 3.5, 1.2, 0.7, 0
 
 
 def markdown(*summaries) -> str:
-    """Table IV beside the paper's: one column per profile and payload."""
+    """Table IV beside the paper's: one column per profile and payload; with a band model also the
+    per-posture thresholds (median over the postures, min-max) and the margin over the band."""
     cols = []
     for s in summaries:
         for m in s["models"].values():
             cols.append((f"{s['profile']} {m['payload_kg']:g} kg", m["thresholds_nm"]))
+            if "per_posture_median_nm" in m:
+                cols.append((f"{s['profile']} {m['payload_kg']:g} kg, band + margin: median (min-max)",
+                             [f"{md:.2f} ({lo:.2f}-{hi:.2f})" for md, lo, hi in
+                              zip(m["per_posture_median_nm"], m["per_posture_min_nm"], m["per_posture_max_nm"])]))
+                cols.append((f"{s['profile']} {m['payload_kg']:g} kg, margin over the band", m["band_margin_nm"]))
     payloads = sorted({m["payload_kg"] for s in summaries for m in s["models"].values()})
     cols += [(f"paper {p:g} kg", PAPER_TABLE4[p]) for p in payloads if p in PAPER_TABLE4]
     lines = ["| joint | " + " | ".join(c[0] for c in cols) + " |", "| --- |" + " --- |" * len(cols)]
     for j in range(6):
-        lines.append(f"| {j + 1} | " + " | ".join(f"{c[1][j]:.2f}" for c in cols) + " |")
+        lines.append(f"| {j + 1} | " + " | ".join(c[1][j] if isinstance(c[1][j], str) else f"{c[1][j]:.2f}"
+                                                  for c in cols) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -132,6 +174,8 @@ def main(argv=None) -> int:
     p.add_argument("--postures", type=int, default=10)
     p.add_argument("--seed", type=int, default=7)
     p.add_argument("--margin", type=float, default=1.0, help="threshold = margin * max error")
+    p.add_argument("--band-model", default="", help="friction_band artifact: thresholds per posture too "
+                                                    "(default on its own stack: models/experiments/<profile>/friction_band when there)")
     p.add_argument("--out", help="with --connect: the thresholds file; without: the summary "
                                  "(default runs/experiments/table4_<profile>.json)")
     a = p.parse_args(argv)
@@ -147,8 +191,9 @@ def main(argv=None) -> int:
             qs, err = measure_errors(client, model, fixed_postures(a.postures, a.seed), payload)
         finally:
             client.close()
-    out = thresholds_of(model, qs, err, a.margin, payload, a.model)
+    band = load_band(a.band_model) if a.band_model else None
+    out = thresholds_of(model, qs, err, a.margin, payload, a.model, band, a.band_model or None)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps(out, indent=2))
-    print(json.dumps({k: out[k] for k in ("payload_kg", "thresholds_nm")}))
+    print(json.dumps({k: out[k] for k in ("payload_kg", "thresholds_nm", "band_margin_nm") if k in out}))
     return 0

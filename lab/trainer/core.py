@@ -27,10 +27,12 @@ from typing import Callable, Sequence
 import numpy as np
 import torch
 
-from lab.trainer.solver import fit_readout, gram, inv_shifted, make_elm, matmul, ridge_readout, solve_gram_eigh
+from lab.trainer.solver import (
+    fit_readout, gram, inv_shifted, make_elm, matmul, ridge_readout, solve_gram, solve_gram_eigh,
+)
 from shared.elm import DEFAULT_BIAS_SCALE, DEFAULT_WEIGHT_SCALE, ELM, InputScaling
 from shared.models import (
-    AffineModel, FixedPayloadModel, InertialAffineModel, InertialIdentificationModel, InertialInputExtensionModel,
+    AffineModel, FixedPayloadModel, FrictionBandModel, InertialAffineModel, InertialIdentificationModel, InertialInputExtensionModel,
     InputExtensionModel, ModelSpaceModel, PayloadPredictorModel, least_squares_payload,
 )
 from shared.payload import theta_from_rows
@@ -815,3 +817,171 @@ def train_inertial_identification(q, payload_rows, tau, metadata: dict | None = 
     meta.update(metadata or {})
     model.metadata = meta
     return model
+
+
+# ----------------------------------------------------------------------------------------------------
+# The friction band as a model (beyond the paper)
+# ----------------------------------------------------------------------------------------------------
+_BAND_IO = [{"name": f"band{i}", "unit": "Nm"} for i in range(1, 7)]
+# A joint's band is learned when the ELM's held-out RMS error is below this share of the constant's
+# (the training median): a band that hardly varies with q and payload is one number per joint.
+BAND_LEARNED_MAX_RATIO = 0.8
+
+
+def train_friction_band(q, payload_kg, band, cfg: ELMConfig = ELMConfig(300, 1e-4),
+                        metadata: dict | None = None, holdout_fraction: float = 0.2) -> FrictionBandModel:
+    """The friction band's half-width per joint (two-sided rows' band1..6) as a function of (q, payload
+    mass) (kind friction_band). An ELM on (q, m) is fitted on all but a held-out share of the rows
+    (seeded), compared per joint on them with the constant (the median of the training part), and
+    the joint keeps the ELM where its RMS error is below BAND_LEARNED_MAX_RATIO of the constant's;
+    then both are refitted on every row. metadata gets, per joint, the held-out RMS errors of both
+    ("heldout_rms_nm": {"constant", "learned"}), the band's median and 90th percentile and which
+    joints were learned. Rows with a NaN band (one-sided) are rejected: ValueError."""
+    q = np.asarray(q, np.float64)
+    band = np.asarray(band, np.float64).reshape(len(q), 6)
+    p = np.asarray(payload_kg, np.float64).reshape(len(q))
+    if not np.isfinite(band).all():
+        raise ValueError("the friction band needs two-sided rows (band1..6 measured): a one-sided row has band NaN")
+    if len(q) < 20:
+        raise ValueError(f"the friction band needs at least 20 rows, got {len(q)}")
+    x = np.column_stack([q, p])
+    rng = np.random.default_rng(np.random.SeedSequence([int(cfg.seed), 0xBA4D]))
+    held = np.zeros(len(q), bool)
+    held[rng.choice(len(q), size=max(1, int(round(holdout_fraction * len(q)))), replace=False)] = True
+    fit = fit_elm(x[~held], band[~held], cfg)
+    const = np.median(band[~held], axis=0)
+    rms_const = np.sqrt(np.mean((band[held] - const) ** 2, axis=0))
+    rms_elm = np.sqrt(np.mean((np.maximum(fit.predict(x[held]), 0.0) - band[held]) ** 2, axis=0))
+    learned = rms_elm < BAND_LEARNED_MAX_RATIO * np.maximum(rms_const, 1e-12)
+    elm = fit_elm(x, band, cfg)
+    meta = {"inputs": _Q_IO + _P_IO, "outputs": _BAND_IO, "R": cfg.n_hidden, "lambda": cfg.ridge_lambda,
+            "seed": cfg.seed, "learned_max_ratio": BAND_LEARNED_MAX_RATIO, "learned": learned.tolist(),
+            "heldout_rows": int(held.sum()),
+            "heldout_rms_nm": {"constant": rms_const.tolist(), "learned": rms_elm.tolist()},
+            "band_median_nm": np.median(band, axis=0).tolist(),
+            "band_p90_nm": np.percentile(band, 90, axis=0).tolist()}
+    meta.update(metadata or {})
+    return FrictionBandModel(elm, np.median(band, axis=0), learned, meta)
+
+
+# ----------------------------------------------------------------------------------------------------
+# Cross-validation of the inertial affine model: R, lambda and postures per condition
+# ----------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class InertialCVConfig:
+    """K-fold CV of inertial_affine (the "conditions" fit): folds dealt within every (mass, CoG)
+    condition; ``sizes``: postures per condition the training part is cut to (0: all of it);
+    payloads are estimated from ``estimate_postures`` validation rows of a condition at a time."""
+
+    hidden_sizes: tuple[int, ...] = (1000, 2000, 4000, 8000)
+    lambdas: tuple[float, ...] = (1e-10, 1e-8, 1e-6)
+    sizes: tuple[int, ...] = (0,)
+    n_folds: int = 3
+    seed: int = 0
+    estimate_postures: int = 4
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden_sizes", tuple(int(r) for r in self.hidden_sizes))
+        object.__setattr__(self, "lambdas", tuple(float(v) for v in self.lambdas))
+        object.__setattr__(self, "sizes", tuple(int(n) for n in self.sizes))
+        if not self.hidden_sizes or min(self.hidden_sizes) < 1:
+            raise ValueError(f"hidden_sizes must be positive, got {self.hidden_sizes}")
+        if not self.lambdas or min(self.lambdas) < 0:
+            raise ValueError(f"lambdas must be >= 0, got {self.lambdas}")
+        if not self.sizes or min(self.sizes) < 0:
+            raise ValueError(f"sizes must be >= 0 (0: all), got {self.sizes}")
+        if self.n_folds < 2 or self.estimate_postures < 2:
+            raise ValueError("n_folds and estimate_postures must be >= 2")
+
+
+def _theta_errors(a, b, tau, rows, group: int) -> tuple[np.ndarray, np.ndarray]:
+    """Mass and CoG errors of payloads estimated by least squares from consecutive groups of
+    ``group`` rows of one condition (a (N, 6), B (N, 6, 4), tau (N, 6), rows (N, 4))."""
+    n = (len(tau) // group) * group
+    if n == 0:
+        return np.zeros(0), np.zeros(0)
+    a, b, tau = a[:n].reshape(-1, group * 6), b[:n].reshape(-1, group * 6, 4), tau[:n].reshape(-1, group * 6)
+    theta = np.stack([np.linalg.lstsq(b[i], tau[i] - a[i], rcond=None)[0] for i in range(len(a))])
+    truth = rows[0]
+    mass = theta[:, 0]
+    cog = theta[:, 1:] / np.where(np.abs(mass) > 1e-9, mass, np.nan)[:, None]
+    return mass - truth[0], np.linalg.norm(cog - truth[1:], axis=1) if truth[0] > 0 else np.zeros(len(mass))
+
+
+def cv_inertial_affine(q, payload_rows, tau, cfg: InertialCVConfig = InertialCVConfig(), progress=None) -> dict:
+    """K-fold CV of the inertial_affine model over hidden sizes, lambdas and training postures per
+    condition (the fit of train_inertial_affine, method "conditions", refitted per fold). Per cell:
+    the validation torque RMS per joint, and the mass and CoG RMS errors of payloads estimated from
+    ``estimate_postures`` validation postures of a condition at a time (random postures: D-optimal
+    ones, as lab.payload_estimate picks, do better). Best: the least mass error (the CoG error
+    breaks ties at 1 %), per size. Returns JSON-ready figures."""
+    q = np.asarray(q, np.float64)
+    tau = np.asarray(tau, np.float64).reshape(len(q), 6)
+    rows = _payload_rows(payload_rows, len(q))
+    design = theta_design(rows)
+    if design["rank"] < 5:
+        raise ValueError(f"the payloads span {design['rank']} of the 5 directions of (1, m, m c): need five "
+                         "affinely independent (mass, CoG) conditions")
+    cond, inv = np.unique(np.round(rows, 9), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    e = np.column_stack([np.ones(len(cond)), theta_from_rows(cond)])
+    e_pinv = np.linalg.pinv(e)                                                   # (5, C)
+    folds_of = {c: fold_indices(int((inv == c).sum()), cfg.n_folds, cfg.seed + c) for c in range(len(cond))}
+    members = {c: np.flatnonzero(inv == c) for c in range(len(cond))}
+    shape = (len(cfg.sizes), len(cfg.hidden_sizes), len(cfg.lambdas))
+    torque_sq = np.zeros(shape + (6,))
+    mass_sq, cog_sq, counts, torque_n = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape)
+    total, done = len(cfg.hidden_sizes) * cfg.n_folds, 0
+    for ri, r in enumerate(cfg.hidden_sizes):
+        spec = make_elm(q, r, cfg.seed)
+        for fi in range(cfg.n_folds):
+            val = {c: members[c][folds_of[c][fi]] for c in members}
+            trn_all = {c: np.setdiff1d(members[c], val[c]) for c in members}
+            # Training postures of a condition are nested across sizes (a size takes the first n
+            # of the fold's): the Gram grows by the rows between one size and the next.
+            order = sorted(range(len(cfg.sizes)), key=lambda si: cfg.sizes[si] or np.inf)
+            readouts = {(si, li): [] for si in range(len(cfg.sizes)) for li in range(len(cfg.lambdas))}
+            for c in range(len(cond)):
+                g = cc = None
+                start = 0
+                for si in order:
+                    end = len(trn_all[c]) if not cfg.sizes[si] else min(cfg.sizes[si], len(trn_all[c]))
+                    if end > start:
+                        rows_c = trn_all[c][start:end]
+                        h = spec.hidden(q[rows_c])
+                        gh, ch = gram(h), matmul(h.T, torch.as_tensor(tau[rows_c], device=h.device))
+                        g, cc = (gh, ch) if g is None else (g + gh, cc + ch)
+                        start = end
+                    for li, lam in enumerate(cfg.lambdas):
+                        readouts[si, li].append(solve_gram(g, cc, lam).cpu().numpy().T.reshape(-1))   # (O R)
+            for si in range(len(cfg.sizes)):
+                for li in range(len(cfg.lambdas)):
+                    w = (e_pinv @ np.stack(readouts[si, li])).reshape(5, 6, r)
+                    model = InertialAffineModel(spec, w)
+                    for c in range(len(cond)):
+                        v = val[c]
+                        a_v, b_v = model.terms(q[v])
+                        pred = a_v + np.einsum("nok,k->no", b_v, theta_from_rows(cond[c:c + 1])[0])
+                        torque_sq[si, ri, li] += ((pred - tau[v]) ** 2).sum(axis=0)
+                        torque_n[si, ri, li] += len(v)
+                        dm, dc = _theta_errors(a_v, b_v, tau[v], rows[v], cfg.estimate_postures)
+                        mass_sq[si, ri, li] += (dm ** 2).sum()
+                        cog_sq[si, ri, li] += (dc ** 2).sum()
+                        counts[si, ri, li] += len(dm)
+                done += 1
+                if progress:
+                    progress(done, total)
+    torque_rms = np.sqrt(torque_sq / np.maximum(torque_n, 1)[..., None])
+    mass_rms, cog_rms = np.sqrt(mass_sq / np.maximum(counts, 1)), np.sqrt(cog_sq / np.maximum(counts, 1))
+    best = []
+    for si, size in enumerate(cfg.sizes):
+        score = mass_rms[si] * (1 + 0.01 * cog_rms[si] / max(float(cog_rms[si].max()), 1e-12))
+        ri, li = np.unravel_index(int(np.argmin(score)), score.shape)
+        per_cond = [int(min(size, len(trn_all[c])) if size else len(trn_all[c])) for c in members]
+        best.append({"postures_per_condition": size or None, "train_rows_per_condition": per_cond,
+                     "R": cfg.hidden_sizes[ri], "lambda": cfg.lambdas[li], "mass_rms_kg": float(mass_rms[si, ri, li]),
+                     "cog_rms_m": float(cog_rms[si, ri, li]), "torque_rms_nm": torque_rms[si, ri, li].tolist()})
+    return {"method": "inertial_affine", "n_rows": int(len(q)), "conditions": cond.tolist(), "n_folds": cfg.n_folds,
+            "hidden_sizes": list(cfg.hidden_sizes), "lambdas": list(cfg.lambdas), "sizes": list(cfg.sizes),
+            "estimate_postures": cfg.estimate_postures, "torque_rms_nm": torque_rms.tolist(),
+            "mass_rms_kg": mass_rms.tolist(), "cog_rms_m": cog_rms.tolist(), "best": best}

@@ -45,9 +45,10 @@ def _ints(s):
     return tuple(int(v) for v in s.split(","))
 
 
-def _load_train(paths, split="train", with_cog=False):
+def _load_train(paths, split="train", with_cog=False, bands=None):
     """Settled rows of the split of every dataset: (q, tau, payload, provenance of each dataset, robot);
-    payload: masses (N,) [kg], or with_cog rows (N, 4) (mass kg, CoG xyz m).
+    payload: masses (N,) [kg], or with_cog rows (N, 4) (mass kg, CoG xyz m). ``bands``: a list the
+    rows' friction band half-widths (N, 6) are appended to (NaN where one-sided).
 
     The datasets must come from the same robot (their manifests' robot descriptions agree)."""
     qs, ts, ps, sources, robots = [], [], [], [], []
@@ -57,6 +58,8 @@ def _load_train(paths, split="train", with_cog=False):
         data = ds.select(data, data["settled"])  # a row flagged unsettled is no equilibrium
         d = ds.select(data, data["split"] == split) if split else data
         qs.append(ds.get_q(d)), ts.append(ds.get_tau(d)), ps.append(np.asarray(d["payload_kg"], float))
+        if bands is not None:
+            bands.append(ds.get_band(d))
         mass = ps[-1]
         if with_cog:
             ps[-1] = np.column_stack([mass, ds.get_cog(d)])
@@ -70,6 +73,8 @@ def _load_train(paths, split="train", with_cog=False):
     if len(hashes) > 1:
         raise SystemExit(f"the datasets come from different robots (robot hashes {sorted(map(str, hashes))}); "
                          "train on data of one robot")
+    if bands is not None:
+        bands[:] = [np.concatenate(bands)]
     return np.concatenate(qs), np.concatenate(ts), np.concatenate(ps), sources, robots[0]
 
 
@@ -82,10 +87,12 @@ def cmd_train(a) -> int:
     if not a.data:
         raise SystemExit(f"--kind {a.kind} needs --data")
     inertial = a.kind in core.INERTIAL_KINDS   # payload rows (mass, CoG), not masses
-    q, tau, p, sources, robot = _load_train(a.data, with_cog=inertial)
+    bands = []
+    q, tau, p, sources, robot = _load_train(a.data, with_cog=inertial, bands=bands)
+    band = bands[0]
     if a.max_samples and len(q) > a.max_samples:
         idx = core.subsample(len(q), a.max_samples, a.seed)
-        q, tau, p = q[idx], tau[idx], p[idx]
+        q, tau, p, band = q[idx], tau[idx], p[idx], band[idx]
     cfg = core.ELMConfig(a.hidden, a.ridge_lambda, a.seed)
     training = {"kind": a.kind, "R": a.hidden, "lambda": a.ridge_lambda, "seed": a.seed, "n_train": int(len(q)),
                 "max_samples": a.max_samples}
@@ -106,13 +113,24 @@ def cmd_train(a) -> int:
         model = core.train_inertial_input_extension(q, p, tau, cfg, meta)
     elif a.kind == "inertial_identification":
         model = core.train_inertial_identification(q, p, tau, meta)
+    elif a.kind == "friction_band":
+        if not np.isfinite(band).all():
+            raise SystemExit("friction_band: the training data hold one-sided rows (band NaN); collect "
+                             "two-sided (--sides 2)")
+        model = core.train_friction_band(q, p, band, cfg, meta)
     else:
         gen = core.ELMConfig(a.generalist_hidden, a.generalist_lambda, a.seed)
         model = core.train_model_space(q, p, tau, cfg, gen, linear=a.kind == "model_space_linear", metadata=meta)
     if a.eval:
+        eval_bands = []
         qe, te, pe, eval_sources, _ = _load_train([a.eval], split="test" if a.eval_split == "test" else None,
-                                                  with_cog=inertial)
-        if a.kind == "payload_predictor":
+                                                  with_cog=inertial, bands=eval_bands)
+        if a.kind == "friction_band":
+            be = eval_bands[0]
+            ok = np.isfinite(be).all(axis=1)
+            model.metadata["metrics"] = {"band_rmse_per_joint_nm": np.sqrt(core.mse_per_output(
+                model.predict_band(qe[ok], pe[ok]), be[ok])).tolist(), "eval_rows": int(ok.sum())}
+        elif a.kind == "payload_predictor":
             model.metadata["metrics"] = {"payload_rmse_kg": core.rmse(model.predict_payload(qe, te), pe)}
         else:
             model.metadata["metrics"] = {"test_mse_per_joint_nm2": core.mse_per_output(
@@ -167,12 +185,15 @@ def cmd_digest(a) -> int:
 
 
 def cmd_cv(a) -> int:
+    if a.target == "inertial":
+        return _cv_inertial(a)
     q, tau, p, _, _ = _load_train(a.data)
     if a.samples and len(q) > a.samples:
         idx = core.subsample(len(q), a.samples, a.seed)
         q, tau, p = q[idx], tau[idx], p[idx]
     score = (0,) if a.target == "payload" else core.JOINTS_2_5
-    cfg = core.CVConfig(a.hidden_sizes, a.lambdas, a.folds, a.seed, score_outputs=score)
+    cfg = core.CVConfig(a.hidden_sizes or core.HIDDEN_GRID, a.lambdas or core.LAMBDA_GRID, a.folds or 5, a.seed,
+                        score_outputs=score)
     if a.target == "torque":
         x, y = (q, tau) if np.ptp(p) == 0 else (np.concatenate([q, p[:, None]], axis=1), tau)
     else:
@@ -185,6 +206,22 @@ def cmd_cv(a) -> int:
     if a.out:
         Path(a.out).write_text(json.dumps(out, indent=1))
     print(json.dumps({"best": out["best"], "n_samples": out["n_samples"], "method": out["method"]}))
+    return 0
+
+
+def _cv_inertial(a) -> int:
+    """cv --target inertial: the inertial_affine model's R, lambda and postures per condition."""
+    q, tau, rows, sources, _ = _load_train(a.data, with_cog=True)
+    d = core.InertialCVConfig()
+    cfg = core.InertialCVConfig(a.hidden_sizes or d.hidden_sizes, a.lambdas or d.lambdas, a.sizes,
+                                a.folds or d.n_folds, a.seed, a.estimate_postures)
+    cb, close = _bar("cv inertial_affine")
+    res = core.cv_inertial_affine(q, rows, tau, cfg, progress=cb)
+    close()
+    res["datasets"] = sources
+    if a.out:
+        Path(a.out).write_text(json.dumps(res, indent=1))
+    print(json.dumps({"best": res["best"], "n_rows": res["n_rows"], "method": res["method"]}))
     return 0
 
 
@@ -248,11 +285,17 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(fn=cmd_digest)
     c = sub.add_parser("cv", help="grid search with K-fold CV")
     c.add_argument("--data", nargs="+", required=True)
-    c.add_argument("--target", choices=("torque", "payload"), default="torque")
-    c.add_argument("--samples", type=int, default=7500, help="random training rows used (0: all)")
-    c.add_argument("--hidden-sizes", type=_ints, default=core.HIDDEN_GRID)
-    c.add_argument("--lambdas", type=_floats, default=core.LAMBDA_GRID)
-    c.add_argument("--folds", type=int, default=5)
+    c.add_argument("--target", choices=("torque", "payload", "inertial"), default="torque",
+                   help="inertial: the inertial_affine model over the datasets' (mass, CoG) conditions "
+                        "(defaults: R 1000,2000,4000,8000; lambda 1e-10,1e-8,1e-6; 3 folds)")
+    c.add_argument("--samples", type=int, default=7500, help="random training rows used (0: all; not inertial)")
+    c.add_argument("--hidden-sizes", type=_ints, default=None)
+    c.add_argument("--lambdas", type=_floats, default=None)
+    c.add_argument("--folds", type=int, default=None)
+    c.add_argument("--sizes", type=_ints, default=(0,), help="inertial: training postures per condition to "
+                                                             "try, e.g. 5000,15625,0 (0: all of a fold's)")
+    c.add_argument("--estimate-postures", type=int, default=4,
+                   help="inertial: validation postures per payload estimate")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--method", choices=("fast", "reference"), default="fast")
     c.add_argument("--out", help="write the full CV table as JSON")

@@ -68,6 +68,8 @@ class InteractionConfig:
     thresholds_nm: tuple[float, ...] = field(default=DEFAULT_THRESHOLDS_NM, metadata={"help": "per-joint thresholds T_i [Nm]"})
     thresholds_file: str = field(default="", metadata={"help": "JSON thresholds file (thresholds command); overrides thresholds_nm"})
     threshold_scale: float = field(default=1.0, metadata={"help": "factor applied to the thresholds"})
+    band_model: str = field(default="", metadata={"help": "friction_band artifact file: thresholds per posture = band(q, payload) + band_margin_nm, instead of thresholds_nm ('' = off)"})
+    band_margin_nm: tuple[float, ...] = field(default=(0.5, 0.5, 0.5, 0.1, 0.1, 0.1), metadata={"help": "band_model: noise and model-error margin added to the band per joint [Nm] (a thresholds file's band_margin_nm overrides)"})
     gain_rad_per_nm_s: tuple[float, ...] = field(default=DEFAULT_GAIN, metadata={"help": "beta_i: target rate per Nm of error"})
     max_rate_radps: tuple[float, ...] = field(default=DEFAULT_RATE_RADPS, metadata={"help": "target rate limit per joint"})
     max_lead_rad: float = field(default=0.05, metadata={"help": "target stays within this of the measured posture"})
@@ -108,7 +110,7 @@ class InteractionConfig:
         require(0 <= self.friction_coulomb_fraction < 1 and 0 <= self.friction_damping_fraction < 1,
                 "friction_coulomb_fraction and friction_damping_fraction must be in [0, 1)")
         require(self.slip_velocity_radps > 0 and self.guided_hold_s > 0, "slip_velocity_radps and guided_hold_s must be > 0")
-        for name in ("thresholds_nm", "gain_rad_per_nm_s", "max_rate_radps"):
+        for name in ("thresholds_nm", "gain_rad_per_nm_s", "max_rate_radps", "band_margin_nm"):
             v = getattr(self, name)
             require(len(v) == N_JOINTS, f"{name} needs {N_JOINTS} values, got {len(v)}")
             require(all(np.isfinite(x) and x >= 0 for x in v), f"{name} must be finite and >= 0, got {v}")
@@ -207,6 +209,20 @@ class InteractionCore:
         self.online = PayloadEstimator(cfg, arms, self.threshold) if cfg.payload_mode == "estimated" else None
         self.friction: FrictionAwareRule | None = None    # friction_mode aware, once the robot is known
         self.robot = None                                   # the arm's RobotProfile, once known
+        self.thresholds_per_posture = False                 # set_thresholds: they hold the friction band
+
+    def set_thresholds(self, thresholds_nm) -> None:
+        """Thresholds per arm (K, 6) or for all (6,) [Nm] for the next ticks, threshold_scale applied:
+        per posture from a friction band model (band(q, payload) + margin). Such thresholds already
+        hold the band a joint at rest can sit anywhere in, so the payload decisions add no rest band
+        of the robot's on top (rest_tolerance_nm). Values that are not finite and >= 0: ValueError."""
+        t = np.broadcast_to(np.asarray(thresholds_nm, float), (self.arms, N_JOINTS))
+        if not (np.isfinite(t).all() and (t >= 0).all()):
+            raise ValueError("thresholds must be finite and >= 0")
+        self.threshold[:] = t * self.cfg.threshold_scale      # in place: the estimator shares it
+        if self.online is not None:
+            self.online.threshold[:] = self.threshold
+        self.thresholds_per_posture = True
 
     def forget_robot_profile(self) -> None:
         """A new simulator: nothing of the old one's robot applies until set_robot_profile again."""
@@ -215,7 +231,7 @@ class InteractionCore:
     def rest_tolerance_nm(self, k: int, tau_meas) -> np.ndarray:
         """(6,) how far a torque of arm k at rest may be from a model that explains it: the threshold
         plus the robot's rest band at that torque (friction holds a stuck joint anywhere in it)."""
-        band = 0.0 if self.robot is None else self.robot.rest_band_nm(tau_meas)
+        band = 0.0 if self.robot is None or self.thresholds_per_posture else self.robot.rest_band_nm(tau_meas)
         return self.threshold[k] + band
 
     def set_robot_profile(self, robot_profile: dict) -> None:

@@ -29,8 +29,8 @@ import numpy as np
 import zenoh
 
 from services.interaction.core import InteractionConfig, InteractionCore, model_problem
-from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource
-from shared import codec, keys
+from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource, verified_file
+from shared import codec, keys, models
 from shared.codec import STATUS_EPOCH, Kind, braked
 from shared.models import ModelCallError, inertial_terms, recorded_torque_error_nm
 from shared.service import Periodic, Service, parse, serve
@@ -48,6 +48,29 @@ def load_thresholds(path) -> np.ndarray:
     if t.shape != (6,) or not np.all(np.isfinite(t)) or np.any(t < 0):
         raise ValueError(f"{path}: thresholds_nm must be 6 finite values >= 0")
     return t
+
+
+def load_band_margin(cfg: InteractionConfig) -> np.ndarray:
+    """The margin over the friction band: the thresholds file's band_margin_nm (written by
+    `python -m lab.handling thresholds --band-model`), else the configuration's."""
+    m = np.asarray(cfg.band_margin_nm, dtype=float)
+    if cfg.thresholds_file:
+        data = json.loads(Path(cfg.thresholds_file).read_text())
+        if "band_margin_nm" in data:
+            m = np.asarray(data["band_margin_nm"], dtype=float)
+            if m.shape != (6,) or not np.all(np.isfinite(m)) or np.any(m < 0):
+                raise ValueError(f"{cfg.thresholds_file}: band_margin_nm must be 6 finite values >= 0")
+    return m
+
+
+def load_band_model(path: str, verifier) -> tuple[models.FrictionBandModel, str]:
+    """The friction band model of the per-posture thresholds and how the verifier vouches for it;
+    another kind, or a file the verifier does not vouch for, raises (the service does not start)."""
+    trust = verified_file(path, verifier)
+    band = models.load_artifact(path)
+    if not isinstance(band, models.FrictionBandModel):
+        raise ValueError(f"{path}: band_model must be a friction_band artifact, got kind {band.kind!r}")
+    return band, trust
 
 
 def make_source(session, cfg: InteractionConfig, log: logging.Logger, trust: TrustConfig | None = None):
@@ -69,6 +92,9 @@ class InteractionService(Service):
         super().__init__(session, cfg, log, keys.interaction_alive(sid), keys.interaction_stats(sid), cfg.stats_period_s)
         self.thresholds = load_thresholds(cfg.thresholds_file) if cfg.thresholds_file else np.asarray(cfg.thresholds_nm)
         self.source = source or make_source(session, cfg, log, trust)
+        self.band, self.band_trust = (load_band_model(cfg.band_model, Verifier(trust or TrustConfig()))
+                                      if cfg.band_model else (None, None))
+        self.band_margin = load_band_margin(cfg)
         self.core: InteractionCore | None = None
         self.models: ModelSet | None = None     # the set in use, checked; swapped by one reference
         self.model_version = 0                  # counts sets taken into use
@@ -148,6 +174,10 @@ class InteractionService(Service):
         if self.sim_robot is None:
             return "waiting for the simulator's robot description"
         problem = compatibility(t.robot, self.sim_robot, t.profile_matters)
+        if problem is None and self.band is not None:
+            band_problem = compatibility(self.band.robot, self.sim_robot, True)
+            if band_problem is not None:
+                return f"model refused: band model {self.cfg.band_model}: {band_problem}"
         return None if problem is None else f"model refused: {problem}"
 
     def _predict(self, q, payload_kg) -> np.ndarray:
@@ -155,6 +185,15 @@ class InteractionService(Service):
         if self.estimated and self.core is not None:   # the estimator's payload in use, mass and CoG
             return m.predict_torque(q, self.core.online.rows_in_use())
         return m.predict_torque(q, None if self.cfg.payload_mode == "fixed" else payload_kg)
+
+    def _band_payload_kg(self):
+        """The payload mass the band is evaluated at: the estimator's in use, the fixed model's own,
+        or the declared / inferred one."""
+        if self.estimated:
+            return self.core.online.rows_in_use()[:, 0]
+        if self.cfg.payload_mode == "fixed":
+            return float(getattr(self.models.torque, "payload_kg", 0.0))
+        return self.core.payload_kg
 
     def _terms(self, q):
         return inertial_terms(self.models.torque, q)
@@ -276,6 +315,8 @@ class InteractionService(Service):
         core = self.core
         try:
             tau_hat = self._predict(core.prediction_posture(q), core.payload_kg)
+            if self.band is not None:
+                core.set_thresholds(self.band.predict_band(q, self._band_payload_kg()) + self.band_margin)
         except ValueError as e:
             self._set_hold(f"model cannot predict: {e}", msg)
             return
@@ -322,6 +363,8 @@ class InteractionService(Service):
                     payload_kg=None if core is None else core.payload_kg.tolist(),
                     payload_estimate_kg=None if core is None else core.payload_estimate.tolist(),
                     thresholds_nm=None if core is None else core.threshold[0].tolist(),
+                    band_model=self.cfg.band_model or None, band_trust=self.band_trust,
+                    band_margin_nm=self.band_margin.tolist() if self.band is not None else None,
                     target=None if core is None or core.target is None else core.target.tolist(),
                     sim_robot_hash=None if self.sim_robot is None else self.sim_robot.get("hash"),
                     friction_mode=self.cfg.friction_mode,

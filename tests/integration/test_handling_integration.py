@@ -129,3 +129,30 @@ def test_on_ur5_the_friction_aware_rule_holds_still_then_follows_and_stops(servi
                                       delay_s=0.2, hold_s=1.0, after_s=3.0))
     assert report["along_push_final_m"] > 0.01, report
     assert report["stopped"], report
+
+
+def test_on_ur5_per_posture_thresholds_from_a_band_model(services, session, model_dir, tmp_path):
+    """The paper's rule on ur5 with thresholds per posture from a friction band model (here one that
+    says the band is the break-away torque everywhere) plus a margin: the service takes its
+    thresholds from the model, nothing moves at rest, and a 30 N push above the band is followed
+    and stops after release."""
+    from lab.fixtures import constant_band_model
+    from shared.models import save_artifact
+    from shared.trust import sign_artifact
+    band_js = save_artifact(tmp_path / "band", constant_band_model("ur5"))[1]
+    sign_artifact(band_js, trust_key(model_dir))
+    sid = "fb"
+    client, stats, _, _ = _stack(services, session, sid, model_dir, "--model-source", "nominal",
+                                 "--band-model", str(tmp_path / "band"), "--band-margin-nm", "1.0,1.0,1.0,0.3,0.3,0.3",
+                                 "--gain-rad-per-nm-s", "0.004,0.003,0.006,0.1,0.1,0.1", profile="ur5")
+    s = stats.wait(lambda s: s["band_model"] and s["thresholds_nm"] and s["thresholds_nm"][0] > 5, timeout_s=30)
+    np.testing.assert_allclose(s["thresholds_nm"], [7.0, 7.0, 7.0, 2.1, 2.1, 2.1])   # stiction 6 / 1.8 + margin
+    assert s["band_trust"].startswith("signed")
+    start = client.wait_state()
+    rest = client.wait_state(timeout_s=20, predicate=lambda m: m.sim_time_s > start.sim_time_s + 3.0)
+    assert np.abs(rest["q"][0] - start["q"][0]).max() < 1e-4          # 3 s at rest: no motion
+    assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0
+    report = push(session, PushConfig(sampler_id=sid, profile="step", direction=(1.0, 0.0, 0.0), force_n=30.0,
+                                      delay_s=0.2, hold_s=1.0, after_s=3.0))
+    assert report["along_push_final_m"] > 0.01, report
+    assert report["stopped"], report

@@ -79,6 +79,24 @@ def test_thresholds_of_takes_the_largest_error_times_the_margin():
     assert out["thresholds_nm"][:2] == [4.5, 1.5] and out["median_error_nm"][0] == 2.0
 
 
+def test_thresholds_per_posture_take_the_margin_the_errors_need_over_the_band():
+    from lab.fixtures import constant_band_model
+    class M:
+        metadata = {"weights_sha256": "x"}
+    band = constant_band_model("ur5")           # 6 Nm on J1-J3, 1.8 Nm on the wrists
+    # J1: 7 Nm at the first posture, 1 Nm over the band; J4: inside the band everywhere
+    err = np.array([[7.0, 2.0, 0, 1.0, 0, 0], [3.0, 6.5, 0, 0.5, 0, 0]])
+    out = thresholds.thresholds_of(M(), np.zeros((2, 6)), err, 2.0, 0.0, "m", band, "band")
+    np.testing.assert_allclose(out["band_margin_nm"], [2.0, 1.0, 0, 0, 0, 0])      # 2 x the excess
+    np.testing.assert_allclose(out["per_posture_thresholds_nm"][0], [8.0, 7.0, 6.0, 1.8, 1.8, 1.8])
+    assert out["thresholds_nm"][:2] == [14.0, 13.0] and out["band_model"] == "band"
+    md = thresholds.markdown({"profile": "ur5", "models": {"u": {k: out[k] for k in (
+        "payload_kg", "thresholds_nm", "band_margin_nm", "per_posture_median_nm", "per_posture_min_nm",
+        "per_posture_max_nm")}}}).splitlines()
+    assert md[0].startswith("| joint | ur5 0 kg | ur5 0 kg, band + margin: median (min-max) | ur5 0 kg, margin")
+    assert md[2].startswith("| 1 | 14.00 | 8.00 (8.00-8.00) | 2.00 |")
+
+
 def test_stability_bounds_follow_the_friction():
     ideal, ur5 = attachments.stability_bounds("ideal"), attachments.stability_bounds("ur5")
     assert ideal["dq_rad"] == 1e-6 and np.allclose(ideal["tau_nm"], 0.05)

@@ -220,3 +220,26 @@ def test_a_push_at_rest_is_decided_after_the_rest_time_and_followed(decided):
     n, r = decided(lambda: c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model))
     assert n == 10 and r.changed and r.active[0, 0] and not r.absorbed[0]
     assert c.tick(Q0, np.zeros((1, 6)), push, np.zeros((1, 6)), 0.002, predict=_linear_model).changed   # and on
+
+
+def test_per_posture_thresholds_gate_the_update_and_replace_the_robot_rest_band():
+    """set_thresholds (a friction band model's band(q, payload) + margin): the gate follows them,
+    scaled by threshold_scale; they already hold the band, so the payload decisions add no robot
+    rest band on top; invalid thresholds are refused and leave the old ones."""
+    c = _core(threshold_scale=2.0)
+    c.set_robot_profile({"name": "ur5"})
+    tau0 = np.array([-1.0, -40.0, -10.0, -1.0, 0.1, 0.0])
+    with_robot_band = c.rest_tolerance_nm(0, tau0)
+    assert with_robot_band[1] > 2 * T[1] + 1.0        # ur5 stiction (6 Nm on J2) and gain on 40 Nm
+    err = np.array([[2.5, 0, 0, 0, 0, 0]])
+    c.set_thresholds([1.5, 1.5, 1.5, 0.2, 0.2, 0.2])     # J1 threshold 3.0 after the scale: 2.5 is below
+    np.testing.assert_allclose(c.threshold, [[3.0, 3.0, 3.0, 0.4, 0.4, 0.4]])
+    assert not c.tick(Q0, np.zeros((1, 6)), -err, np.zeros((1, 6)), 0.002).changed
+    np.testing.assert_allclose(c.rest_tolerance_nm(0, tau0), [3.0, 3.0, 3.0, 0.4, 0.4, 0.4])
+    c.set_thresholds(np.array([[1.0, 1.5, 1.5, 0.2, 0.2, 0.2]]))   # 2.0 on J1: now 2.5 is a push
+    r = c.tick(Q0, np.zeros((1, 6)), -err, np.zeros((1, 6)), 0.002)
+    assert r.changed and r.active[0, 0]
+    np.testing.assert_allclose(r.target[0, 0] - Q0[0, 0], 0.02 * 2.5 * 0.002)
+    with pytest.raises(ValueError):
+        c.set_thresholds([np.nan, 1, 1, 1, 1, 1])
+    assert c.threshold[0, 0] == 2.0

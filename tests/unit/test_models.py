@@ -38,9 +38,11 @@ def _all_kinds():
 def test_one_registry_names_every_kind():
     inertial = ["inertial_affine", "input_extension_inertial", "inertial_identification"]
     assert sorted(M.KINDS) == sorted(["fixed", "input_extension", "payload_predictor", "model_space",
-                                      "model_space_linear", "nominal"] + inertial)
+                                      "model_space_linear", "nominal", "friction_band"] + inertial)
     assert {k for k, c in M.KINDS.items() if c.parameterised} == {"input_extension", "model_space",
-                                                                 "model_space_linear", "nominal", *inertial}
+                                                                 "model_space_linear", "nominal", "friction_band",
+                                                                 *inertial}
+    assert {k for k, c in M.KINDS.items() if not c.predicts_torque} == {"payload_predictor", "friction_band"}
     assert {k for k, c in M.KINDS.items() if c.predicts_payload} == {"payload_predictor", "model_space_linear",
                                                                     "nominal", "inertial_affine",
                                                                     "inertial_identification"}
