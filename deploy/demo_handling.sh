@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Hand-guiding demo: real-time sim + PID + model server + interaction (+ the Rerun recorder when it
 # exists), a scripted 30 N push along +x for 1 s, and a report of how far the flange followed and
-# whether it stopped after release. Exit code 0 when it followed (>= 2 cm along the push) and stopped.
+# whether it stopped after release; then a ramp push (5 N/s) and the force at which the flange started,
+# beside the passive friction floor there. Exit code 0 when the step push was followed (>= 15 cm along
+# the push) and the arm stopped.
 #   deploy/demo_handling.sh            (builds models/default first if it is missing)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -51,11 +53,15 @@ with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as s:
 PY
 set +e
 "$PY" -m services.virtual_human --connect "$HUB" --settings "$AHL_SETTINGS" --sampler-id "$SID" --check --log-level WARNING \
-  --min-follow-m 0.02 > "$AHL_RUN_DIR/push.json"
+  --min-follow-m "${AHL_MIN_FOLLOW_M:-0.15}" > "$AHL_RUN_DIR/push.json"
 rc=$?
+"$PY" -m services.virtual_human --connect "$HUB" --settings "$AHL_SETTINGS" --sampler-id "$SID" --log-level WARNING \
+  --profile ramp --force-n 60 --ramp-s 12 --hold-s 0 --delay-s 1.0 --after-s 2 --release-on-start true \
+  > "$AHL_RUN_DIR/ramp.json" || rc=1
 set -e
-"$PY" - "$AHL_RUN_DIR/push.json" <<'PY'
+"$PY" - "$AHL_RUN_DIR/push.json" "$AHL_RUN_DIR/ramp.json" "$HUB" "$SID" <<'PY'
 import json, sys
+import numpy as np, zenoh
 r = json.load(open(sys.argv[1]))
 print(f"push: {r['force_n']:.0f} N along {r['direction']} for {r['push_s']:.1f} s")
 print(f"flange followed {100 * r['along_push_final_m']:.1f} cm along the push "
@@ -63,5 +69,19 @@ print(f"flange followed {100 * r['along_push_final_m']:.1f} cm along the push "
 print(f"after release: {'STOPPED' if r['stopped'] else 'STILL MOVING'} "
       f"(moved {1000 * r['moved_in_last_half_m']:.2f} mm in the last {r['config']['after_s'] / 2:.1f} s, "
       f"final joint speed {r['final_qd_radps']:.1e} rad/s)")
+ramp = json.load(open(sys.argv[2]))
+from lab.handling.friction import passive_floor
+from shared.stack_client import StackClient
+from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
+with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[sys.argv[3]])) as s:
+    robot = StackClient(s, sys.argv[4]).robot()
+stiction = (robot or {}).get("profile", {}).get("stiction_nm", [0.0] * 6)
+# the floor at the posture the ramp began from: its start, the step push's end
+q_start = np.asarray(ramp["q_start"]) if ramp.get("q_start") else None
+floor = float(passive_floor(q_start, ramp["direction"], stiction)[0]) if q_start is not None else float("nan")
+sf = ramp["start_force_n"]
+print(f"ramp push (5 N/s along {ramp['direction']}): the flange started at "
+      + ("never (60 N)" if sf is None else f"{sf:.1f} N") + f"; passive friction floor there {floor:.1f} N"
+      + ("" if sf is None or not np.isfinite(floor) or floor <= 0 else f" ({sf / floor:.2f} x)"))
 PY
 exit $rc

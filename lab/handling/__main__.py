@@ -17,7 +17,7 @@ and it writes per-profile outputs (lab/handling/common.py lists the places).
       profile with friction the passive friction floor) and directional forces at two postures with
       the same flange position (Fig. 5c/d), offline; --verify N map postures pushed on the real-time
       stack of P. Writes runs/experiments/fig5_P.json, docs/img/handling_fig5{ab,cd}_P.png.
-  python -m lab.handling drift --profile P [--friction-mode off|aware] [--thresholds-file F]
+  python -m lab.handling drift --profile P [--friction-mode off|aware|admittance] [--thresholds-file F]
       Real-time stack of P with one arm per random Table I posture, model server + interaction on P's
       settings (the friction mode and thresholds overridable), no force: the largest posture change per
       posture (goal < 1 mrad in 60 s). Writes runs/experiments/drift_RULE_P.json (RULE: aware, paper,
@@ -104,7 +104,8 @@ def build_parser() -> argparse.ArgumentParser:
     dr.add_argument("--scenario", default="")
     dr.add_argument("--arms-per-stack", type=int, default=0,
                     help="arms per real-time simulator, batches one after another (0: all at once)")
-    dr.add_argument("--friction-mode", choices=("off", "aware"), default=None, help="default: the profile's settings")
+    dr.add_argument("--friction-mode", choices=("off", "aware", "admittance"), default=None,
+                    help="default: the profile's settings")
     dr.add_argument("--thresholds", type=floats, default=None, help="[Nm], 6 comma-separated (default: the settings')")
     dr.add_argument("--thresholds-file", default="", help="a thresholds JSON (e.g. models/table4/ur5/thresholds_0kg.json)")
     dr.add_argument("--out", type=Path, default=None, help="default runs/experiments/drift_<rule>_<profile>.json")

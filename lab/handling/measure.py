@@ -94,8 +94,8 @@ def interaction_stats(stack: Stack, timeout_s: float = 20.0, key=None) -> dict:
 
 
 def rule_label(friction_mode: str, thresholds_file: str = "") -> str:
-    """How outputs name a rule: aware | paper, + "-table4" with a thresholds file."""
-    return ("aware" if friction_mode == "aware" else "paper") + ("-table4" if thresholds_file else "")
+    """How outputs name a rule: paper | aware | admittance, + "-table4" with a thresholds file."""
+    return ("paper" if friction_mode == "off" else friction_mode) + ("-table4" if thresholds_file else "")
 
 
 def realtime_ok(factor: float, min_factor: float = 0.9) -> bool:

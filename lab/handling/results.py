@@ -27,7 +27,8 @@ PAPER_TABLE4 = {0.0: (4.5, 2.7, 1.0, 0.5, 0.3, 0.2), 1.0: (5.2, 3.5, 1.2, 0.7, 0
                 3.0: (5.2, 5.5, 2.0, 1.0, 0.6, 0.3), 5.0: (6.0, 6.0, 2.5, 1.3, 1.0, 0.5)}
 DRIFT_RULES = {"paper": "paper's rule, the settings' thresholds",
                "paper-table4": "paper's rule, Table IV thresholds (0 kg)",
-               "aware": "friction-aware rule, the settings' thresholds"}
+               "aware": "friction-aware rule, the settings' thresholds",
+               "admittance": "admittance law, the settings' thresholds"}
 # The drift runs the page expects per profile (others found in the run directory are shown too).
 EXPECTED_DRIFT = {"ideal": ("paper",), "ur5": ("paper", "paper-table4", "aware")}
 MAP_NAMES = {"settings": "rule, the settings' thresholds", "table4": "rule, Table IV 1 kg thresholds",
@@ -114,7 +115,7 @@ def cmd_fig5(profile: str, verify: int = 4) -> str:
 def cmd_drift(profile: str, rule: str, d: dict | None = None) -> str:
     """The command that writes drift_<rule>_<profile>.json; with the JSON, its non-default flags
     (--postures, --seconds, --arms-per-stack: the JSON records them)."""
-    mode = "aware" if rule.startswith("aware") else "off"
+    mode = "off" if rule.startswith("paper") else rule.split("-")[0]
     c = f"python -m lab.handling drift --profile {profile} --friction-mode {mode}"
     if rule.endswith("-table4"):
         c += f" --thresholds-file models/table4/{profile}/thresholds_0kg.json"
@@ -252,10 +253,32 @@ def section_table4(runs: dict, profiles) -> list:
                      f"load average {load_text(r.get('load_avg'))}. Command: `{cmd_table4(p)}`.")
             lines.append("* " + text)
         out += lines
+        out += _table4_per_posture(have, profiles)
     for p in profiles:
         if not have[p]:
             out.append(missing(f"table4_{p}", cmd_table4(p)).strip())
     return out + [""]
+
+
+def _table4_per_posture(have: dict, profiles) -> list:
+    """Table IV the other way: thresholds per posture from the friction band model (when the run
+    had one): band(q, payload) + the margin the errors needed over it."""
+    cols = [(p, m) for p in profiles if have[p] for m in sorted(have[p]["models"].values(), key=lambda m: m["payload_kg"])
+            if "per_posture_median_nm" in m]
+    if not cols:
+        return []
+    out = ["", "Per posture (`--band-model`, the profile's `models/experiments/<profile>/friction_band`): threshold = "
+           "band(q, payload) + margin, the margin per joint the largest excess of an error over the band at its "
+           "posture. Cells: median over the ten postures (min-max); margin.", ""]
+    rows = []
+    for j in range(6):
+        row = [str(j + 1)]
+        for p, m in cols:
+            row.append(f"{fmt_nm(m['per_posture_median_nm'][j])} ({fmt_nm(m['per_posture_min_nm'][j])}-"
+                       f"{fmt_nm(m['per_posture_max_nm'][j])}); {fmt_nm(m['band_margin_nm'][j])}")
+        rows.append(row)
+    out += table(["joint", *(f"{p} {m['payload_kg']:g} kg: band + margin; margin" for p, m in cols)], rows)
+    return out
 
 
 def _map_rows(res: dict) -> list:

@@ -29,11 +29,9 @@ from shared.ur5 import dh
 from shared.workspace import Q_BOUNDS_RAD, in_workspace, q3_bounds, uniform_postures
 
 
-def flange_jacobian(q, h=1e-6):
-    """Translational Jacobian of the flange origin (..., 3, 6) by central differences of dh."""
-    q = np.asarray(q, float)
-    cols = [(dh.flange_position(q + h * e) - dh.flange_position(q - h * e)) / (2 * h) for e in np.eye(6)]
-    return np.stack(cols, axis=-1)
+def flange_jacobian(q):
+    """Translational Jacobian of the flange origin (..., 3, 6) (shared.ur5.dh.flange_jacobian)."""
+    return dh.flange_jacobian(q)
 
 
 def start_force(residual, jt_dir, thresholds):

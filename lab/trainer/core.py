@@ -968,9 +968,9 @@ def cv_inertial_affine(q, payload_rows, tau, cfg: InertialCVConfig = InertialCVC
                         mass_sq[si, ri, li] += (dm ** 2).sum()
                         cog_sq[si, ri, li] += (dc ** 2).sum()
                         counts[si, ri, li] += len(dm)
-                done += 1
-                if progress:
-                    progress(done, total)
+            done += 1
+            if progress:
+                progress(done, total)
     torque_rms = np.sqrt(torque_sq / np.maximum(torque_n, 1)[..., None])
     mass_rms, cog_rms = np.sqrt(mass_sq / np.maximum(counts, 1)), np.sqrt(cog_sq / np.maximum(counts, 1))
     best = []

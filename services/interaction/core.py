@@ -36,6 +36,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from services.interaction.admittance import AdmittanceRule, AdmittanceSettings
 from services.interaction.estimator import PayloadEstimator
 from services.interaction.friction import FrictionAwareRule, FrictionSettings
 from shared.config import require
@@ -44,7 +45,7 @@ from shared.ur5.params import JOINT_LIMIT_RAD, N_JOINTS
 from shared.workspace import clamp_to_workspace, in_workspace
 
 PAYLOAD_MODES = ("fixed", "declared", "inferred", "estimated")
-FRICTION_MODES = ("off", "aware")
+FRICTION_MODES = ("off", "aware", "admittance")
 PREDICT_AT = ("measured", "target")
 MODEL_SOURCES = ("server", "nominal", "file")
 
@@ -86,11 +87,19 @@ class InteractionConfig:
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     nice: int = field(default=-5, metadata={"help": "nice increment of the process (a 500 Hz loop; 0: leave)"})
     # friction (services/interaction/friction.py): off = the paper's rule; aware = rest gate + lead
-    friction_mode: str = field(default="off", metadata={"help": "off (the paper's rule) | aware (no target motion at rest; guided from the first slip, with a friction lead: friction.py)"})
+    friction_mode: str = field(default="off", metadata={"help": "the guiding rule: off (the paper's rule) | aware (no target motion at rest; guided from the first slip, with a friction lead: friction.py) | admittance (a virtual mass and damper at the flange, friction compensated: admittance.py)"})
     friction_coulomb_fraction: float = field(default=0.8, metadata={"help": "aware: lead for this fraction of a moving joint's Coulomb friction"})
     friction_damping_fraction: float = field(default=0.8, metadata={"help": "aware: lead cancelling this fraction of the PID's derivative torque"})
     slip_velocity_radps: float = field(default=1e-3, metadata={"help": "aware: a joint faster than this moves (it broke away)"})
-    guided_hold_s: float = field(default=0.2, metadata={"help": "aware: guided until no joint was pushed for this long"})
+    guided_hold_s: float = field(default=0.2, metadata={"help": "aware, admittance: guided until no joint was pushed for this long"})
+    admittance_mass_kg: float = field(default=3.0, metadata={"help": "admittance: the virtual body's mass [kg]"})
+    admittance_damping_ns_per_m: float = field(default=80.0, metadata={"help": "admittance: its damping [N s/m] (steady speed = push / damping)"})
+    admittance_max_speed_mps: float = field(default=0.25, metadata={"help": "admittance: flange speed limit [m/s] (ISO 10218-1 hand guiding: 0.25)"})
+    admittance_max_accel_mps2: float = field(default=3.0, metadata={"help": "admittance: flange acceleration limit [m/s^2]"})
+    admittance_guided_joints: int = field(default=6, metadata={"help": "admittance: the joints that place the flange, 6 or 3 (J1-J3, the wrists held)"})
+    admittance_unload_after_s: float = field(default=0.5, metadata={"help": "admittance: at rest this long, the target is offset inside the PID's integral deadband toward the model's static torque (friction unloaded for the next push)"})
+    admittance_inertia_fraction: float = field(default=0.8, metadata={"help": "admittance: compensate this fraction of the arm's own inertial torque M(q) qdd in the measured torque"})
+    admittance_viscous_fraction: float = field(default=0.8, metadata={"help": "admittance: compensate this fraction of a slipping joint's viscous friction (friction_coulomb_fraction: of its Coulomb friction)"})
     # payload_mode estimated (services/interaction/estimator.py: rows, confidence rule, switch)
     estimate_window_s: float = field(default=0.2, metadata={"help": "estimated mode: q and tau averaged over this long at each rest for one row"})
     estimate_rest_velocity_radps: float = field(default=0.005, metadata={"help": "estimated mode: rows only while every |qd| is below this"})
@@ -107,8 +116,13 @@ class InteractionConfig:
         require(self.payload_mode in PAYLOAD_MODES, f"payload_mode must be one of {PAYLOAD_MODES}, got {self.payload_mode!r}")
         require(self.predict_at in PREDICT_AT, f"predict_at must be one of {PREDICT_AT}, got {self.predict_at!r}")
         require(self.friction_mode in FRICTION_MODES, f"friction_mode must be one of {FRICTION_MODES}, got {self.friction_mode!r}")
-        require(0 <= self.friction_coulomb_fraction < 1 and 0 <= self.friction_damping_fraction < 1,
-                "friction_coulomb_fraction and friction_damping_fraction must be in [0, 1)")
+        require(0 <= self.friction_coulomb_fraction < 1 and 0 <= self.friction_damping_fraction < 1
+                and 0 <= self.admittance_viscous_fraction < 1 and 0 <= self.admittance_inertia_fraction < 1,
+                "friction_coulomb_fraction, friction_damping_fraction and admittance_viscous_fraction must be in [0, 1)")
+        for name in ("admittance_mass_kg", "admittance_damping_ns_per_m", "admittance_max_speed_mps",
+                     "admittance_max_accel_mps2", "admittance_unload_after_s"):
+            require(np.isfinite(getattr(self, name)) and getattr(self, name) > 0, f"{name} must be > 0")
+        require(self.admittance_guided_joints in (3, 6), "admittance_guided_joints must be 3 or 6")
         require(self.slip_velocity_radps > 0 and self.guided_hold_s > 0, "slip_velocity_radps and guided_hold_s must be > 0")
         for name in ("thresholds_nm", "gain_rad_per_nm_s", "max_rate_radps", "band_margin_nm"):
             v = getattr(self, name)
@@ -207,7 +221,7 @@ class InteractionCore:
         self.workspace_ok = np.ones(arms, bool)
         # estimated mode: mass and CoG online; its payload in use is what tau_hat must be predicted at
         self.online = PayloadEstimator(cfg, arms, self.threshold) if cfg.payload_mode == "estimated" else None
-        self.friction: FrictionAwareRule | None = None    # friction_mode aware, once the robot is known
+        self.friction: FrictionAwareRule | AdmittanceRule | None = None   # aware / admittance, once the robot is known
         self.robot = None                                   # the arm's RobotProfile, once known
         self.thresholds_per_posture = False                 # set_thresholds: they hold the friction band
 
@@ -249,6 +263,19 @@ class InteractionCore:
         # the named profile's values, with what the description gives over them (validated)
         given = {f.name: robot_profile[f.name] for f in fields(RobotProfile) if f.name in robot_profile}
         self.robot = RobotProfile.from_json({**profile(base).to_json(), **given})
+        if self.cfg.friction_mode == "admittance":
+            c = self.cfg
+            tuning = profile(base)
+            settings = AdmittanceSettings(
+                tuple(self.robot.coulomb_nm), tuple(self.robot.viscous_nms_per_rad), tuple(self.robot.stiction_nm),
+                tuple(self.robot.armature_kgm2), self.robot.torque_filter_hz, c.admittance_inertia_fraction,
+                c.admittance_mass_kg, c.admittance_damping_ns_per_m, c.admittance_max_speed_mps,
+                c.admittance_max_accel_mps2, c.friction_coulomb_fraction, c.admittance_viscous_fraction,
+                c.slip_velocity_radps, c.guided_hold_s, kp_nm_per_rad=tuple(tuning.pid_gains()[0]),
+                integral_deadband_rad=tuple(tuning.pid_integral_deadband_rad),
+                unload_after_s=c.admittance_unload_after_s, guided_joints=c.admittance_guided_joints)
+            self.friction = AdmittanceRule(settings, self.arms)
+            return
         if self.cfg.friction_mode != "aware":
             return
         tuning = profile(base)
@@ -335,11 +362,24 @@ class InteractionCore:
             absorbed |= self.online.step(self, q, qd, tau_meas, tau_hat, error, over, dt, terms)
         over &= self.workspace_ok[:, None]
         if self.friction is not None:
-            proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)
+            if isinstance(self.friction, AdmittanceRule):
+                # where the payload decisions above cleared an error over its threshold (held,
+                # absorbed) or the arm is outside the workspace, nothing is a push
+                thresholds = np.where(over | (np.abs(error) <= self.threshold), self.threshold, np.inf)
+                thresholds[~self.workspace_ok] = np.inf
+                proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt)
+            else:
+                proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)
             over &= self.workspace_ok[:, None]
             frozen = ~self.workspace_ok
             proposed[frozen] = self.target[frozen]
-            step = np.clip(proposed - self.target, -self.rate * dt, self.rate * dt)
+            step = proposed - self.target
+            if isinstance(self.friction, AdmittanceRule):
+                # scaled as a whole: a per-joint clip would turn the flange off the push
+                ratio = np.abs(step) / np.maximum(self.rate * dt, 1e-300)
+                step = step / np.maximum(ratio.max(axis=1, keepdims=True), 1.0)
+            else:
+                step = np.clip(step, -self.rate * dt, self.rate * dt)
             moved_arms = np.any(step != 0, axis=1)
         else:
             step = np.where(over, self.gain * error * dt, 0.0)

@@ -296,7 +296,7 @@ class InteractionService(Service):
             try:
                 self.core.set_robot_profile(self.sim_robot.get("profile"))
                 if self.core.friction is not None:
-                    self.log.info("friction-aware guiding on the %s profile", self.core.robot.name)
+                    self.log.info("%s guiding on the %s profile", self.cfg.friction_mode, self.core.robot.name)
             except ValueError as e:
                 self.rejections.reject("sim_robot", e)
         self._braked = bool(braked(msg["status"]).any())

@@ -29,6 +29,7 @@ class PushConfig:
     hold_s: float = field(default=1.0, metadata={"help": "time the full force is held"})
     after_s: float = field(default=2.0, metadata={"help": "observe this long after release"})
     rate_hz: float = field(default=100.0, metadata={"help": "wrench update rate"})
+    release_on_start: bool = field(default=False, metadata={"help": "release as soon as the flange has moved 1 mm along the push (with a ramp: the force that starts the arm)"})
 
     def __post_init__(self):
         require(self.profile in PROFILES, f"profile must be one of {PROFILES}, got {self.profile!r}")

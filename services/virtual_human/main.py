@@ -2,8 +2,10 @@
 
 Publishes WRENCH on ahl/<sid>/sim/wrench at rate_hz (the simulator holds the last one), watches
 STATE, and prints one JSON report: flange displacement at release and at the end (world frame, [m]),
-its component along the push, the largest joint speed after release and whether the arm stopped
-(flange moved < stop_tol_m over the last half of after_s). Exit code 0 when the arm followed
+its component along the push, the largest joint speed after release, whether the arm stopped
+(flange moved < stop_tol_m over the last half of after_s) and the start force (the force applied
+when the flange had first moved 1 mm along the push: with the ramp profile, the force that starts
+the arm; null when it never did). Exit code 0 when the arm followed
 (component along the push >= min_follow_m) and stopped; 1 otherwise (with --check).
 """
 import json
@@ -40,7 +42,8 @@ class PushService(Service):
         return {**self.base_stats(), "report": self.report}
 
 
-def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop=None) -> dict:
+def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop=None,
+         start_tol_m: float = 1e-3) -> dict:
     client = StackClient(session, cfg.sampler_id)
     try:
         first = client.wait_state(timeout_s=10)
@@ -48,24 +51,31 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop
         if cfg.arm >= arms:
             raise ValueError(f"arm {cfg.arm} does not exist (K = {arms})")
         period = 1.0 / cfg.rate_hz
-        track = []   # (wall t since push start, sim time, flange xyz, max |qd|, pushing)
+        track = []   # (wall t since push start, sim time, flange xyz, max |qd|, force applied [N])
 
-        def sample(t, pushing):
+        def sample(t, force_n):
             m = client.newest()
-            track.append((t, m.sim_time_s, *dh.flange_position(m["q"][cfg.arm]), float(np.abs(m["qd"][cfg.arm]).max()), pushing))
+            track.append((t, m.sim_time_s, *dh.flange_position(m["q"][cfg.arm]), float(np.abs(m["qd"][cfg.arm]).max()),
+                          force_n))
 
         t0 = time.monotonic() + cfg.delay_s
         while time.monotonic() < t0 and not (stop is not None and stop.is_set()):
             sample(time.monotonic() - t0, 0.0)
             time.sleep(period)
-        start_pos = np.array(track[-1][2:5]) if track else dh.flange_position(client.newest()["q"][cfg.arm])
+        q_start = client.newest()["q"][cfg.arm].copy()
+        start_pos = np.array(track[-1][2:5]) if track else dh.flange_position(q_start)
         end = cfg.duration_s
+        d_unit = np.asarray(cfg.direction, float) / np.linalg.norm(cfg.direction)
         while (t := time.monotonic() - t0) < end and not (stop is not None and stop.is_set()):
-            client.wrench(wrench(cfg, t, arms))
-            sample(t, 1.0)
+            w = wrench(cfg, t, arms)
+            client.wrench(w)
+            sample(t, float(np.linalg.norm(w[cfg.arm, :3])))
+            if cfg.release_on_start and (np.array(track[-1][2:5]) - start_pos) @ d_unit >= start_tol_m:
+                break
             time.sleep(period)
         client.wrench(np.zeros((arms, 6)))
         release_pos = np.array(track[-1][2:5])
+        end = min(end, track[-1][0]) if cfg.release_on_start else end
         while (t := time.monotonic() - t0) < end + cfg.after_s:
             sample(t, 0.0)
             time.sleep(period)
@@ -73,6 +83,10 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop
         d = np.asarray(cfg.direction, float)
         d /= np.linalg.norm(d)
         final = tr[-1, 2:5]
+        # The start force: the force applied when the flange had first moved start_tol_m along the push.
+        along = (tr[:, 2:5] - start_pos) @ d
+        hit = np.flatnonzero((along >= start_tol_m) & (tr[:, 0] >= 0))
+        start_force = float(tr[hit[0], 6]) if hit.size else None
         # Stopped: the flange moved less than stop_tol_m between half-way through after_s and the end.
         mid = int(np.searchsorted(tr[:, 0], end + cfg.after_s / 2))
         mid = min(mid, len(tr) - 1)
@@ -86,7 +100,8 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop
                     along_push_final_m=float((final - start_pos) @ d),
                     after_release_m=float(np.linalg.norm(final - release_pos)),
                     moved_in_last_half_m=moved_late, max_qd_after_release_radps=float(after[:, 5].max()),
-                    final_qd_radps=float(tr[-1, 5]), stopped=bool(moved_late < stop_tol_m))
+                    final_qd_radps=float(tr[-1, 5]), stopped=bool(moved_late < stop_tol_m),
+                    start_force_n=start_force, start_tol_m=start_tol_m, q_start=q_start.tolist())
     finally:
         client.close()
 

@@ -8,7 +8,7 @@ theta = (m_i, m_i c_ix, m_i c_iy, m_i c_iz) of every body, which gives the gravi
 import numpy as np
 
 from shared.ur5.params import (
-    A_M, ALPHA_RAD, D_M, GRAVITY_MPS2, LINK_COM_M, LINK_MASS_KG, N_JOINTS,
+    A_M, ALPHA_RAD, D_M, GRAVITY_MPS2, LINK_COM_M, LINK_INERTIA_DIAG, LINK_MASS_KG, N_JOINTS,
 )
 
 # Default payload CoG: on the flange axis, 5 cm out (matches the measured facts in ur5.md).
@@ -19,23 +19,61 @@ def forward_frames(q):
     """Homogeneous transforms of DH frames 0..6 for postures q (..., 6) -> (..., 7, 4, 4)."""
     q = np.asarray(q, dtype=float)
     batch = q.shape[:-1]
+    ct, st = np.cos(q), np.sin(q)
+    ca, sa = np.broadcast_to(np.cos(ALPHA_RAD), q.shape), np.broadcast_to(np.sin(ALPHA_RAD), q.shape)
+    zero, one = np.zeros(q.shape), np.ones(q.shape)
+    # all six DH transforms at once: A_i = Rz(q_i) Tz(d_i) Tx(a_i) Rx(alpha_i)
+    a = np.stack([ct, -st * ca, st * sa, A_M * ct,
+                  st, ct * ca, -ct * sa, A_M * st,
+                  zero, sa, ca, np.broadcast_to(D_M, q.shape),
+                  zero, zero, zero, one], axis=-1).reshape(batch + (N_JOINTS, 4, 4))
     frames = np.empty(batch + (N_JOINTS + 1, 4, 4))
     frames[..., 0, :, :] = np.eye(4)
-    ca, sa = np.cos(ALPHA_RAD), np.sin(ALPHA_RAD)
     for i in range(N_JOINTS):
-        ct, st = np.cos(q[..., i]), np.sin(q[..., i])
-        a = np.zeros(batch + (4, 4))
-        a[..., 0, 0], a[..., 0, 1], a[..., 0, 2], a[..., 0, 3] = ct, -st * ca[i], st * sa[i], A_M[i] * ct
-        a[..., 1, 0], a[..., 1, 1], a[..., 1, 2], a[..., 1, 3] = st, ct * ca[i], -ct * sa[i], A_M[i] * st
-        a[..., 2, 1], a[..., 2, 2], a[..., 2, 3] = sa[i], ca[i], D_M[i]
-        a[..., 3, 3] = 1.0
-        frames[..., i + 1, :, :] = frames[..., i, :, :] @ a
+        frames[..., i + 1, :, :] = frames[..., i, :, :] @ a[..., i, :, :]
     return frames
 
 
 def flange_position(q):
     """Flange (DH frame 6) origin in the base frame, (..., 3) metres."""
     return forward_frames(q)[..., N_JOINTS, :3, 3]
+
+
+def _cross(a, b):
+    """a x b over the last axis (3): numpy's cross is slow for small arrays."""
+    return np.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                     a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                     a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
+
+
+def flange_jacobian(q, frames=None):
+    """Translational Jacobian of the flange origin, (..., 3, 6) [m/rad]: joint i turns about the z
+    axis of DH frame i-1, so its column is z_(i-1) x (p_flange - p_(i-1)). ``frames``: forward_frames(q)
+    when the caller has them."""
+    f = forward_frames(q) if frames is None else frames
+    z, p = f[..., :N_JOINTS, :3, 2], f[..., :N_JOINTS, :3, 3]
+    return np.swapaxes(_cross(z, f[..., N_JOINTS:, :3, 3] - p), -1, -2)
+
+
+_LOWER = np.tril(np.ones((N_JOINTS, N_JOINTS)))   # [link i, joint j]: joint j moves link i (j <= i)
+
+
+def mass_matrix(q, armature_kgm2=0.0, frames=None):
+    """Joint-space inertia matrix M(q) (..., 6, 6) [kg m^2] of the links (masses, CoMs and the
+    diagonal inertias of shared.ur5.params, principal axes along each link's DH frame), no payload,
+    plus the reflected rotor inertia ``armature_kgm2`` (6,) on the diagonal:
+    M = sum_i m_i Jv_i^T Jv_i + Jw_i^T R_i I_i R_i^T Jw_i, Jv_i / Jw_i the Jacobians of link i's CoM
+    (column j: z_j x (c_i - p_j) and z_j, for the joints j that move link i)."""
+    f = forward_frames(q) if frames is None else frames
+    z, p = f[..., :N_JOINTS, :3, 2], f[..., :N_JOINTS, :3, 3]          # (..., joint j, 3)
+    rot = f[..., 1:, :3, :3]                                            # (..., link i, 3, 3)
+    com = np.einsum("...iab,ib->...ia", rot, LINK_COM_M) + f[..., 1:, :3, 3]
+    jv = _cross(z[..., None, :, :], com[..., :, None, :] - p[..., None, :, :]) * _LOWER[..., None]  # (..., i, j, 3)
+    m = np.einsum("...ija,...ila,i->...jl", jv, jv, LINK_MASS_KG)
+    inertia = np.einsum("...iab,ib,...icb->...iac", rot, LINK_INERTIA_DIAG, rot)            # R I R^T per link
+    zaz = np.einsum("...ja,...iab,...lb->...ijl", z, inertia, z)                             # z_j^T A_i z_l
+    m += np.einsum("...ijl,ij,il->...jl", zaz, _LOWER, _LOWER)
+    return m + np.diag(np.broadcast_to(np.asarray(armature_kgm2, float), (N_JOINTS,)))
 
 
 def nominal_parameters(payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):

@@ -24,14 +24,22 @@ def _drift(tmp_path, model_dir, *flags):
     return rc, json.loads(out.read_text())
 
 
-def test_drift_on_ur5_runs_the_friction_aware_settings(tmp_path, model_dir):
+def test_drift_on_ur5_runs_the_deploy_settings(tmp_path, model_dir):
     rc, r = _drift(tmp_path, model_dir, "--profile", "ur5")
-    assert r["profile"] == "ur5" and r["rule"] == "aware"
+    assert r["profile"] == "ur5" and r["rule"] == "admittance"
     assert r["thresholds_nm"] == [1.5, 1.5, 1.5, 0.15, 0.15, 0.15]       # deploy/config/handling.toml
     stats = r["interaction_stats"]
-    assert stats["friction_mode"] == "aware" and stats["friction_aware"]
+    assert stats["friction_mode"] == "admittance" and stats["friction_aware"]
+    # At rest the admittance law moves a target once per arm, inside the PID's deadband (the
+    # unload), whatever the model's error; no arm moves.
+    assert r["target_updates"] <= 2 and rc == 0 and r["max_mrad"] < 1.0
+
+
+def test_drift_on_ur5_with_the_friction_aware_rule(tmp_path, model_dir):
+    rc, r = _drift(tmp_path, model_dir, "--profile", "ur5", "--friction-mode", "aware")
+    assert r["rule"] == "aware" and r["interaction_stats"]["friction_mode"] == "aware"
     # At rest the friction-aware rule never moves a target, whatever the model's error.
-    assert stats["target_updates"] == 0 and rc == 0 and r["max_mrad"] < 1.0
+    assert r["target_updates"] == 0 and rc == 0 and r["max_mrad"] < 1.0
 
 
 def test_drift_on_ur5_with_the_paper_rule(tmp_path, model_dir):

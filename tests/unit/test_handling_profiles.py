@@ -30,8 +30,8 @@ def test_an_unknown_profile_is_refused():
 def test_settings_are_the_demo_files():
     assert common.settings_file("ur5") == REPO_ROOT / "deploy" / "config" / "handling.toml"
     assert common.settings_file("ideal") == REPO_ROOT / "deploy" / "config" / "handling-ideal.toml"
-    assert common.handling_settings("ur5")["friction_mode"] == "aware"
-    assert common.handling_settings("ideal")["friction_mode"] == "off"     # unset in the file: the paper's rule
+    assert common.handling_settings("ur5")["friction_mode"] == "admittance"
+    assert common.handling_settings("ideal")["friction_mode"] == "admittance"
     for p in common.PROFILES:
         assert common.profile_thresholds(p).shape == (6,)
 
