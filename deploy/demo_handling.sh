@@ -59,9 +59,9 @@ rc=$?
   --profile ramp --force-n 60 --ramp-s 12 --hold-s 0 --delay-s 1.0 --after-s 2 --release-on-start true \
   > "$AHL_RUN_DIR/ramp.json" || rc=1
 set -e
-"$PY" - "$AHL_RUN_DIR/push.json" "$AHL_RUN_DIR/ramp.json" "$HUB" "$SID" <<'PY'
+"$PY" - "$AHL_RUN_DIR/push.json" "$AHL_RUN_DIR/ramp.json" "$PROFILE" <<'PY'
 import json, sys
-import numpy as np, zenoh
+import numpy as np
 r = json.load(open(sys.argv[1]))
 print(f"push: {r['force_n']:.0f} N along {r['direction']} for {r['push_s']:.1f} s")
 print(f"flange followed {100 * r['along_push_final_m']:.1f} cm along the push "
@@ -71,11 +71,8 @@ print(f"after release: {'STOPPED' if r['stopped'] else 'STILL MOVING'} "
       f"final joint speed {r['final_qd_radps']:.1e} rad/s)")
 ramp = json.load(open(sys.argv[2]))
 from lab.handling.friction import passive_floor
-from shared.stack_client import StackClient
-from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
-with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[sys.argv[3]])) as s:
-    robot = StackClient(s, sys.argv[4]).robot()
-stiction = (robot or {}).get("profile", {}).get("stiction_nm", [0.0] * 6)
+from shared.ur5.profiles import profile
+stiction = profile(sys.argv[3]).stiction_nm
 # the floor at the posture the ramp began from: its start, the step push's end
 q_start = np.asarray(ramp["q_start"]) if ramp.get("q_start") else None
 floor = float(passive_floor(q_start, ramp["direction"], stiction)[0]) if q_start is not None else float("nan")

@@ -186,7 +186,8 @@ def test_hand_guiding_demo_under_the_profile(secure, tmp_path):
              _start(secure, tmp_path, "services.model_server", "model-server", "--model-dir", models),
              _start(secure, tmp_path, "services.interaction", f"interaction-{SID}", "--sampler-id", SID,
                     "--torque-model", "fixed_0kg", "--trust-key-file", trust_key(models),
-                    "--thresholds-nm", "1.5,1.5,1.0,0.6,0.5,0.3"),
+                    "--thresholds-nm", "1.5,1.5,1.0,0.6,0.5,0.3", "--friction-mode", "admittance",
+                    "--max-rate-radps", "1,1,1,2,2,2"),
              _start(secure, tmp_path, "services.recorder", "recorder", "--sampler-ids", SID, "--save",
                     tmp_path / "demo.rrd", "--pose-rate-hz", "0")]
     try:
@@ -207,7 +208,7 @@ def test_hand_guiding_demo_under_the_profile(secure, tmp_path):
             procs.append(push)
             assert push.proc.wait(180) == 0, push.output()[-3000:]
             report = json.loads(push.output()[push.output().index("{"):])
-            assert report["along_push_final_m"] > 0.01 and report["stopped"], report
+            assert report["along_push_final_m"] > 0.01 and report["stopped"], json.dumps(report)
             s = stats.wait(lambda s: s["target_updates"] > 10, timeout_s=60)
             rec = StatsWatch(op, keys.recorder_stats()).wait(
                 lambda r: r["samplers"].get(SID, {}).get("rows", {}).get("state", 0) > 500, timeout_s=60)
