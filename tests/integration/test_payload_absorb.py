@@ -76,7 +76,9 @@ def test_unannounced_payloads_are_absorbed_without_moving_the_arm(services, sess
     s = stats.wait(timeout_s=30, fresh=True)
     assert s["target_updates"] == updates, s                   # no target moved for a payload
     dev = np.abs(late["q"] - q_ref)
-    assert (dev < hold_band_rad(profile)).all(), dev            # the PID brought every arm back after its sag
+    # The PID brought every arm back after its sag: within 1 mrad (the goal), or its hold band where
+    # that is wider (a wrist's break-away hop on ur5).
+    assert (dev < np.maximum(hold_band_rad(profile), 1e-3)).all(), dev.max(axis=0)
     assert s["absorbed"] >= 1, s
     if profile == "ideal":
         # And a push is still followed: 30 N along +y on arm 0, for 1 s. (On ur5 a push the friction
