@@ -21,8 +21,8 @@ that the person pushes:
 J and the force estimate take every joint (``guided_joints`` = 6); with 3 only the shoulder and
 elbow joints place the flange and the wrists hold their angles (measured: less follow on `ur5`).
 
-Guided or at rest, as the friction-aware rule: at rest (no joint slipping with its push) the
-target does not move at all, so no noise or model error makes the arm drift, and a push is first
+Guided or at rest, as the friction-aware rule: at rest (no joint slipping with its push, judged on
+the uncompensated error) the target does not move at all, so no noise or model error makes the arm drift, and a push is first
 held by friction as on the passive arm: the arm starts at its break-away force. The arm is guided
 from the first slip in the direction of its push, and stays guided until no joint has been pushed
 for guided_hold_s; then v = 0 and the target is the measured posture. The compensation acts only on
@@ -193,8 +193,14 @@ class AdmittanceRule:
         e_g = np.sign(e_c) * np.maximum(np.abs(e_c) - band, 0.0)
         weights = np.where((moving | (e_g != 0)) & self.law_joints, 1.0 / np.maximum(band, 1e-3) ** 2, 0.0)
         e_g = np.where(self.law_joints, e_g, 0.0)
-        pushed = moving & (e_g != 0) & (np.sign(qd) == np.sign(e_g))
+        # Guided from rest only on the error itself (a slipping joint whose raw error is over its
+        # threshold in its direction of motion): the compensation, which follows the motion, would
+        # otherwise turn any creep of a resting joint into a push of its own. Once guided, the
+        # compensated error keeps it guided (a push below the friction keeps the arm moving).
+        raw = moving & (np.abs(error) > t) & (np.sign(qd) == np.sign(error)) & self.law_joints
+        kept = moving & (e_g != 0) & (np.sign(qd) == np.sign(e_g))
         was = self.guided
+        pushed = np.where(was[:, None], kept | raw, raw)
         self.guided_s = np.where(pushed.any(axis=1), self.s.guided_hold_s, np.maximum(self.guided_s - dt_s, 0.0))
         guided = self.guided
         new = np.array(target, float, copy=True)
