@@ -83,7 +83,7 @@ class PidCore:
 
     def __init__(self, cfg: PidConfig, arms: int, static=None):
         """static(q (N, 6), payload (N, 4)) -> (N, 6): the nominal static torque the entry hold loads
-        (default: shared.ur5.statics.StaticTorque of the plain arm, built on first use)."""
+        (default: shared.ur5.statics.StaticTorque of the plain arm, built here when the entry hold is on)."""
         self.cfg = cfg
         self.arms = arms
         self.kp = np.asarray(cfg.kp_nm_per_rad)
@@ -99,11 +99,16 @@ class PidCore:
         self.target = np.full((arms, N_JOINTS), np.nan)  # NaN: latch the current posture on next update
         self._holding = True
         self._static = static
+        if self._static is None and cfg.entry_hold:
+            # Built now, not at the first teleport: importing MuJoCo and compiling the arm inside
+            # the torque loop stalled it ~100 ms (the real-time simulator braked).
+            from shared.ur5.statics import StaticTorque
+            self._static = StaticTorque()
 
     def entry_integral(self, q: np.ndarray, payload: np.ndarray) -> np.ndarray:
         """(N, 6): the integral whose Ki term is the nominal static torque of postures q with payload
         rows (mass kg, CoG xyz m), within the integral clamp."""
-        if self._static is None:
+        if self._static is None:   # entry_integral called with the entry hold off
             from shared.ur5.statics import StaticTorque
             self._static = StaticTorque()
         tau = self._static(q, payload)

@@ -79,6 +79,7 @@ class SimConfig:
     initial_q_rad: tuple[float, ...] = field(default=tuple(Q_UPRIGHT), metadata={"help": "initial posture"})
     lockstep_timeout_s: float = field(default=1.0, metadata={"help": "lockstep: republish state if no torque by then"})
     command_timeout_s: float = field(default=0.1, metadata={"help": "realtime: no torque for this long -> hold alarm"})
+    command_wait_s: float = field(default=0.05, metadata={"help": "realtime: a tick waits this long past its deadline for the command of its own state before it holds the last one (0: never waits)"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     overload_factor: float = field(default=0.95, metadata={"help": "realtime mode: below this real-time factor over a stats period the stack is overloaded (reported, logged)"})
     realtime_nice: int = field(default=-10, metadata={"help": "realtime mode: nice increment of the process (0: leave)"})
@@ -106,6 +107,8 @@ class SimConfig:
                 f"scenario must be one of {sorted(SCENARIOS)} (or empty), got {self.scenario!r}")
         require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
                 "timeouts and stats_period_s must be > 0")
+        require(0 <= self.command_wait_s < self.command_timeout_s,
+                f"command_wait_s must be in [0, command_timeout_s), got {self.command_wait_s}")
         require(self.sampling_queue_depth >= 0, "sampling_queue_depth must be >= 0")
         require(1 <= self.static_query_max_postures <= 4096 and 1 <= self.static_query_queue <= 1024,
                 "static_query_max_postures must be in 1..4096 and static_query_queue in 1..1024")

@@ -1,15 +1,16 @@
 """Simulator service: K UR5 arms in MuJoCo, one STATE message per control tick over Zenoh.
 
 Clock modes: ``lockstep`` (a tick advances only once that tick's TORQUE has arrived: deterministic
-and as fast as the machine allows) and ``realtime`` (paced to the wall clock, zero-order hold of the
-last command; late commands and missed deadlines counted; no command for command_timeout_s -> the
-brakes hold the arm and an alarm is raised).
+and as fast as the machine allows) and ``realtime`` (paced to the wall clock; a tick waits up to
+command_wait_s past its deadline for the command of its own state, then holds the last command
+(zero-order hold); late and waited-for commands and missed deadlines counted; no command for
+command_timeout_s -> the brakes hold the arm and an alarm is raised).
 
 Real-time overload policy: the simulation slips, it never skips. Every tick is one control period
 of physics (a longer step would change the dynamics and can destabilise the arm), so a loop that
-cannot keep up drops the deadlines it missed and carries on from the next one: sim time falls
-behind wall time, the published seq and sim time stay contiguous (seq + 1, sim time + one period per
-state: a client never sees a jump). Reported: stats ``rate_hz`` and ``realtime_factor`` (sim time /
+cannot keep up, or waits for a slow controller, drops the deadlines it missed and carries on from
+the next one: sim time falls behind wall time, the published seq and sim time stay contiguous
+(seq + 1, sim time + one period per state: a client never sees a jump). Reported: stats ``rate_hz`` and ``realtime_factor`` (sim time /
 wall time over the last stats period), ``overloaded`` (realtime_factor below overload_factor),
 counters ``missed_deadlines`` and ``overload_events``, and one log line when an overload starts and
 one when it ends. A controller that falls behind too (no torque for command_timeout_s of wall time)
@@ -107,7 +108,7 @@ class SimService(Service):
         super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.sim_stats(sid), cfg.stats_period_s)
         self.sim = Simulator(cfg)
         self.robot_json = json.dumps(cfg.robot_description(), sort_keys=True).encode()
-        self.counters.update(stale_torque=0, late_commands=0, missed_deadlines=0, brake_events=0,
+        self.counters.update(stale_torque=0, late_commands=0, waited_commands=0, missed_deadlines=0, brake_events=0,
                              teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0,
                              diverged=0, robot_queries=0, scheduled_commands=0, jobs=0, assigned=0, samples=0,
                              aborted=0, overload_events=0)
@@ -394,6 +395,20 @@ class SimService(Service):
                     self._record_latency(got[0])
                     on_time = True
                 tau, last_command_at = got[1]["tau"], got[0]
+            # A controller that is only slow (a loaded machine) is waited for, up to command_wait_s:
+            # the loop's delay stays the profile's command latency and the tick slips instead. A
+            # held command of an older state adds delay to the loop and can shake the arm.
+            wait_until, waited = deadline + self.cfg.command_wait_s, False
+            while not on_time and tau is not None and (left := wait_until - time.monotonic()) > 0:
+                if (got := self.take_torque(left)) is None:
+                    break
+                waited = True
+                if got[1].seq == self.seq:
+                    self._record_latency(got[0])
+                    on_time = True
+                tau, last_command_at = got[1]["tau"], got[0]
+            if waited and on_time:
+                self.counters["waited_commands"] += 1
             if not on_time and tau is not None:
                 self.counters["late_commands"] += 1
             now = time.monotonic()

@@ -3,16 +3,20 @@
 An overloaded loop (more arms than one control period of wall time can step) runs slower than the
 wall clock; every state is still one control period after the previous one, and the overload is
 reported. Beside a CPU hog on both cores a one-arm stack keeps running and holding its posture, and
-what it reports is what its states show."""
+what it reports is what its states show. A slow controller is waited for (command_wait_s): the
+loop slips rather than step on an older command."""
+import queue
+import threading
 import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from lab.harness import StatsWatch, Tap, start_stack
-from shared import keys
+from shared import codec, keys
 from shared.codec import Kind
-from shared.stack_client import StackClient
+from shared.stack_client import StackClient, wait_alive
 
 pytestmark = pytest.mark.integration
 PERIOD_S = 0.002
@@ -71,3 +75,67 @@ def test_beside_a_cpu_hog_a_stack_keeps_running_and_holding(services, session):
     # The arm holds its posture through it (the PID, or the brakes when it fell behind: counted).
     assert np.abs(last["q"][0] - Q_A).max() < 1e-3
     assert s2["rejected_total"] == 0
+
+
+class SlowController:
+    """The test as the arm's controller, answering every state delay_s after it came (a PID on a
+    loaded machine): the command of a state is the static torque of the upright arm."""
+
+    def __init__(self, session, sid, delay_s, tau):
+        self.delay_s, self.tau = delay_s, tau
+        self.states = queue.SimpleQueue()
+        self.stop = threading.Event()
+        self.pub = session.declare_publisher(keys.pid_torque(sid), congestion_control=zenoh.CongestionControl.BLOCK)
+        self.sub = session.declare_subscriber(keys.sim_state(sid), lambda s: self.states.put(s.payload.to_bytes()))
+        self.thread = threading.Thread(target=self._answer, daemon=True)
+        self.thread.start()
+
+    def _answer(self):
+        while not self.stop.is_set():
+            try:
+                raw = self.states.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            while True:         # the freshest state only, as the PID does
+                try:
+                    raw = self.states.get_nowait()
+                except queue.Empty:
+                    break
+            msg = codec.decode(raw, Kind.STATE)
+            time.sleep(self.delay_s)
+            self.pub.put(codec.encode(Kind.TORQUE, msg.seq, msg.sim_time_s, self.tau))
+
+    def close(self):
+        self.stop.set()
+        self.thread.join(timeout=5)
+        self.sub.undeclare()
+        self.pub.undeclare()
+
+
+@pytest.mark.parametrize("wait_s", [0.05, 0.0])
+def test_a_slow_controller_is_waited_for_or_held(services, session, wait_s):
+    sid = f"slow{int(wait_s * 1e3)}"
+    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", "--command-wait-s", str(wait_s),
+             name=f"sim-{sid}")
+    wait_alive(session, keys.alive(sid, "sim"), 120)
+    c = StackClient(session, sid)
+    first = c.wait_state(timeout_s=30)
+    tau = c.static_torque(first["q"], np.array([[0.0, 0.0, 0.0, 0.05]]))
+    ctl = SlowController(session, sid, 0.006, tau)      # 3 control periods per answer
+    try:
+        watch = StatsWatch(session, keys.sim_stats(sid))
+        s1 = watch.wait(lambda s: s["waited_commands"] + s["late_commands"] > 100, timeout_s=60)
+        s2 = watch.wait(lambda s: s["tick"] > s1["tick"] + 300, timeout_s=60)
+    finally:
+        ctl.close()
+    ticks = s2["tick"] - s1["tick"]
+    late = (s2["late_commands"] - s1["late_commands"]) / ticks
+    waited = (s2["waited_commands"] - s1["waited_commands"]) / ticks
+    if wait_s:
+        # Every tick steps on the command of its own state: the loop slips to the controller's pace
+        # (one answer per >= 6 ms: at most a third of real time), the loop's delay stays one tick.
+        assert late < 0.05 and waited > 0.9 and s2["realtime_factor"] < 0.4
+    else:
+        # Zero-order hold: the simulator keeps its pace (the wall clock, where the machine allows)
+        # and most ticks step on the command of an older state.
+        assert late > 0.5 and waited == 0

@@ -28,6 +28,19 @@ def test_entry_hold_restarts_the_integral_at_the_static_torque():
     np.testing.assert_allclose(tau[0], StaticTorque()(Q[:1], PAYLOAD[:1])[0], atol=1e-6)
 
 
+def test_the_entry_holds_static_model_is_built_with_the_controller(monkeypatch):
+    # Built in the loop, at the first teleport, it stalled a real-time torque loop ~100 ms.
+    import shared.ur5.statics as statics
+    built = []
+    monkeypatch.setattr(statics, "StaticTorque", lambda: built.append(1) or StaticTorque())
+    pid = PidCore(PidConfig(profile="ur5"), 2)
+    assert len(built) == 1
+    pid.reset(np.array([True, True]), Q, PAYLOAD)
+    assert len(built) == 1 and np.abs(pid.integral).max() > 0
+    PidCore(PidConfig(profile="ideal"), 2)                    # no entry hold: nothing built
+    assert len(built) == 1
+
+
 def test_without_the_entry_hold_the_integral_restarts_at_zero():
     assert not PidConfig(profile="ideal").entry_hold and PidConfig(profile="ur5").entry_hold
     for cfg in (PidConfig(profile="ideal"), PidConfig(profile="ur5", entry_hold=False)):
