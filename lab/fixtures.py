@@ -76,6 +76,23 @@ def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed
     return ds.write_manifest(dataset_dir, config=config, seed=seed, extra={"robot": ideal_robot()})
 
 
+# (mass kg, CoG x, y, z m) of the collector's INERTIAL_CONDITIONS presets
+INERTIAL_CONDITION_ROWS = ((0.0, 0.0, 0.0, 0.05), (5.0, 0.0, 0.0, 0.05), (5.0, 0.1, 0.0, 0.05),
+                           (5.0, 0.0, 0.1, 0.05), (5.0, 0.0, 0.0, 0.15))
+
+
+def condition_rows(n, seed, noise_nm=0.0, conditions=INERTIAL_CONDITION_ROWS):
+    """(q, payload rows, tau) of n uniform postures per payload condition, the exact static torque
+    plus Gaussian noise of noise_nm: the inertial learners' training data without a simulator."""
+    rng = np.random.default_rng(seed)
+    qs, rows, taus = [], [], []
+    for i, c in enumerate(conditions):
+        q = uniform_postures(n, seed=seed + i)
+        qs.append(q), rows.append(np.tile(c, (n, 1)))
+        taus.append(dh.static_torque(q, c[0], c[1:]) + noise_nm * rng.standard_normal((n, 6)))
+    return np.concatenate(qs), np.concatenate(rows), np.concatenate(taus)
+
+
 def _postures(n, seed, margin_rad=0.15):
     # A little beyond Table I, so that postures at its edge are not extrapolation.
     q = uniform_postures(n, seed=seed)

@@ -16,7 +16,7 @@ import numpy as np
 from lab.handling.common import (IMG_DIR, _rows, attach_models, collect, data_dir, img_path, interaction_extra,
                                  load_avg, log, profile_thresholds, run_path, train_fixed)
 from lab.handling.measure import measure_drift, measure_start_force
-from lab.handling.sensitivity import flange_jacobian, start_force
+from lab.handling.sensitivity import start_force
 from lab.harness import Stack
 from shared import models
 from shared.ur5 import dh
@@ -52,7 +52,7 @@ def predicted_start_forces(scenario: str, model, postures, thresholds, direction
     sim = Simulator(SimConfig(profile=profile, scenario="" if scenario == "none" else scenario))
     q = np.asarray(postures, float)
     r = model.predict_torque(q) - sim.static_torque(q, np.tile([0.0, 0.0, 0.0, 0.05], (len(q), 1)))
-    jac = flange_jacobian(q)
+    jac = dh.flange_jacobian(q)
     return [start_force(r, np.einsum("nki,k->ni", jac, np.asarray(d, float)), thresholds).tolist() for d in directions]
 
 

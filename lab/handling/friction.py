@@ -28,7 +28,6 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from lab.handling.sensitivity import flange_jacobian
 from services.interaction.core import InteractionConfig, InteractionCore
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
@@ -41,9 +40,10 @@ def passive_floor(q, direction, stiction_nm) -> np.ndarray:
     """F_floor [N] per posture (N,): the push along `direction` at which the first joint breaks away
     with the motors holding the static torque (inf where no joint feels the push)."""
     q = np.atleast_2d(np.asarray(q, float))
-    a = np.abs(np.einsum("nki,k->ni", flange_jacobian(q), np.asarray(direction, float)))
-    with np.errstate(divide="ignore"):
-        return (np.asarray(stiction_nm, float) / a).min(axis=1)
+    a = np.abs(np.einsum("nki,k->ni", dh.flange_jacobian(q), np.asarray(direction, float)))
+    s = np.broadcast_to(np.asarray(stiction_nm, float), a.shape)
+    # a joint the push does not load (J6 for a force at the flange origin) never breaks away
+    return np.where(a > 0, s / np.where(a > 0, a, 1.0), np.inf).min(axis=1)
 
 
 @dataclass

@@ -29,11 +29,6 @@ from shared.ur5 import dh
 from shared.workspace import Q_BOUNDS_RAD, in_workspace, q3_bounds, uniform_postures
 
 
-def flange_jacobian(q):
-    """Translational Jacobian of the flange origin (..., 3, 6) (shared.ur5.dh.flange_jacobian)."""
-    return dh.flange_jacobian(q)
-
-
 def start_force(residual, jt_dir, thresholds):
     """Smallest f >= 0 with |r_i + f a_i| > T_i on some joint (0 when already above; inf if never)."""
     r, a, t = np.broadcast_arrays(np.asarray(residual, float), np.asarray(jt_dir, float), np.asarray(thresholds, float))
@@ -47,7 +42,7 @@ def sensitivity(model, q, direction, thresholds, payload_kg):
     """Force [N] along `direction` (world) at the flange that starts a posture update, per posture."""
     q = np.atleast_2d(q)
     r = model.predict_torque(q) - dh.static_torque(q, payload_kg)
-    jt = np.einsum("nki,k->ni", flange_jacobian(q), np.asarray(direction, float))
+    jt = np.einsum("nki,k->ni", dh.flange_jacobian(q), np.asarray(direction, float))
     return start_force(r, jt, thresholds)
 
 
@@ -59,7 +54,7 @@ def solve_position(q_init, target_xyz, free=(1, 2, 3), iters=50):
         err = dh.flange_position(q) - target_xyz
         if np.linalg.norm(err) < 1e-10:
             break
-        j = flange_jacobian(q)[:, free]
+        j = dh.flange_jacobian(q)[:, free]
         q[free] -= np.linalg.lstsq(j, err, rcond=None)[0]
     return q, float(np.linalg.norm(dh.flange_position(q) - target_xyz))
 

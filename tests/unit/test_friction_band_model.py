@@ -4,11 +4,10 @@ import json
 import numpy as np
 import pytest
 
-from lab.fixtures import make_synthetic_dataset
+from lab.fixtures import INERTIAL_CONDITION_ROWS as CONDITIONS, condition_rows, make_synthetic_dataset
 from lab.trainer import core
 from lab.trainer.main import main
 from shared.models import FrictionBandModel, load_artifact, load_artifact_bytes, artifact_bytes
-from shared.ur5.dh import static_torque
 from shared.workspace import uniform_postures
 
 
@@ -71,18 +70,8 @@ def test_cli_trains_the_band_from_a_two_sided_dataset_and_refuses_a_one_sided_on
     capsys.readouterr()
 
 
-CONDITIONS = ((0.0, 0.0, 0.0, 0.05), (5.0, 0.0, 0.0, 0.05), (5.0, 0.1, 0.0, 0.05), (5.0, 0.0, 0.1, 0.05),
-              (5.0, 0.0, 0.0, 0.15))
-
-
 def _conditions(n, noise_nm=0.0, seed=40):
-    rng = np.random.default_rng(seed)
-    qs, rows, taus = [], [], []
-    for i, c in enumerate(CONDITIONS):
-        q = uniform_postures(n, seed=seed + i)
-        qs.append(q), rows.append(np.tile(c, (n, 1)))
-        taus.append(static_torque(q, c[0], c[1:]) + noise_nm * rng.standard_normal((n, 6)))
-    return np.concatenate(qs), np.concatenate(rows), np.concatenate(taus)
+    return condition_rows(n, seed, noise_nm)
 
 
 def test_inertial_cv_prefers_the_model_that_estimates_payloads_better():

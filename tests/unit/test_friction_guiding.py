@@ -73,9 +73,11 @@ def test_the_core_uses_the_rule_once_it_knows_the_robot():
 
 def test_passive_floor_is_the_first_break_away():
     # At Q a vertical push loads J2 and J3 through the flange Jacobian: the floor is tau_s / |J^T d|.
-    from lab.handling.sensitivity import flange_jacobian
+    from shared.ur5.dh import flange_jacobian
     a = np.abs(flange_jacobian(Q[0]).T @ np.array([0, 0, -1.0]))
     assert passive_floor(Q, (0, 0, -1), UR5.stiction_nm)[0] == pytest.approx(min(6.0 / a[1], 6.0 / a[2], 1.8 / a[3]))
+    # Without friction nothing holds the arm: the floor is 0 (J6, unloaded by any flange force, too).
+    assert passive_floor(Q, (1, 0, 0), np.zeros(6))[0] == 0.0
 
 
 def test_on_ur5_the_aware_rule_holds_still_and_follows_a_push():

@@ -4,7 +4,7 @@ import json
 import numpy as np
 import pytest
 
-from lab.fixtures import make_synthetic_dataset
+from lab.fixtures import INERTIAL_CONDITION_ROWS as CONDITIONS, condition_rows, make_synthetic_dataset
 from shared import dataset as ds
 from shared.models import load_artifact
 from shared.ur5.dh import static_torque
@@ -215,16 +215,8 @@ def test_report_end_to_end_on_small_synthetic_presets(tmp_path):
 # ----------------------------------------------------------------------------------------------------
 # Mass and CoG
 # ----------------------------------------------------------------------------------------------------
-CONDITIONS = ((0.0, 0.0, 0.0, 0.05), (5.0, 0.0, 0.0, 0.05), (5.0, 0.1, 0.0, 0.05), (5.0, 0.0, 0.1, 0.05),
-              (5.0, 0.0, 0.0, 0.15))   # the collector's INERTIAL_CONDITIONS
-
-
 def _conditions(n=300, seed=20, conditions=CONDITIONS):
-    qs, rows, taus = [], [], []
-    for i, c in enumerate(conditions):
-        q = uniform_postures(n, seed=seed + i)
-        qs.append(q), rows.append(np.tile(c, (n, 1))), taus.append(static_torque(q, c[0], c[1:]))
-    return np.concatenate(qs), np.concatenate(rows), np.concatenate(taus)
+    return condition_rows(n, seed, conditions=conditions)
 
 
 def test_inertial_affine_interpolates_the_condition_specialists():
