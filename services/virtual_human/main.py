@@ -1,7 +1,8 @@
 """Virtual human: push on a flange with a force profile and report how far the arm followed.
 
 Publishes WRENCH on ahl/<sid>/sim/wrench at rate_hz (the simulator holds the last one), watches
-STATE, and prints one JSON report: flange displacement at release and at the end (world frame, [m]),
+STATE, and prints one JSON report. The force profile runs on the simulator's time (STATE sim time),
+so a simulation slower than the wall clock gets the same push. The report: flange displacement at release and at the end (world frame, [m]),
 its component along the push, the largest joint speed after release, whether the arm stopped
 (flange moved < stop_tol_m over the last half of after_s) and the start force (the force applied
 when the flange had first moved 1 mm along the push: with the ramp profile, the force that starts
@@ -51,22 +52,30 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop
         if cfg.arm >= arms:
             raise ValueError(f"arm {cfg.arm} does not exist (K = {arms})")
         period = 1.0 / cfg.rate_hz
-        track = []   # (wall t since push start, sim time, flange xyz, max |qd|, force applied [N])
+        track = []   # (sim t since push start, sim time, flange xyz, max |qd|, force applied [N])
+        # The push runs on the simulator's clock: a simulation that slips behind the wall clock (a
+        # loaded machine) gets the same push, in the arm's time, as one that keeps up.
+        wall_limit = time.monotonic() + 10.0 * (cfg.delay_s + cfg.duration_s + cfg.after_s) + 10.0
+
+        def sim_now() -> float:
+            if time.monotonic() > wall_limit:
+                raise TimeoutError("the simulator's time stopped advancing during the push")
+            return client.newest().sim_time_s
 
         def sample(t, force_n):
             m = client.newest()
             track.append((t, m.sim_time_s, *dh.flange_position(m["q"][cfg.arm]), float(np.abs(m["qd"][cfg.arm]).max()),
                           force_n))
 
-        t0 = time.monotonic() + cfg.delay_s
-        while time.monotonic() < t0 and not (stop is not None and stop.is_set()):
-            sample(time.monotonic() - t0, 0.0)
+        t0 = sim_now() + cfg.delay_s
+        while (t := sim_now() - t0) < 0 and not (stop is not None and stop.is_set()):
+            sample(t, 0.0)
             time.sleep(period)
         q_start = client.newest()["q"][cfg.arm].copy()
         start_pos = np.array(track[-1][2:5]) if track else dh.flange_position(q_start)
         end = cfg.duration_s
         d_unit = np.asarray(cfg.direction, float) / np.linalg.norm(cfg.direction)
-        while (t := time.monotonic() - t0) < end and not (stop is not None and stop.is_set()):
+        while (t := sim_now() - t0) < end and not (stop is not None and stop.is_set()):
             w = wrench(cfg, t, arms)
             client.wrench(w)
             sample(t, float(np.linalg.norm(w[cfg.arm, :3])))
@@ -76,7 +85,7 @@ def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop
         client.wrench(np.zeros((arms, 6)))
         release_pos = np.array(track[-1][2:5])
         end = min(end, track[-1][0]) if cfg.release_on_start else end
-        while (t := time.monotonic() - t0) < end + cfg.after_s:
+        while (t := sim_now() - t0) < end + cfg.after_s and not (stop is not None and stop.is_set()):
             sample(t, 0.0)
             time.sleep(period)
         tr = np.array(track)
