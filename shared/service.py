@@ -14,6 +14,7 @@ standard flags (Zenoh, the config dataclass, ``--log-level``) into what ``serve`
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import logging
 import os
@@ -271,19 +272,47 @@ class Service:
 def serve(conf: zenoh.Config, cfg, log: logging.Logger, name: str, make, stop, loop=None, nice: int = 0) -> dict:
     """Run one service: make(session) builds it, loop(service, stop) runs it (default service.run).
 
-    The service is always closed; its final stats are returned and logged."""
+    The service is always closed; its final stats are returned and logged. A shutdown that hangs
+    ends the process after SHUTDOWN_TIMEOUT_S (shutdown_watchdog)."""
     raise_priority(nice, log)  # before Zenoh starts its threads: they inherit it
-    with zenoh.open(conf) as session:
-        service = make(session)
-        service.announce()
-        log.info("%s up: %s", name, as_dict(cfg))
-        try:
-            (loop or (lambda s, st: s.run(st)))(service, stop)
-        finally:
-            stats = service.stats()
-            service.close()
-            log.info("%s stopped: %s", name, json.dumps(stats, default=_json_default))
-        return stats
+    watchdog = None
+    try:
+        with zenoh.open(conf) as session:
+            service = make(session)
+            service.announce()
+            log.info("%s up: %s", name, as_dict(cfg))
+            try:
+                (loop or (lambda s, st: s.run(st)))(service, stop)
+            finally:
+                stats = service.stats()
+                watchdog = shutdown_watchdog(log, name)
+                service.close()
+                log.info("%s stopped: %s", name, json.dumps(stats, default=_json_default))
+            return stats
+    finally:
+        if watchdog is not None:
+            watchdog.cancel()
+
+
+SHUTDOWN_TIMEOUT_S = 10.0
+
+
+def shutdown_watchdog(log: logging.Logger, name: str, timeout_s: float = SHUTDOWN_TIMEOUT_S) -> threading.Timer:
+    """A process asked to stop ends: should undeclaring or closing the session hang (a Zenoh thread
+    that does not let go), every thread's stack is written to stderr, the hang logged, and the
+    process exits after timeout_s (status 0: the service's own work had ended)."""
+    def stuck():
+        log.error("%s: shutdown did not finish in %.0f s (Zenoh undeclare or close); thread stacks "
+                  "follow; exiting", name, timeout_s)
+        faulthandler.dump_traceback(all_threads=True)
+        for h in logging.getLogger().handlers + log.handlers:
+            h.flush()
+        os._exit(0)
+
+    t = threading.Timer(timeout_s, stuck)
+    t.daemon = True
+    t.start()
+    return t
 
 
 def parse(prog: str, description: str, config_cls, argv=None, logger=None, epilog=None, extra=None,

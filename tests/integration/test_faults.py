@@ -1,6 +1,9 @@
 """Faults: kill -9 each kind of service during a run; the behaviour of docs/architecture.md
 ("Safety behaviour") holds."""
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +19,7 @@ from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 from lab.harness import start_stack
 
 pytestmark = pytest.mark.integration
+ROOT = Path(__file__).resolve().parents[2]
 Q_A = np.array([[0.5, -1.2, 2.0, -1.0, 0.3, 0.2]])
 
 
@@ -137,3 +141,17 @@ def test_router_killed_peers_keep_working_and_a_new_router_is_joined(tmp_path):
     finally:
         for p in reversed(procs):
             p.stop()
+
+
+def test_a_shutdown_that_hangs_still_ends_the_process(tmp_path):
+    # A service whose Zenoh close never returns: the watchdog writes every thread's stack, logs the
+    # hang and ends the process (status 0: the service's work had ended).
+    script = ("import logging, threading, time\n"
+              "from shared.service import shutdown_watchdog\n"
+              "logging.basicConfig()\n"
+              "shutdown_watchdog(logging.getLogger('svc'), 'svc', timeout_s=0.3)\n"
+              "threading.Event().wait()\n")
+    t0 = time.monotonic()
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert p.returncode == 0 and time.monotonic() - t0 < 25
+    assert "shutdown did not finish in 0 s" in p.stderr and "Thread" in p.stderr and "in <module>" in p.stderr

@@ -33,7 +33,9 @@ def test_an_overloaded_loop_slips_and_says_so(services, session):
     sid = "ovl"
     # 1024 arms: one tick of physics and messages takes far longer than the 2 ms period on this machine
     # (512 arms took 3.3 ms a tick, and once fitted in 2 ms on a quiet run: not enough margin).
-    start_stack(services, session, sid, "--clock-mode", "realtime", "--arms", "1024", "--overload-factor", "0.95")
+    # The simulator's own slip: it does not wait for the PID (a 1024-arm command is slow too).
+    start_stack(services, session, sid, "--clock-mode", "realtime", "--arms", "1024", "--overload-factor", "0.95",
+                "--command-wait-s", "0")
     watch = StatsWatch(session, keys.sim_stats(sid))
     stats = watch.wait(lambda s: s["overloaded"] is True, timeout_s=60)
     assert stats["realtime_factor"] < 0.95 and stats["rate_hz"] < 0.95 / PERIOD_S
