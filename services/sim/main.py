@@ -10,10 +10,10 @@ Real-time overload policy: the simulation slips, it never skips. Every tick is o
 of physics (a longer step would change the dynamics and can destabilise the arm), so a loop that
 cannot keep up, or waits for a slow controller, drops the deadlines it missed and carries on from
 the next one: sim time falls behind wall time, the published seq and sim time stay contiguous
-(seq + 1, sim time + one period per state: a client never sees a jump). Reported: stats ``rate_hz`` and ``realtime_factor`` (sim time /
-wall time over the last stats period), ``overloaded`` (realtime_factor below overload_factor),
-counters ``missed_deadlines`` and ``overload_events``, and one log line when an overload starts and
-one when it ends. A controller that falls behind too (no torque for command_timeout_s of wall time)
+(seq + 1, sim time + one period per state: a client never sees a jump). Reported: stats
+``rate_hz`` and ``realtime_factor`` (sim time / wall time over the last stats period),
+``overloaded`` (realtime_factor below overload_factor), counters ``missed_deadlines`` and
+``overload_events``, and one log line when an overload starts and one when it ends. A controller that falls behind too (no torque for command_timeout_s of wall time)
 gets the brakes, as when it is gone.
 
 A lockstep simulator is also a sampler: it takes a collector's job and assignments, runs each
