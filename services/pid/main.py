@@ -34,11 +34,6 @@ class PidService(Service):
         sid = cfg.sampler_id
         super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.pid_stats(sid), cfg.stats_period_s)
         self.core: PidCore | None = None
-        # The entry hold's static model is built before the first state, not inside the loop.
-        self._static = None
-        if cfg.entry_hold:
-            from shared.ur5.statics import StaticTorque
-            self._static = StaticTorque()
         self.counters.update(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0, period_mismatch=0)
         self._pending_targets: list[codec.Message] = []
         self.stale = False
@@ -96,7 +91,7 @@ class PidService(Service):
     def handle_state(self, msg: codec.Message) -> None:
         q, qd, epochs = msg["q"], msg["qd"], msg["status"][:, STATUS_EPOCH]
         if self.core is None:
-            self.core = PidCore(self.cfg, msg.arms, static=self._static)
+            self.core = PidCore(self.cfg, msg.arms)   # builds the entry hold's model now
             self._epochs = epochs.copy()
             self.log.info("controlling %d arm(s)", msg.arms)
         if self._last_seq is not None and msg.seq == self._last_seq:
