@@ -21,11 +21,14 @@ that the person pushes:
 J and the force estimate take every joint (``guided_joints`` = 6); with 3 only the shoulder and
 elbow joints place the flange and the wrists hold their angles (measured: less follow on `ur5`).
 
-Guided or at rest, as the friction-aware rule: at rest (no joint slipping with its push, judged on
-the uncompensated error) the target does not move at all, so no noise or model error makes the arm drift, and a push is first
-held by friction as on the passive arm: the arm starts at its break-away force. The arm is guided
-from the first slip in the direction of its push, and stays guided until no joint has been pushed
-for guided_hold_s; then v = 0 and the target is the measured posture. The compensation acts only on
+Guided or at rest, as the friction-aware rule: at rest (no joint slipping with its push) the target
+does not move at all, so no noise or model error makes the arm drift, and a push is first held by
+friction as on the passive arm: the arm starts at its break-away force. The arm is guided from the
+first slip in the direction of its push: a joint whose raw error is over its threshold the way it
+slips, or one that breaks away from rest (still for breakaway_rest_s) with its compensated error
+over the threshold the way it slips, within breakaway_window_s of the break (see broke_away). It
+stays guided until no joint has been pushed for guided_hold_s; then v = 0 and the target is the
+measured posture. The compensation acts only on
 slipping joints and stays below the friction (c < 1): it never moves a resting arm, and an arm
 left alone decelerates (its estimated push is -(1 - c) x its friction).
 """
@@ -65,6 +68,8 @@ class AdmittanceSettings:
     integral_deadband_rad: tuple = (0.0,) * 6
     unload_after_s: float = 0.5
     guided_joints: int = 6
+    breakaway_rest_s: float = 0.05
+    breakaway_window_s: float = 0.05
 
     def __post_init__(self):
         for name in ("coulomb_nm", "viscous_nms_per_rad", "stiction_nm", "armature_kgm2", "kp_nm_per_rad",
@@ -72,7 +77,7 @@ class AdmittanceSettings:
             v = np.asarray(getattr(self, name), float)
             require(v.shape == (N_JOINTS,) and np.isfinite(v).all() and (v >= 0).all(), f"{name} needs 6 values >= 0")
         for name in ("mass_kg", "damping_ns_per_m", "max_speed_mps", "max_accel_mps2", "slip_velocity_radps",
-                     "guided_hold_s", "damped_ls_m"):
+                     "guided_hold_s", "damped_ls_m", "breakaway_rest_s", "breakaway_window_s"):
             require(np.isfinite(getattr(self, name)) and getattr(self, name) > 0, f"{name} must be > 0")
         require(self.torque_filter_hz >= 0, "torque_filter_hz must be >= 0")
         require(self.guided_joints in (3, 6), "guided_joints must be 3 (shoulder and elbow) or 6")
@@ -109,6 +114,9 @@ class AdmittanceRule:
         self.v = np.zeros((arms, 3))          # the virtual body's velocity [m/s]
         self.force_n = np.zeros((arms, 3))    # the push the law saw last tick [N]
         self.guided_s = np.zeros(arms)        # > 0: guided, counting down since the last push
+        self.still_s = np.zeros((arms, N_JOINTS))      # how long each joint has not slipped [s]
+        self.breakaway_s = np.zeros((arms, N_JOINTS))  # > 0: the joint broke away from rest this recently
+        self.breakaway_dir = np.zeros((arms, N_JOINTS))
         # unloading at rest: the target offset inside the PID's integral deadband that brings the
         # motor torque toward the model's static torque (see unload)
         kp = np.asarray(settings.kp_nm_per_rad, float)
@@ -124,6 +132,8 @@ class AdmittanceRule:
         self.v[m] = 0.0
         self.force_n[m] = 0.0
         self.guided_s[m] = 0.0
+        self.still_s[m] = 0.0
+        self.breakaway_s[m] = 0.0
         self.qdd[m] = 0.0
         self.qd_prev = None
         self.rest_s[m] = 0.0
@@ -200,7 +210,7 @@ class AdmittanceRule:
         raw = moving & (np.abs(error) > t) & (np.sign(qd) == np.sign(error)) & self.law_joints
         kept = moving & (e_g != 0) & (np.sign(qd) == np.sign(e_g))
         was = self.guided
-        pushed = np.where(was[:, None], kept | raw, raw)
+        pushed = np.where(was[:, None], kept | raw, raw | (kept & self.broke_away(moving, qd, dt_s) & self.law_joints))
         self.guided_s = np.where(pushed.any(axis=1), self.s.guided_hold_s, np.maximum(self.guided_s - dt_s, 0.0))
         guided = self.guided
         new = np.array(target, float, copy=True)
@@ -228,6 +238,21 @@ class AdmittanceRule:
             self.force_n[ended] = 0.0
         self.unload(q, moving, error, guided, new, dt_s)
         return new, (e_g != 0) & guided[:, None]
+
+    def broke_away(self, moving, qd, dt_s) -> np.ndarray:
+        """(K, 6) the joints that broke away from rest: still for breakaway_rest_s, then slipping one
+        way for at most breakaway_window_s. Such a slip is the push's: the PID alone breaks a joint
+        loose only toward its target, against the measured external torque (its compensated error
+        points against the motion), while a joint that reverses (the PID catching an overshoot)
+        was not at rest. A push shows its size in the torque only once the joint slips (the
+        friction bore it before), and the PID stops a joint within ~0.1 mrad: the raw error is then
+        the push minus the Coulomb friction, which can stay below the threshold, and the arm would
+        start only after the PID's catch had wound up against the push (a second break-away)."""
+        started = moving & (self.still_s >= self.s.breakaway_rest_s)
+        self.breakaway_dir = np.where(started, np.sign(qd), self.breakaway_dir)
+        self.breakaway_s = np.where(started, self.s.breakaway_window_s, np.maximum(self.breakaway_s - dt_s, 0.0))
+        self.still_s = np.where(moving, 0.0, self.still_s + dt_s)
+        return moving & (self.breakaway_s > 0) & (np.sign(qd) == self.breakaway_dir)
 
     def unload(self, q, moving, error, guided, target, dt_s) -> None:
         """At rest the motor torque sits where the arm's arrival left it in the friction band, and

@@ -100,6 +100,8 @@ class InteractionConfig:
     admittance_unload_after_s: float = field(default=0.5, metadata={"help": "admittance: at rest this long, the target is offset inside the PID's integral deadband toward the model's static torque (friction unloaded for the next push)"})
     admittance_inertia_fraction: float = field(default=0.8, metadata={"help": "admittance: compensate this fraction of the arm's own inertial torque M(q) qdd in the measured torque"})
     admittance_viscous_fraction: float = field(default=0.8, metadata={"help": "admittance: compensate this fraction of a slipping joint's viscous friction (friction_coulomb_fraction: of its Coulomb friction)"})
+    admittance_breakaway_rest_s: float = field(default=0.05, metadata={"help": "admittance: a joint still this long that slips breaks away from rest: its compensated error pushes the arm"})
+    admittance_breakaway_window_s: float = field(default=0.05, metadata={"help": "admittance: for this long after the break (raw error over the threshold after that)"})
     # payload_mode estimated (services/interaction/estimator.py: rows, confidence rule, switch)
     estimate_window_s: float = field(default=0.2, metadata={"help": "estimated mode: q and tau averaged over this long at each rest for one row"})
     estimate_rest_velocity_radps: float = field(default=0.005, metadata={"help": "estimated mode: rows only while every |qd| is below this"})
@@ -120,7 +122,8 @@ class InteractionConfig:
                 and 0 <= self.admittance_viscous_fraction < 1 and 0 <= self.admittance_inertia_fraction < 1,
                 "friction_coulomb_fraction, friction_damping_fraction and admittance_viscous_fraction must be in [0, 1)")
         for name in ("admittance_mass_kg", "admittance_damping_ns_per_m", "admittance_max_speed_mps",
-                     "admittance_max_accel_mps2", "admittance_unload_after_s"):
+                     "admittance_max_accel_mps2", "admittance_unload_after_s", "admittance_breakaway_rest_s",
+                     "admittance_breakaway_window_s"):
             require(np.isfinite(getattr(self, name)) and getattr(self, name) > 0, f"{name} must be > 0")
         require(self.admittance_guided_joints in (3, 6), "admittance_guided_joints must be 3 or 6")
         require(self.slip_velocity_radps > 0 and self.guided_hold_s > 0, "slip_velocity_radps and guided_hold_s must be > 0")
@@ -273,7 +276,8 @@ class InteractionCore:
                 c.admittance_max_accel_mps2, c.friction_coulomb_fraction, c.admittance_viscous_fraction,
                 c.slip_velocity_radps, c.guided_hold_s, kp_nm_per_rad=tuple(tuning.pid_gains()[0]),
                 integral_deadband_rad=tuple(tuning.pid_integral_deadband_rad),
-                unload_after_s=c.admittance_unload_after_s, guided_joints=c.admittance_guided_joints)
+                unload_after_s=c.admittance_unload_after_s, guided_joints=c.admittance_guided_joints,
+                breakaway_rest_s=c.admittance_breakaway_rest_s, breakaway_window_s=c.admittance_breakaway_window_s)
             self.friction = AdmittanceRule(settings, self.arms)
             return
         if self.cfg.friction_mode != "aware":
@@ -363,10 +367,12 @@ class InteractionCore:
         over &= self.workspace_ok[:, None]
         if self.friction is not None:
             if isinstance(self.friction, AdmittanceRule):
-                # where the payload decisions above cleared an error over its threshold (held,
-                # absorbed) or the arm is outside the workspace, nothing is a push
-                thresholds = np.where(over | (np.abs(error) <= self.threshold), self.threshold, np.inf)
-                thresholds[~self.workspace_ok] = np.inf
+                # an arm whose error over its threshold the payload decisions above cleared (held:
+                # a sag, or absorbed) or that is outside the workspace is pushed on no joint (a
+                # sagging joint's slip would read as a break-away with the push)
+                cleared = (np.abs(error) > self.threshold) & ~over
+                quiet = cleared.any(axis=1) | ~self.workspace_ok
+                thresholds = np.where(quiet[:, None], np.inf, self.threshold)
                 proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt)
             else:
                 proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)

@@ -105,6 +105,49 @@ def test_a_stuck_joint_inside_its_band_says_nothing_of_the_push():
     np.testing.assert_allclose(rule.force_n[0], j1 * (4.0 - 1.5) / (j1 @ j1), rtol=1e-6)
 
 
+def _slip(rule, qd, error, ticks, target=None):
+    target = Q.copy() if target is None else target
+    for _ in range(ticks):
+        target, _ = rule.update(Q, qd, error, T, BETA, target, DT)
+    return target
+
+
+def test_a_break_away_from_rest_with_the_push_is_guided_though_the_raw_error_is_below_the_threshold():
+    """Joint 2 at rest for breakaway_rest_s, then slipping +: the PID carries its Coulomb friction,
+    so the raw error (1 Nm) is below T (1.5 Nm) but the compensated one (1 + 0.8 x 5 Nm) is not."""
+    rule = _rule()
+    still, slip = np.zeros((1, 6)), np.array([[0.0, 2e-3, 0, 0, 0, 0]])
+    err = np.array([[0.0, 1.0, 0, 0, 0, 0]])
+    _slip(rule, still, err, int(rule.s.breakaway_rest_s / DT) + 1)
+    assert not rule.guided[0]
+    _slip(rule, slip, err, 1)
+    assert rule.guided[0]
+
+
+@pytest.mark.parametrize("case", ["reversal", "pid_driven", "after_the_window"])
+def test_a_slip_that_is_not_a_break_away_with_the_push_is_not_guided(case):
+    """The same compensated error does not guide a joint that reverses (it was moving the other way,
+    the PID catching an overshoot), nor a joint the PID breaks loose (motor torque with the motion:
+    the error points against it, -tau_s), nor one slipping longer than breakaway_window_s without
+    the raw error over T."""
+    rule = _rule()
+    still, slip = np.zeros((1, 6)), np.array([[0.0, 2e-3, 0, 0, 0, 0]])
+    err = np.array([[0.0, 1.0, 0, 0, 0, 0]])
+    rest = int(rule.s.breakaway_rest_s / DT) + 1
+    if case == "reversal":
+        _slip(rule, still, err, rest)
+        _slip(rule, -slip, np.array([[0.0, 6.0, 0, 0, 0, 0]]), 5)    # the PID drives it -: error against it
+        assert not rule.guided[0]
+        _slip(rule, slip, err, 1)
+    elif case == "pid_driven":
+        _slip(rule, still, err, rest)
+        _slip(rule, slip, np.array([[0.0, -6.0, 0, 0, 0, 0]]), 1)
+    else:
+        _slip(rule, slip, np.zeros((1, 6)), int(rule.s.breakaway_window_s / DT) + 5)
+        _slip(rule, slip, err, 1)
+    assert not rule.guided[0]
+
+
 def test_settings_refuse_compensation_that_would_push_the_arm_on_its_own():
     for kw in ({"coulomb_fraction": 1.0}, {"viscous_fraction": 1.2}, {"inertia_fraction": 1.0}, {"mass_kg": 0.0}):
         with pytest.raises(ValueError):
@@ -137,3 +180,24 @@ def test_in_the_loop_the_arm_holds_still_follows_a_push_and_stops(profile):
         sf = start_forces(GuidedArms(profile, model, Q, cfg, seed=2), (0, 0, -1), rate_n_per_s=10.0, max_n=60.0)
         floor = passive_floor(Q, (0, 0, -1), UR5.stiction_nm)[0]
         assert 0.3 * floor < sf["force_n"][0] < 1.5 * floor, (sf, floor)
+
+
+def test_a_push_starts_the_arm_at_its_first_break_away_not_after_the_pids_catch():
+    """ur5, a posture where the arm's arrival left J1 preloaded (the benchmark's +x push at its 5th
+    posture, seed 2): a ramp push breaks J1 away below the passive floor and the PID catches it
+    within tens of microradians. Guided at that first break-away the arm starts below 1.2 x the
+    floor; without the break-away gate (raw error only) the PID's catch winds up against the push
+    and the arm starts only at a second break-away, beyond 2 x the floor."""
+    from dataclasses import replace
+
+    from lab.handling.guiding import DIRECTIONS, rule_config
+    from shared.workspace import uniform_postures
+    q = uniform_postures(12, seed=0)[4:5]
+    floor = passive_floor(q, DIRECTIONS["+x"], UR5.stiction_nm)[0]
+    ratio = {}
+    for gate in (True, False):
+        arms = GuidedArms("ur5", NominalModel(), q, rule_config("ur5", "settings"), seed=2)
+        if not gate:
+            arms.core.friction.s = replace(arms.core.friction.s, breakaway_rest_s=1e9)
+        ratio[gate] = start_forces(arms, DIRECTIONS["+x"], rate_n_per_s=10.0, max_n=2.5 * floor)["force_n"][0] / floor
+    assert ratio[True] < 1.2 and ratio[False] > 2.0, ratio
