@@ -17,8 +17,9 @@ and rule:
 * ``stopped_fraction``: share of pushes after which the flange moves < 1 mm over the last 1.5 s of
   the 3 s; ``overshoot_m``: median travel along the push after the release;
 * ``start_ratio_median`` / ``_p90``: ramp force (5 N/s) at which the flange has moved 1 mm along the
-  push, over the passive friction floor (min_i tau_s,i / |J_i^T d|: lab.handling.friction); an arm
-  that never starts counts as infinite; None on a profile without friction;
+  push, over the passive friction floor (min_i tau_s,i / |J_i^T d|: lab.handling.friction); the ramp
+  goes to twice the highest floor of its direction (at least 80 N), and an arm that has not started
+  by then counts as infinite; None on a profile without friction;
 * ``keep_moving_ratio_median``: force that still keeps a started arm moving (the ramp turned down
   at the same rate until the flange stops) over the kinetic floor (tau_c instead of tau_s);
 * ``speed_per_newton``: median flange speed along the push over the last 0.3 s of the step push,

@@ -22,6 +22,7 @@ DIRECTIONS = {"+x": (1.0, 0.0, 0.0), "+y": (0.0, 1.0, 0.0), "-z": (0.0, 0.0, -1.
 RULES = ("settings", "paper", "aware", "admittance")
 FRICTION_MODE = {"paper": "off", "aware": "aware", "admittance": "admittance"}
 PUSH_N, HOLD_S, WINDOW_S, SETTLE_S = 30.0, 1.0, 3.0, 1.0
+RAMP_MAX_N = 80.0
 GOALS = {"ur5": {"follow_m": 0.15, "stopped_fraction": 1.0, "overshoot_m": 0.005, "start_ratio_median": 1.2,
                  "start_ratio_p90": 1.5, "keep_moving_ratio_median": 0.5, "drift_max_mrad": 1.0},
          "ideal": {"follow_m": 0.18, "stopped_fraction": 1.0, "drift_max_mrad": 1.0}}
@@ -78,12 +79,16 @@ def ramps(profile: str, rule: str, postures, seed: int) -> dict:
     p = robot_profile(profile)
     start, keep, floor_s, floor_k = [], [], [], []
     for name, d in DIRECTIONS.items():
-        arms = _arms(profile, rule, postures, seed)
-        start.append(start_forces(arms, d, max_n=80.0)["force_n"])
-        arms = _arms(profile, rule, postures, seed)
-        keep.append(keep_moving_forces(arms, d, max_n=80.0)["keep_n"])
         floor_s.append(passive_floor(postures, d, p.stiction_nm))
         floor_k.append(passive_floor(postures, d, p.coulomb_nm))
+        # the ramp goes to twice the highest floor (at least RAMP_MAX_N): an arm that cannot start
+        # below its floor does not count as one that never starts
+        finite = floor_s[-1][np.isfinite(floor_s[-1])]
+        max_n = max(RAMP_MAX_N, 2.0 * float(finite.max())) if finite.size else RAMP_MAX_N
+        arms = _arms(profile, rule, postures, seed)
+        start.append(start_forces(arms, d, max_n=max_n)["force_n"])
+        arms = _arms(profile, rule, postures, seed)
+        keep.append(keep_moving_forces(arms, d, max_n=max_n)["keep_n"])
     start, keep, floor_s, floor_k = (np.concatenate(x) for x in (start, keep, floor_s, floor_k))
     frictionless = not np.any(p.stiction_nm)
     start_ratio = None if frictionless else start / floor_s
