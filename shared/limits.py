@@ -5,7 +5,7 @@ declares the simulation unstable or fills the state with NaN. These bounds stop 
 """
 import numpy as np
 
-from shared.ur5.params import JOINT_LIMIT_RAD
+from shared.ur5.params import JOINT_LIMIT_RAD, TORQUE_LIMIT_NM
 
 MAX_PAYLOAD_KG = 50.0    # ten times the UR5's rated payload
 MAX_COG_OFFSET_M = 1.0   # payload CoG distance from the flange
@@ -39,4 +39,13 @@ def wrench_problem(rows: np.ndarray) -> str | None:
         return f"external force above {MAX_FORCE_N:g} N"
     if (np.linalg.norm(rows[:, 3:6], axis=-1) > MAX_TORQUE_NM).any():
         return f"external torque above {MAX_TORQUE_NM:g} Nm"
+    return None
+
+
+def joint_torque_problem(tau: np.ndarray) -> str | None:
+    """Why commanded joint torques (K, 6) are unacceptable (beyond the UR5's motor limits, which the
+    PID saturates at), or None."""
+    over = np.abs(np.asarray(tau, dtype=float)) > TORQUE_LIMIT_NM * (1 + 1e-9)
+    if over.any():
+        return f"joint torque beyond the motor limits {TORQUE_LIMIT_NM.tolist()} Nm on joints {(np.flatnonzero(over.any(axis=0)) + 1).tolist()}"
     return None

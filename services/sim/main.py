@@ -36,7 +36,7 @@ from services.sim.sampling import Assignment, Episodes, start_due
 from shared.sampling import SettleRule
 from shared import codec, keys
 from shared.codec import CodecError, Kind
-from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
+from shared.limits import joint_torque_problem, payload_problem, rows_in_joint_limits, wrench_problem
 from shared.service import Service, parse, serve
 
 SERVICE = "sim"
@@ -333,9 +333,14 @@ class SimService(Service):
             except queue.Empty:
                 return None
             try:
-                return arrived, codec.decode(raw, Kind.TORQUE, self.sim.arms)
+                msg = codec.decode(raw, Kind.TORQUE, self.sim.arms)
             except CodecError as e:
                 self.rejections.reject("torque", e)
+                continue
+            if (problem := joint_torque_problem(msg["tau"])) is not None:
+                self.rejections.reject("torque", problem)
+                continue
+            return arrived, msg
 
     def _record_latency(self, arrived: float) -> None:
         self._latency_us[self._latency_n % LATENCY_WINDOW] = (arrived - self._published_at) * 1e6

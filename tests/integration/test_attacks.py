@@ -8,6 +8,7 @@ the counts: ``python -m benchmarks.attack_suite`` (AHL_ATTACK_SCALE=10). Each te
  7 rogue static torques in the rows      8 a fake sampler holding postures
  9 the Rerun viewer binary outliving the recorder
 10 a flood of predict queries, postures outside the joint limits, answers beyond the actuator limits
+12 TORQUE commands beyond the motor limits (1e308 Nm)
 (11, real time under CPU overload, is the overload policy's test.)
 """
 import os
@@ -179,6 +180,20 @@ def test_malformed_flood_and_large_static_queries_neither_flap_nor_starve(servic
     i = int_w.wait(lambda s: s["rejected"].get("state", 0) >= int0["rejected"].get("state", 0) + sent, timeout_s=30)
     assert p["stale_events"] == pid0["stale_events"] and not p["stale"]
     assert i["stale_events"] == int0["stale_events"] and i["hold_events"] == int0["hold_events"]
+    # 12: TORQUE commands of 1e308 Nm from a stranger: finite, so the codec passes them; the
+    # simulator rejects every one (beyond the motor limits) and the arm stays where it is.
+    held = client.wait_state(timeout_s=30)["q"][0].copy()
+    pub = session.declare_publisher(keys.pid_torque(sid), congestion_control=zenoh.CongestionControl.BLOCK)
+    absurd = np.zeros((1, 6))
+    absurd[0, 1] = 1e308
+    for n in range(200 * SCALE):
+        pub.put(codec.encode(Kind.TORQUE, n, 0.0, absurd))
+        time.sleep(0.001)
+    pub.undeclare()
+    s = sim_w.wait(lambda s: s["rejected"].get("torque", 0) >= sim0["rejected"].get("torque", 0) + 200 * SCALE,
+                   timeout_s=30)
+    assert s["brake_events"] == sim0["brake_events"]
+    assert np.abs(client.wait_state(timeout_s=30, after_seq=s["seq"])["q"][0] - held).max() < 1e-3
     # 3: large static-torque queries (the attack: 620 of 4096 postures): every one gets an answer
     # (1024 postures at most per query: larger ones are refused at once) or a "busy" error reply,
     # and the tick loop is not starved: no brake event.

@@ -157,3 +157,7 @@ def test_absurd_inputs_are_named():
     assert payload_problem(np.array([[5.0, 0, 0, 0.05], [np.nan] * 4])) is None
     assert wrench_problem(np.array([[1e5, 0, 0, 0, 0, 0]])) and wrench_problem(np.array([[0, 0, 0, 0, 0, 1e4]]))
     assert wrench_problem(np.array([[30.0, 0, 0, 0, 0, 0]])) is None
+    from shared.limits import joint_torque_problem
+    assert "joints [2]" in joint_torque_problem(np.array([[0, 1e308, 0, 0, 0, 0]]))
+    assert joint_torque_problem(np.array([[0, 0, 0, 0, 0, -28.5]]))
+    assert joint_torque_problem(np.array([[150.0, -150.0, 150.0, 28.0, -28.0, 28.0]])) is None   # the PID's saturation
