@@ -1,7 +1,7 @@
 """Payload estimation benchmark: mass and CoG of random payloads from the joint torques at rest.
 
     python -m benchmarks.bench_payload --json runs/bench_payload.json [--profiles ideal,ur5] [--payloads 20]
-        [--model-dir DIR] [--train collect|synthetic] [--train-count 31250] [--hidden 8000] [--postures 4]
+        [--model-dir DIR] [--train collect|synthetic] [--train-count 31250] [--hidden R] [--postures 4]
         [--scenario hose [--append]]
 
 Per robot profile:
@@ -68,6 +68,10 @@ METHOD_I = (1500, 1e-5)                         # the paper's Method I settings 
 # Method I sees theta as 4 more inputs: five conditions leave it nothing to interpolate between
 # (measured: 15 Nm off at 2.5 kg on the axis), so it learns from random masses and CoGs.
 METHOD_I_PRESET = "random_cog_0_5kg"
+# R of inertial_affine per profile, from the trainer's cross-validation (docs/learning.md,
+# "Cross-validation of inertial_affine"): on ideal the model's capacity bounds the fit and R = 8000
+# is best; on the friction profiles the sensing noise does, and R = 2000 is best.
+HIDDEN_BY_PROFILE = {"ideal": 8000, "ur5": 2000, "ur5_cb3": 2000}
 GOALS = {"ideal": {"mass_err_kg": 0.02, "cog_err_m": 0.005}, "ur5": {"mass_err_kg": 0.1, "cog_err_m": 0.015}}
 TORQUE_RATIO_GOAL = 2.0
 RUN_DIR = REPO_ROOT / "runs" / "bench_payload"
@@ -118,11 +122,20 @@ def synthetic_presets(count: int, presets=INERTIAL_CONDITIONS):
     return np.concatenate(qs), np.concatenate(rows), np.concatenate(taus)
 
 
+def hidden_size(profile: str, a) -> int:
+    """--hidden, else the profile's size of HIDDEN_BY_PROFILE."""
+    return a.hidden or HIDDEN_BY_PROFILE.get(profile, HIDDEN_BY_PROFILE["ur5"])
+
+
 def models_for(profile: str, a) -> dict:
     """{kind: model} of a profile: the three kinds of TRAINED and the nominal model."""
     d = Path(a.model_dir or RUN_DIR / "models") / (profile + (f"-{a.scenario}" if a.scenario else ""))
     stems = {k: d / k for k in TRAINED}
-    if not all(s.with_suffix(".json").exists() for s in stems.values()):
+    cached = all(s.with_suffix(".json").exists() for s in stems.values())
+    if cached and load_artifact(stems["inertial_affine"]).metadata.get("R") != hidden_size(profile, a):
+        log(f"[{profile}] the models in {d} are of another R: trained again")
+        cached = False
+    if not cached:
         d.mkdir(parents=True, exist_ok=True)
         if a.train == "synthetic":
             if profile != "ideal" or a.scenario:
@@ -130,9 +143,10 @@ def models_for(profile: str, a) -> dict:
             from lab.fixtures import ideal_robot
             q, rows, tau = synthetic_presets(a.train_count)
             meta = {"synthetic": True, "provenance": provenance([], ideal_robot(), {"source": "nominal static torque"})}
-            log(f"[{profile}] train inertial_affine on {len(q)} SYNTHETIC rows, R = {a.hidden}")
+            r = hidden_size(profile, a)
+            log(f"[{profile}] train inertial_affine on {len(q)} SYNTHETIC rows, R = {r}")
             save_artifact(stems["inertial_affine"],
-                          core.train_inertial_affine(q, rows, tau, core.ELMConfig(a.hidden, a.ridge_lambda), meta))
+                          core.train_inertial_affine(q, rows, tau, core.ELMConfig(r, a.ridge_lambda), meta))
             save_artifact(stems["inertial_identification"], core.train_inertial_identification(q, rows, tau, meta))
             save_artifact(stems["input_extension_inertial"], core.train_inertial_input_extension(
                 *synthetic_presets(a.train_count, (METHOD_I_PRESET,)), core.ELMConfig(*METHOD_I), meta))
@@ -142,7 +156,7 @@ def models_for(profile: str, a) -> dict:
             for kind, stem in stems.items():
                 log(f"[{profile}] train {kind}")
                 method_i = kind == "input_extension_inertial"
-                r, lam = METHOD_I if method_i else (a.hidden, a.ridge_lambda)
+                r, lam = METHOD_I if method_i else (hidden_size(profile, a), a.ridge_lambda)
                 data = [random_dir] if method_i else dirs
                 args = ["train", "--kind", kind, "--data", *map(str, data), "--out", str(stem),
                         "--hidden", str(r), "--ridge-lambda", str(lam), "--eval", str(dirs[2])]
@@ -259,10 +273,8 @@ def main(argv=None) -> int:
                                                     "trained there when missing")
     ap.add_argument("--data-dir", default="", help="where collect writes the condition datasets")
     ap.add_argument("--train", choices=("collect", "synthetic"), default="collect")
-    # The learned model's own torque error bounds the estimate: on ideal these sizes reach the goals,
-    # 15,625 postures and R = 2000 did not (docs/handling.md, "Payload estimation").
     ap.add_argument("--train-count", type=int, default=31250, help="postures per condition")
-    ap.add_argument("--hidden", type=int, default=8000)
+    ap.add_argument("--hidden", type=int, default=0, help="R of inertial_affine (0: the profile's, HIDDEN_BY_PROFILE)")
     ap.add_argument("--ridge-lambda", type=float, default=1e-8)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--approach-rad", type=float, default=0.02, help="two-sided rests: arrival from this far below "
