@@ -20,7 +20,7 @@ SID=demo
 MODELS="${AHL_MODEL_DIR:-$DEFAULT_MODELS}"
 [ -f "$MODELS/fixed_0kg.json" ] || bash "$ROOT/deploy/build_default_model.sh" "$MODELS"
 # The interaction service loads only signed models: models built before signing existed are signed
-# now with the directory's key (made when missing; re-signing with the same key changes nothing).
+# now with the directory's key (made when missing; re-signing gives the same weights a new release).
 KEY="$MODELS/model.key"
 "$PY" -m lab.trainer keygen --key "$KEY" --if-missing >/dev/null
 "$PY" -m lab.trainer sign --key "$KEY" "$MODELS"/*.json >/dev/null

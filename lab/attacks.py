@@ -212,29 +212,38 @@ class _Closing:
 
 
 class RogueModelServer(_Closing):
-    """A process pretending to be the model server: it holds ahl/model/alive, answers
-    ahl/model/weights with an artifact of its own (e.g. lab.fixtures.rogue_artifact) and ahl/model/meta
-    with metadata announcing it, and publishes that metadata with a new sha256 every period_s (to
-    trigger refetches). Counts the weights queries it answered."""
+    """A process pretending to be the model server: it holds a model server's liveliness token,
+    answers ahl/model/weights with an artifact it chose (one of its own, e.g.
+    lab.fixtures.rogue_artifact, or genuine signed ones copied from disk: ``serve`` swaps it) and
+    ahl/model/meta with metadata announcing it, and publishes that metadata with a new sha256 every
+    period_s (to trigger refetches). Counts the weights queries it answered."""
 
     def __init__(self, session, artifact_json, name: str = "fixed_0kg", period_s: float = 0.2):
-        js = Path(artifact_json)
-        self.npz, self.meta = js.with_suffix(".npz").read_bytes(), js.read_bytes()
-        sha = json.loads(self.meta)["weights_sha256"]
+        self.id = str(session.info.zid())
         self.name, self.weights_queries = name, 0
-        self._meta = lambda i: json.dumps({"generation": i, "server_id": str(session.info.zid()), "models": {
-            name: {"name": name, "kind": "fixed", "version": i, "sha256": sha if i == 0 else f"{sha[:-8]}{i:08x}"}}}).encode()
+        self.serve(artifact_json)
+        self._meta = lambda i: json.dumps({"generation": i, "server_id": self.id, "models": {
+            name: {"name": name, "kind": "fixed", "version": i,
+                   "sha256": self.sha if i == 0 else f"{self.sha[:-8]}{i:08x}"}}}).encode()
         self._stop = threading.Event()
-        self._ents = [session.liveliness().declare_token(keys.model_alive()),
+        self._ents = [session.liveliness().declare_token(keys.model_alive(self.id)),
                       session.declare_queryable(keys.model_weights(), self._on_weights, complete=True),
                       session.declare_queryable(keys.model_meta(), self._on_meta, complete=True)]
         self._pub = session.declare_publisher(keys.model_meta())
         self._thread = threading.Thread(target=self._announce, args=(period_s,), daemon=True)
         self._thread.start()
 
+    def serve(self, artifact_json) -> None:
+        """Answer weights queries with this artifact from now on."""
+        js = Path(artifact_json)
+        meta = js.read_bytes()
+        self.sha = json.loads(meta)["weights_sha256"]
+        self._artifact = (js.with_suffix(".npz").read_bytes(), meta)   # one reference: never mixed
+
     def _on_weights(self, query):
         self.weights_queries += 1
-        query.reply(query.key_expr, self.npz, attachment=self.meta)
+        npz, meta = self._artifact
+        query.reply(query.key_expr, npz, attachment=meta)
 
     def _on_meta(self, query):
         query.reply(query.key_expr, self._meta(0))
@@ -252,6 +261,24 @@ class RogueModelServer(_Closing):
         self._stop.set()
         self._thread.join(2.0)
         self._pub.undeclare()
+        for e in reversed(self._ents):
+            e.undeclare()
+
+
+class RogueRobotDescription(_Closing):
+    """Answers a sampler id's robot description query with a description of its choosing (e.g. the
+    ideal robot's, for a stack that runs ur5), as a rogue would while the simulator is down or beside
+    it. Counts the queries it answered."""
+
+    def __init__(self, session, sampler_id: str, robot: dict):
+        robot_json, self.queries = json.dumps(robot).encode(), 0
+
+        def on_query(q):
+            self.queries += 1
+            q.reply(q.key_expr, robot_json)
+        self._ents = [session.declare_queryable(keys.sim_robot(sampler_id), on_query)]
+
+    def close(self):
         for e in reversed(self._ents):
             e.undeclare()
 

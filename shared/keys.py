@@ -164,9 +164,15 @@ def model_stats() -> str:
     return f"{ROOT}/model/stats"
 
 
-def model_alive() -> str:
-    """Liveliness token of the model server."""
-    return f"{ROOT}/model/alive"
+def model_alive(server_id: str | None = None) -> str:
+    """Liveliness token of the model server whose Zenoh id is server_id (None: of any server). The
+    token names its server, so a client can tell which one is gone."""
+    return f"{ROOT}/model/alive/{server_id}" if server_id else f"{ROOT}/model/alive/*"
+
+
+def model_server_of(token_key: str) -> str:
+    """The server id that a model_alive token names."""
+    return str(token_key).rsplit("/", 1)[-1]
 
 
 def interaction_status(sampler_id: str) -> str:

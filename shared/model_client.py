@@ -7,14 +7,16 @@
     fetched = fetch_verified(session, "fixed_0kg", verifier, server_id=None)   # shared.trust.Verifier
     fetched.model, fetched.metadata, fetched.replier, fetched.trust
 
-``MetaWatch`` keeps the newest metadata published by the server and tells whether the server's
-liveliness token exists (``alive``), so a client can notice a new artifact version or a lost server.
+``MetaWatch`` keeps the newest metadata published by the server and which servers' liveliness
+tokens exist (each token names its server: ``keys.model_alive(server_id)``), so a client can notice
+a new artifact version or that the server it uses is gone.
 Everything that comes from the network is checked before use: a reply that is not what the protocol
 says raises ModelServerError (fetch, predict) or is dropped and counted (MetaWatch). ``fetch_model``
 only checks that the weights match the metadata's sha256 (for tools and tests); a consumer that acts
 on a model uses ``fetch_verified``: every weights queryable is asked, and the first reply that comes
-from the expected server (when one is named), passes the verifier (shared.trust) and loads is taken;
-the others are counted in ``Fetched.refused``. A predict reply is used only if it has one row per
+from the expected server (when one is named), passes the verifier (shared.trust: signed for the name
+asked for), is no rollback (its signed release not below ``min_release``) and loads is taken; the
+others are counted in ``Fetched.refused``. A predict reply is used only if it has one row per
 posture asked and every torque lies within the UR5's actuator limits.
 """
 from __future__ import annotations
@@ -30,6 +32,7 @@ import zenoh
 
 from shared import codec, keys, models
 from shared.codec import Kind
+from shared.trust import release_of
 from shared.ur5.params import TORQUE_LIMIT_NM
 
 
@@ -98,7 +101,8 @@ class Fetched:
     replier: str          # Zenoh id of the session that sent it
     trust: str            # how the verifier vouched for it (shared.trust.Verifier.verify)
     refused: tuple        # (replier, kind, why) of every reply refused before it: kind "error"
-                          # (error or malformed reply), "foreign" (another server), "untrusted"
+                          # (error or malformed reply), "foreign" (another server), "untrusted",
+                          # "rename" (signed for another name), "rollback" (a release below min_release)
 
 
 class NoAcceptableReply(ModelServerError):
@@ -115,11 +119,13 @@ def replier_of(reply) -> str:
 
 
 def fetch_verified(session: zenoh.Session, name: str, verifier, server_id: str | None = None,
-                   timeout_s: float = 5.0, device=None) -> Fetched:
+                   timeout_s: float = 5.0, device=None, min_release: int | None = None) -> Fetched:
     """Artifact `name` from the first weights reply that comes from server_id (None: any), passes
-    verifier.verify(npz, metadata) (a shared.trust.Verifier) and loads. Every weights queryable is
-    asked, so a rogue queryable that answers first cannot hide the real server's reply. Raises
-    ModelServerError, saying why each reply was refused, when none qualifies."""
+    verifier.verify(npz, metadata, name) (a shared.trust.Verifier), is signed with a release of at
+    least min_release (None: any; an artifact without a release counts as 0) and loads. Every
+    weights queryable is asked, so a rogue queryable that answers first cannot hide the real
+    server's reply. Raises NoAcceptableReply, saying why each reply was refused, when none
+    qualifies."""
     refused = []
     replies = session.get(_weights_selector(name), target=zenoh.QueryTarget.ALL,
                           consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
@@ -137,9 +143,13 @@ def fetch_verified(session: zenoh.Session, name: str, verifier, server_id: str |
         npz = reply.ok.payload.to_bytes()
         try:
             meta = json.loads(reply.ok.attachment.to_bytes())
-            trust = verifier.verify(npz, meta)
+            trust = verifier.verify(npz, meta, name or None)
         except LOAD_ERRORS as e:   # UntrustedModel, metadata that is no JSON
-            refused.append((who, "untrusted", str(e) or type(e).__name__))
+            refused.append((who, getattr(e, "reason", "untrusted"), str(e) or type(e).__name__))
+            continue
+        release = release_of(meta) or 0
+        if min_release is not None and release < min_release:
+            refused.append((who, "rollback", f"release {release} is older than release {min_release} in use"))
             continue
         try:
             model = models.load_artifact_bytes(npz, meta, device=device)
@@ -181,12 +191,12 @@ def check_predict_reply(raw: bytes, postures: int) -> np.ndarray:
 
 
 class MetaWatch:
-    """Newest valid metadata published by the server, and whether its liveliness token exists."""
+    """Newest valid metadata published by the server, and which servers' liveliness tokens exist."""
 
     def __init__(self, session: zenoh.Session):
         self._lock = threading.Lock()
         self._meta = None
-        self.alive = False
+        self._alive_ids: set[str] = set()
         self.changes = 0
         self.rejected = 0
         self.foreign = 0
@@ -209,7 +219,27 @@ class MetaWatch:
             self.changes += 1
 
     def _on_alive(self, sample) -> None:
-        self.alive = sample.kind == zenoh.SampleKind.PUT
+        sid = keys.model_server_of(sample.key_expr)
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._alive_ids.add(sid)
+            else:
+                self._alive_ids.discard(sid)
+
+    def servers_alive(self) -> frozenset[str]:
+        """Ids of the model servers whose tokens exist (rogues included: a token proves nothing)."""
+        with self._lock:
+            return frozenset(self._alive_ids)
+
+    def is_alive(self, server_id: str) -> bool:
+        with self._lock:
+            return server_id in self._alive_ids
+
+    @property
+    def alive(self) -> bool:
+        """Some model server's token exists."""
+        with self._lock:
+            return bool(self._alive_ids)
 
     @property
     def meta(self) -> dict | None:

@@ -704,6 +704,13 @@ def artifact_paths(path) -> tuple[Path, Path]:
     return p.with_name(p.name + ".npz"), p.with_name(p.name + ".json")
 
 
+def artifact_name(path) -> str:
+    """The name an artifact is served under (the model server's directory scan): its file stem, or
+    its directory's name for DIR/model.json."""
+    json_path = artifact_paths(path)[1]
+    return json_path.parent.name if json_path.name == "model.json" else json_path.stem
+
+
 def _json_default(o):
     if isinstance(o, np.generic):
         return o.item()

@@ -2,10 +2,17 @@
 
 An artifact's metadata carries ``"signature": {"alg": "hmac-sha256", "key_id": ID, "value": HEX}``,
 an HMAC-SHA256 over ``models.signed_bytes(npz, metadata)``: the weights' sha256 and the canonical
-JSON of every other metadata entry (kind, model description, provenance, ...). Changing one byte
-of the weights or one value of the metadata, or dropping the signature, makes the artifact
+JSON of every other metadata entry (kind, model description, provenance with the robot
+description's hash, ...). Signing adds two entries that the signature then covers: ``"name"``, the
+name the artifact is served under (``models.artifact_name``), and ``"release"``, an integer that
+grows with every signing (the signing time in ms since 1970, or the next integer after the
+artifact's previous release, whichever is larger; ``--release N`` sets it). Changing one byte of
+the weights or one value of the metadata, or dropping the signature, makes the artifact
 unverifiable. A consumer (the interaction service) builds a ``Verifier`` from its ``TrustConfig``
-and calls ``verify(npz, metadata)`` before it loads anything: a model that fails is never loaded.
+and calls ``verify(npz, metadata, name)`` before it loads anything: a model that fails is never
+loaded, and a signed artifact offered under another name than it was signed for is refused (a
+rename). Refusing a rollback (a release below one already in use) is the consumer's: it knows what
+it holds (shared.model_client.fetch_verified's ``min_release``).
 
 Keys (docs/security.md, "Model keys"): a key file holds one key per line, ``KEY_ID HEX`` (32 random
 bytes = 64 hex digits; lines starting with # are comments). The first key signs; every key in the
@@ -49,7 +56,12 @@ class TrustError(ValueError):
 
 
 class UntrustedModel(ValueError):
-    """An artifact that the configured keys and pins do not vouch for: it must not be loaded."""
+    """An artifact that the configured keys and pins do not vouch for: it must not be loaded.
+    ``reason``: "rename" for a signature made for another name, else "untrusted"."""
+
+    def __init__(self, message: str, reason: str = "untrusted"):
+        super().__init__(message)
+        self.reason = reason
 
 
 @dataclass(frozen=True)
@@ -134,18 +146,37 @@ def _mac(key: bytes, npz: bytes, metadata: dict) -> str:
     return hmac.new(key, models.signed_bytes(npz, metadata), hashlib.sha256).hexdigest()
 
 
-def sign_metadata(npz: bytes, metadata: dict, key_id: str, key: bytes) -> dict:
-    """metadata with its signature (a new dict; an old signature is replaced)."""
+def release_of(metadata) -> int | None:
+    """The artifact's signed release number, or None when it has none (or a malformed one)."""
+    r = metadata.get("release") if isinstance(metadata, dict) else None
+    return r if isinstance(r, int) and not isinstance(r, bool) and r >= 0 else None
+
+
+def next_release(metadata: dict) -> int:
+    """The release a new signature gets: the signing time in ms, above the artifact's previous one."""
+    return max(time.time_ns() // 1_000_000, (release_of(metadata) or 0) + 1)
+
+
+def sign_metadata(npz: bytes, metadata: dict, key_id: str, key: bytes, name: str, release: int | None = None) -> dict:
+    """metadata with name, release (default next_release) and its signature (a new dict; an old
+    signature is replaced)."""
     if hashlib.sha256(npz).hexdigest() != metadata.get("weights_sha256"):
         raise TrustError("the weights do not match the sha256 in the metadata: refusing to sign")
+    if not isinstance(name, str) or not name:
+        raise TrustError("an artifact is signed for a name (the name it is served under)")
+    release = next_release(metadata) if release is None else release
+    if not isinstance(release, int) or isinstance(release, bool) or release < 0:
+        raise TrustError(f"release must be an integer >= 0, got {release!r}")
     out = {k: v for k, v in metadata.items() if k != SIGNATURE_FIELD}
+    out.update(name=name, release=release)
     out[SIGNATURE_FIELD] = {"alg": ALG, "key_id": check_key_id(key_id), "value": _mac(key, npz, out)}
     return out
 
 
-def sign_artifact(path, key_file, key_id: str = "") -> dict:
-    """Sign an artifact on disk (``path``: as shared.models.artifact_paths) in place, atomically;
-    key_id picks a key of the file (default: its first). Returns {"metadata", "key_id", "digest"}."""
+def sign_artifact(path, key_file, key_id: str = "", release: int | None = None) -> dict:
+    """Sign an artifact on disk (``path``: as shared.models.artifact_paths) in place, atomically,
+    for the name it is served under; key_id picks a key of the file (default: its first); release
+    defaults to next_release. Returns {"metadata", "key_id", "digest", "name", "release"}."""
     keys = load_keys(key_file)
     kid = key_id or next(iter(keys))
     if kid not in keys:
@@ -155,9 +186,10 @@ def sign_artifact(path, key_file, key_id: str = "") -> dict:
     meta = json.loads(json_path.read_text())
     if not isinstance(meta, dict):
         raise TrustError(f"{json_path}: the metadata is not a JSON object")
-    signed = sign_metadata(npz, meta, kid, keys[kid])
+    signed = sign_metadata(npz, meta, kid, keys[kid], models.artifact_name(json_path), release)
     models.write_metadata(json_path, signed)
-    return {"metadata": str(json_path), "key_id": kid, "digest": artifact_digest(npz, signed)}
+    return {"metadata": str(json_path), "key_id": kid, "digest": artifact_digest(npz, signed),
+            "name": signed["name"], "release": signed["release"]}
 
 
 def signature_of(metadata) -> dict | None:
@@ -182,14 +214,27 @@ class Verifier:
     def describe(self) -> dict:
         return {"key_ids": sorted(self.keys), "pinned": len(self.pins), "require_signed_models": self.cfg.require_signed_models}
 
-    def verify(self, npz: bytes, metadata) -> str:
+    def verify(self, npz: bytes, metadata, name: str | None = None) -> str:
         """How the artifact is trusted ("signed with key ID", "pinned digest ...", "unverified ...");
-        raises UntrustedModel when it must not be loaded."""
+        raises UntrustedModel when it must not be loaded. name: the name it is offered under
+        (None: not checked, e.g. a file the operator names): a signature made for another name,
+        or one that names none, vouches for nothing here."""
         if not isinstance(metadata, dict):
             raise UntrustedModel("the metadata is not a JSON object")
         if hashlib.sha256(npz).hexdigest() != metadata.get("weights_sha256"):
             raise UntrustedModel("the weights do not match the sha256 in the metadata")
         problem = self._check(npz, metadata)
+        if problem is None and name is not None and signature_of(metadata) is not None \
+                and metadata.get("name") != name:
+            signed_for = metadata.get("name")
+            problem = (f"signed for artifact {signed_for!r}, offered as {name!r} (a rename)" if signed_for
+                       else "the signature names no artifact (sign it again: python -m lab.trainer sign)")
+            if self.pins and artifact_digest(npz, metadata) in self.pins:
+                problem = None   # pinned: exactly this artifact is wanted, under whatever name
+            elif not self.cfg.require_signed_models:
+                return f"unverified ({problem}; require_signed_models is off)"
+            else:
+                raise UntrustedModel(problem, "rename")
         if problem is None:
             sig = signature_of(metadata)
             if sig is not None and sig["key_id"] in self.keys:
@@ -228,6 +273,8 @@ __all__ = [
     "artifact_digest",
     "generate_key",
     "load_keys",
+    "next_release",
+    "release_of",
     "sign_artifact",
     "sign_metadata",
     "signature_of",

@@ -169,7 +169,7 @@ def cmd_sign(a) -> int:
     from shared.trust import TrustError, sign_artifact
     try:
         for art in a.artifacts:
-            print(json.dumps(sign_artifact(art, a.key, a.key_id)))
+            print(json.dumps(sign_artifact(art, a.key, a.key_id, a.release)))
     except (TrustError, OSError, ValueError) as e:
         raise SystemExit(f"sign: {e}") from None
     return 0
@@ -278,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("sign", help="sign artifacts in place with a key of a key file")
     g.add_argument("--key", required=True, help="key file (KEY_ID HEX lines, mode 600)")
     g.add_argument("--key-id", default="", help="the key to sign with (default: the file's first)")
+    g.add_argument("--release", type=int, default=None,
+                   help="the release number signed in (default: the signing time in ms, above the previous "
+                        "release); a consumer refuses a release below the one it holds")
     g.add_argument("artifacts", nargs="+", help="artifact stems, .json/.npz names or directories")
     g.set_defaults(fn=cmd_sign)
     d = sub.add_parser("digest", help="print artifacts' digests (for the consumer's pinned_sha256)")

@@ -8,17 +8,21 @@ it gets (kind against the payload mode, robot description against the simulator'
 * ``ServerSource``: artifacts fetched from the model server at start and when its metadata announces
   new weights for the configured artifact, on a side thread (the tick loop never waits for it), at
   most once per ``refetch_min_s``, and only when the announced sha256 differs from the one held.
-  Holding while the server's liveliness token is gone.
+  Holding while the server in use is gone (its liveliness token, which names it, went) until a
+  server hands out a verified model again; another token alone lifts nothing.
 * ``LocalSource``: a model made in this process (the nominal analytic model, or an artifact file);
   it never changes and never holds.
 
 Trust (shared.trust): given a ``verifier``, a source hands out only artifacts it vouches for (signed
-with a trusted key, or pinned by digest). ``ServerSource`` asks every weights queryable and takes
-the first verified reply; the Zenoh id of the session that sent it becomes the one model server in
-use, and replies (and metadata) from any other session are refused until that server's liveliness
-token goes. Refused artifacts are counted (``models_untrusted``, ``foreign_replies``), logged with a
-rate limit and never loaded; a newer version that fails leaves the verified model in use. Without
-a verifier (``verifier=None``) nothing is authenticated: the service warns once at start.
+with a trusted key for the name asked for, or pinned by digest). ``ServerSource`` asks every
+weights queryable and takes the first verified reply whose signed release is not below the one in
+use (a rollback); the Zenoh id of the session that sent it becomes the one model server in use,
+and replies (and metadata) from any other session are refused until that server's liveliness token
+goes; then the next server to hand out a verified model is taken (a rogue that copied genuine
+artifacts is only ever trusted for those). Refused artifacts are counted (``models_untrusted``,
+``renames``, ``rollbacks``, ``foreign_replies``), logged with a rate limit and never loaded; a newer version
+that fails leaves the verified model in use. Without a verifier (``verifier=None``) nothing is
+authenticated: the service warns once at start.
 """
 from __future__ import annotations
 
@@ -31,7 +35,7 @@ from dataclasses import dataclass
 from shared import models
 from shared.model_client import MetaWatch, ModelServerError, NoAcceptableReply, fetch_model, fetch_verified
 from shared.service import Rejections
-from shared.trust import UntrustedModel
+from shared.trust import UntrustedModel, release_of
 
 
 class BackgroundTask:
@@ -134,7 +138,9 @@ class ServerSource:
         self.trust: str | None = None       # how the model in use was vouched for
         self.untrusted: str | None = None   # why the newest refused artifact was refused
         self.refusals = Rejections(log)     # rate-limited log of refused replies
-        self.counters = dict(fetches=0, fetch_errors=0, models_untrusted=0, foreign_replies=0)
+        self.releases: dict[str, int] = {}  # artifact name -> the highest release taken into use
+        self.counters = dict(fetches=0, fetch_errors=0, models_untrusted=0, renames=0, rollbacks=0,
+                             foreign_replies=0, servers_lost=0)
         if verifier is None:
             log.warning("models from the model server are NOT authenticated: no trust settings (shared.trust)")
         else:
@@ -156,6 +162,9 @@ class ServerSource:
             else:
                 t = self._verified(self.torque_name, self.server_id)
                 p = self._verified(self.payload_name, t.replier) if self.payload_name else None
+                for name, got in ((self.torque_name, t), (self.payload_name, p)):
+                    if got is not None:
+                        self.releases[name] = max(self.releases.get(name, 0), release_of(got.metadata) or 0)
                 torque, meta, payload, server = t.model, t.metadata, (p.model if p else None), t.replier
                 trust = t.trust if p is None else f"{t.trust}; payload model {p.trust}"
         except (ModelServerError, OSError) as e:
@@ -176,7 +185,7 @@ class ServerSource:
 
     def _verified(self, name: str, server_id: str | None):
         try:
-            got = fetch_verified(self.session, name, self.verifier, server_id)
+            got = fetch_verified(self.session, name, self.verifier, server_id, min_release=self.releases.get(name))
         except NoAcceptableReply as e:
             self._count_refused(e.refused)
             raise
@@ -185,28 +194,36 @@ class ServerSource:
 
     def _count_refused(self, refused) -> None:
         for who, kind, why in refused:
-            if kind == "untrusted":
+            if kind in ("untrusted", "rename"):
                 self.counters["models_untrusted"] += 1
+                self.counters["renames"] += kind == "rename"
                 self.untrusted = f"from {who or '?'}: {why}"
                 self.refusals.reject("untrusted model", f"never loaded (from {who or '?'}): {why}")
+            elif kind == "rollback":
+                self.counters["rollbacks"] += 1
+                self.untrusted = f"from {who or '?'}: {why}"
+                self.refusals.reject("rollback", f"never loaded (from {who or '?'}): {why}")
             elif kind == "foreign":
                 self.counters["foreign_replies"] += 1
 
     def poll(self) -> ModelSet | None:
         """A newly fetched set (once), starting a fetch when one is due."""
-        alive = self.watch.alive
-        if not alive and self.server_id is not None:
-            # The server in use is gone: the next one to hand out a verified model is taken.
+        if self.server_id is not None and not self.watch.is_alive(self.server_id):
+            # The server in use is gone (its own token went, whatever other tokens exist): the next
+            # one to hand out a verified model is taken.
             self.log.warning("model server %s gone", self.server_id)
+            self.counters["servers_lost"] += 1
             self.server_id = self.watch.server_id = None
+        alive = self.watch.alive
         if alive and not self._fetch_task.running:
             announced = self.watch.version_of(self.torque_name)
             since = time.monotonic() - self._last_fetch
             new_version = announced is not None and self._held_sha is not None and announced[1] != self._held_sha
             back = not self._was_alive
             nothing_yet = self._held_sha is None
-            if (new_version and since >= self.refetch_min_s) or (back and since >= self.retry_s) or \
-                    (nothing_yet and since >= self.retry_s):
+            no_server = self.verifier is not None and self.server_id is None
+            if (new_version and since >= self.refetch_min_s) or \
+                    ((back or nothing_yet or no_server) and since >= self.retry_s):
                 self._fetch_task.start()
         self._was_alive = alive
         with self._lock:
@@ -214,10 +231,15 @@ class ServerSource:
         return ready
 
     def hold_reason(self) -> str | None:
-        return None if self.watch.alive else "model server gone"
+        """"model server gone" unless the server in use is alive (verified: the one that handed
+        out the model in use; unverified: any)."""
+        if self.verifier is None:
+            return None if self.watch.alive else "model server gone"
+        return None if self.server_id is not None and self.watch.is_alive(self.server_id) else "model server gone"
 
     def stats(self) -> dict:
-        return {"model_source": "server", "server_alive": self.watch.alive, "server_id": self.server_id,
+        return {"model_source": "server", "server_alive": self.hold_reason() is None, "server_id": self.server_id,
+                "model_release": self.releases.get(self.torque_name), "servers_seen": len(self.watch.servers_alive()),
                 "model_trust": self.trust, "model_untrusted": self.untrusted,
                 "meta_rejected": self.watch.rejected, "meta_foreign": self.watch.foreign, **self.counters}
 

@@ -6,7 +6,7 @@ Ports (docs/protocol.md, "Adaptive handling"):
   queryable ahl/model/meta                 -> JSON of every artifact (name, kind, version, sha256, ...)
   publisher ahl/model/meta                 same JSON, on every change and once per meta_period_s
   publisher ahl/model/stats                JSON counters, once per stats_period_s
-  liveliness ahl/model/alive
+  liveliness ahl/model/alive/<server id>   (its Zenoh id: a client tells which server went)
 The model directory is rescanned every scan_period_s: a new or changed artifact is picked up without
 a restart (its version counter goes up, the metadata is republished at once). The metadata names
 this server (``server_id``: its Zenoh id, the replier id of its weights replies).
@@ -46,7 +46,8 @@ class ModelServer(Service):
     name = SERVICE
 
     def __init__(self, session: zenoh.Session, cfg: ModelServerConfig, log: logging.Logger):
-        super().__init__(session, cfg, log, keys.model_alive(), keys.model_stats(), cfg.stats_period_s)
+        super().__init__(session, cfg, log, keys.model_alive(str(session.info.zid())), keys.model_stats(),
+                         cfg.stats_period_s)
         self.store = ModelStore(cfg.model_dir, log)
         self.server_id = str(session.info.zid())
         self.counters.update(predict_queries=0, predicted_postures=0, weights_queries=0, meta_queries=0, reloads=0,

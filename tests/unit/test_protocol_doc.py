@@ -13,10 +13,11 @@ def _documented_keys() -> set[str]:
     out = set()
     for name, fn in inspect.getmembers(keys, inspect.isfunction):
         if name.startswith(("bench_", "_")) or name in ("check_id", "any_sampler", "sampler_of", "alive_all",
-                                                        "everything", "alive"):
+                                                        "everything", "alive", "model_server_of"):
             continue
         params = inspect.signature(fn).parameters
-        key = keys.any_sampler(fn).replace("*", "<sid>") if "sampler_id" in params else fn()
+        key = keys.any_sampler(fn).replace("*", "<sid>") if "sampler_id" in params else \
+            fn("<server id>") if "server_id" in params else fn()
         out.add(key)
     out |= {keys.any_sampler(lambda s, v=v: keys.alive(s, v)).replace("*", "<sid>") for v in SERVICES_WITH_TOKENS}
     return out

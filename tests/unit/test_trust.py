@@ -107,12 +107,40 @@ def test_pins_rotation_and_the_unsigned_opt_out(signed, tmp_path):
     os.close(fd)
     v = Verifier(TrustConfig(trust_key_file=str(rotated)))
     assert v.verify(npz, meta) == f"signed with key {kid}"
-    r = trust.sign_artifact(path, rotated)
+    r = trust.sign_artifact(path, rotated, release=meta["release"])   # the same release: the same digest
     npz, meta = _artifact(path)
     assert r["key_id"] == meta["signature"]["key_id"] == "k2" and r["digest"] == digest
     assert v.verify(npz, meta) == "signed with key k2"
     with pytest.raises(UntrustedModel):
         Verifier(TrustConfig(trust_key_file=str(key))).verify(npz, meta)   # the old file alone: k2 unknown
+
+
+def test_a_signature_binds_the_name_and_a_growing_release(signed, tmp_path):
+    path, key, kid = signed
+    npz, meta = _artifact(path)
+    v = Verifier(TrustConfig(trust_key_file=str(key)))
+    name = models.artifact_name(path)
+    assert meta["name"] == name and isinstance(meta["release"], int)
+    assert v.verify(npz, meta, name) == f"signed with key {kid}"
+    # Served under another name (a signed model of one payload offered as another): refused.
+    with pytest.raises(UntrustedModel, match=rf"signed for artifact '{name}', offered as 'fixed_3kg'"):
+        v.verify(npz, meta, "fixed_3kg")
+    # The name is signed: editing it breaks the signature.
+    with pytest.raises(UntrustedModel, match="bad signature"):
+        v.verify(npz, {**meta, "name": "fixed_3kg"}, "fixed_3kg")
+    # A signature from before names were signed vouches for no name.
+    old = trust.sign_metadata(npz, {k: x for k, x in meta.items() if k not in ("name", "release")}, kid,
+                              trust.load_keys(key)[kid], name)
+    old = {k: x for k, x in old.items() if k != "name"}
+    with pytest.raises(UntrustedModel):
+        v.verify(npz, old, name)
+    # Each signing gets a release above the last; --release sets one.
+    again = trust.sign_artifact(path, key)
+    assert again["release"] > meta["release"] and again["name"] == name
+    assert trust.sign_artifact(path, key, release=7)["release"] == 7
+    with pytest.raises(trust.TrustError, match="release"):
+        trust.sign_artifact(path, key, release=-1)
+    assert trust.release_of({"release": True}) is None and trust.release_of({"release": 3}) == 3
 
 
 def test_trainer_keygen_sign_digest_and_train_sign_key(tmp_path, capsys):
