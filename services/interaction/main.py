@@ -2,7 +2,10 @@
 
 Ports (docs/protocol.md, "Adaptive handling"):
   subscriber  ahl/<sid>/sim/state            STATE, every tick
-  query       ahl/<sid>/sim/robot            the simulator's robot description, at start and after a restart
+  query       ahl/<sid>/sim/robot            the simulator's robot description: at start, whenever the
+                                             simulator's token or an arm's epoch changes, and every
+                                             robot_recheck_s while a model is refused for the robot
+  liveliness  ahl/<sid>/alive/sim            (subscribed: a new or lost simulator is asked again)
   publisher   ahl/<sid>/pid/target           TARGET (seq = the STATE it answers), when a target moves
                                              and once when the service starts holding
   publisher   ahl/<sid>/interaction/status   INTERACTION every status_every ticks
@@ -15,7 +18,10 @@ Ports (docs/protocol.md, "Adaptive handling"):
 The model is evaluated locally every tick; where it comes from is a model source (sources.py): the
 model server (weights fetched at start and when a new version is announced) or this process (the
 nominal analytic model, or artifact files). A model is used only if it fits the payload mode and was
-made for the simulator's robot (shared.ur5.description). Holding (target frozen, said in the log and
+made for the simulator's robot (shared.ur5.description). The robot description is asked of every
+session that answers for this sampler id: two different answers are a conflict and neither is taken
+(a rogue answering beside the simulator is never believed over it), and an answer given before the
+simulator's token changed is not kept after it. Holding (target frozen, said in the log and
 in stats["holding"]/["hold_reason"]): no usable model, model server gone, the robot description
 unknown or different, stale state (no STATE for state_timeout_s), the simulator's brakes, and
 SETTLE_S after start, a teleport or a stale-state recovery (the PID's integrator is still settling).
@@ -39,6 +45,7 @@ from shared.ur5.description import compatibility
 
 SERVICE = "interaction"
 SETTLE_S = 0.6   # after start / teleport / recovery: the PID's integrator settles (ur5.md: max 0.39 s)
+ROBOT_RECHECK_S = 5.0   # how often the robot description is asked again while a model is refused for it
 
 
 def load_thresholds(path) -> np.ndarray:
@@ -102,8 +109,15 @@ class InteractionService(Service):
         self.sim_robot: dict | None = None
         self._robot_fetch = BackgroundTask(self._fetch_sim_robot, "sim-robot")
         self._robot_retry = Periodic(1.0)
+        self._robot_recheck = Periodic(ROBOT_RECHECK_S)
+        self._robot_wanted = True       # ask (again) as soon as no question is under way
+        self._robot_generation = 0      # counts the simulator's token changes: older answers are void
+        self._robot_answer = None       # (generation, descriptions) from the side thread, for the loop
+        self._sim_token_changes = 0     # written by the liveliness callback only
+        self._sim_token_seen = 0
         self.counters.update(states=0, ticks=0, target_updates=0, absorbed=0, model_loads=0, models_refused=0,
-                             hold_events=0, teleport_resets=0, stale_events=0)
+                             hold_events=0, teleport_resets=0, stale_events=0, sim_robot_changes=0,
+                             sim_robot_conflicts=0)
         self.holding, self.hold_reason = True, "starting"
         self._settle_until = None
         self._braked = False
@@ -123,22 +137,68 @@ class InteractionService(Service):
         if self.estimated:
             self.pub_payload = self.declare(session.declare_publisher(keys.interaction_payload(sid)))
             self.declare(session.declare_queryable(keys.interaction_payload(sid), self._on_payload_query))
+        self.declare(session.liveliness().declare_subscriber(keys.alive(sid, "sim"), self._on_sim_token, history=True))
+
+    def _on_sim_token(self, sample) -> None:
+        self._sim_token_changes += 1     # Zenoh's thread: count only; the loop asks again
 
     # --- models and the robot ----------------------------------------------------------------
     def _fetch_sim_robot(self) -> None:
-        """Ask the simulator what robot it simulates (on a side thread: the loop never waits)."""
-        for reply in self.session.get(keys.sim_robot(self.cfg.sampler_id), timeout=2.0):
+        """Ask every session answering for this sampler id what robot it simulates (on a side
+        thread: the loop never waits); the loop takes the answers (take_sim_robot)."""
+        generation = self._robot_generation
+        answers = {}
+        for reply in self.session.get(keys.sim_robot(self.cfg.sampler_id), target=zenoh.QueryTarget.ALL,
+                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0):
             if reply.ok is None:
                 continue
             try:
                 robot = json.loads(reply.ok.payload.to_bytes())
-            except ValueError as e:
+            except (ValueError, RecursionError) as e:
                 self.rejections.reject("sim_robot", e)
                 continue
             if isinstance(robot, dict) and "arm_hash" in robot:
-                self.sim_robot = robot
-                return
-            self.rejections.reject("sim_robot", "not a robot description")
+                answers[json.dumps(robot, sort_keys=True, default=str)] = robot
+            else:
+                self.rejections.reject("sim_robot", "not a robot description")
+        self._robot_answer = (generation, list(answers.values()))
+
+    def take_sim_robot(self) -> None:
+        """The loop's side of the robot description: ask again after a token change, take answers."""
+        if self._sim_token_changes != self._sim_token_seen:
+            # A simulator came or went: what was said before is not known to be its answer.
+            self._sim_token_seen = self._sim_token_changes
+            self._robot_generation += 1
+            self._use_sim_robot(None)
+            self._robot_wanted = True
+        got, self._robot_answer = self._robot_answer, None
+        if got is not None and got[0] == self._robot_generation:
+            answers = got[1]
+            if len(answers) > 1:
+                self.counters["sim_robot_conflicts"] += 1
+                self.rejections.reject("sim_robot", f"{len(answers)} different robot descriptions answer for "
+                                       f"{self.cfg.sampler_id} (a rogue beside the simulator?): none is taken")
+                self._use_sim_robot(None)
+            elif answers:
+                self._use_sim_robot(answers[0])
+        refused_for_robot = self.holding and self.hold_reason.startswith("model refused")
+        if (self.sim_robot is None and self._robot_retry.due()) or (refused_for_robot and self._robot_recheck.due()):
+            self._robot_wanted = True
+        if self._robot_wanted and not self._robot_fetch.running:
+            self._robot_wanted = False
+            self._robot_fetch.start()
+
+    def _use_sim_robot(self, robot: dict | None) -> None:
+        if robot == self.sim_robot:
+            return
+        if robot is not None:
+            self.counters["sim_robot_changes"] += 1
+            if self.sim_robot is not None:
+                self.log.warning("the simulator's robot description changed: %s -> %s",
+                                 self.sim_robot.get("hash"), robot.get("hash"))
+        self.sim_robot = robot
+        if self.core is not None:
+            self.core.forget_robot_profile()   # set again from the new description at the next tick
 
     def take_models(self, offered: ModelSet) -> bool:
         """Use the offered set if it fits this configuration; otherwise keep what we had (or hold)."""
@@ -283,12 +343,12 @@ class InteractionService(Service):
                 self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
                                  np.flatnonzero(~self.core.workspace_ok).tolist())
         if self._last_sim_time is not None and msg.sim_time_s < self._last_sim_time:
-            self.sim_robot = None          # a new simulator: ask again what it simulates
-            self.core.forget_robot_profile()
-            self._robot_fetch.start()
+            self._use_sim_robot(None)      # a new simulator: ask again what it simulates
+            self._robot_wanted = True
         if (epochs != self._epochs).any() or (self._last_wall_gap(now) > self.cfg.state_timeout_s):
             if (epochs != self._epochs).any():
                 self.counters["teleport_resets"] += 1
+                self._robot_wanted = True  # checked again: a teleport may follow a simulator swap
             self.core.reset(q)          # the PID latched the new posture as its target too
             self._epochs = epochs.copy()
             self._settle_until = now + SETTLE_S
@@ -375,7 +435,7 @@ class InteractionService(Service):
                     **self.payload_stats(), **self.source.stats())
 
     def run(self, stop) -> None:
-        self._robot_fetch.start()
+        self.take_sim_robot()
         self.source.start(self.cfg.model_timeout_s)
         while not stop.is_set():
             got = self.newest(self.states, lambda raw: codec.decode(raw, Kind.STATE, self.core.arms if self.core else None),
@@ -391,8 +451,7 @@ class InteractionService(Service):
             offered = self.source.poll()
             if offered is not None:
                 self.take_models(offered)
-            if self.sim_robot is None and self._robot_retry.due():
-                self._robot_fetch.start()
+            self.take_sim_robot()
             self.publish_stats_if_due()
             self.publish_payload_if_due(self._last_sim_time)
 
