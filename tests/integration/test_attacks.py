@@ -9,6 +9,9 @@ the counts: ``python -m benchmarks.attack_suite`` (AHL_ATTACK_SCALE=10). Each te
  9 the Rerun viewer binary outliving the recorder
 10 a flood of predict queries, postures outside the joint limits, answers beyond the actuator limits
 12 TORQUE commands beyond the motor limits (1e308 Nm)
+14 a rogue robot description, answered while the simulator is down and beside it
+13 the model server in use gone: a stranger's token, a rogue serving genuine artifacts copied from
+   disk, a renamed and a rolled-back signed artifact from it, the real server back beside it
 (11, real time under CPU overload, is the overload policy's test.)
 """
 import os
@@ -18,10 +21,12 @@ import time
 import numpy as np
 import psutil
 import pytest
+import zenoh
 
 from lab.attacks import (
     FakeSampler,
     RogueModelServer,
+    RogueRobotDescription,
     RogueSampleReplier,
     publish_bad_meta,
     query_flood,
@@ -30,6 +35,7 @@ from lab.attacks import (
 from lab.datacheck import check
 from lab.fixtures import (
     ideal_robot,
+    robot_of,
     rogue_artifact,
     trust_key,
     write_synthetic_artifacts,
@@ -39,6 +45,7 @@ from shared import codec, keys
 from shared.codec import Kind
 from shared.model_client import encode_request
 from shared.stack_client import StackClient, wait_alive
+from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
 pytestmark = pytest.mark.integration
 SCALE = int(os.environ.get("AHL_ATTACK_SCALE", "1"))
@@ -54,11 +61,11 @@ def signed_models(tmp_path_factory):
     return d
 
 
-def _realtime_stack(services, session, sid, *others):
-    """A real-time sim + PID under sid, the arm teleported to Q0; others: (module, args, name) started
-    at the same time (start-up is most of a test's time)."""
-    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", name=f"sim-{sid}")
-    services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
+def _realtime_stack(services, session, sid, *others, profile="ideal"):
+    """A real-time sim + PID under sid on a robot profile, the arm teleported to Q0; others:
+    (module, args, name) started at the same time (start-up is most of a test's time)."""
+    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", "--profile", profile, name=f"sim-{sid}")
+    services("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}")
     procs = [services(module, *args, name=name) for module, args, name in others]
     wait_alive(session, keys.alive(sid, "sim"))
     wait_alive(session, keys.alive(sid, "pid"))
@@ -70,12 +77,12 @@ def _realtime_stack(services, session, sid, *others):
 
 
 # --- 1, 2: the model plane ---------------------------------------------------------------------------
-def test_rogue_model_server_and_bad_metadata_never_move_the_arm(services, session, signed_models, tmp_path):
+def test_rogue_model_server_and_bad_metadata_never_move_the_arm(services, session, hub, signed_models, tmp_path):
     sid = "am"
     models = tmp_path / "models"       # the real server starts empty: the rogue's is the only model
     models.mkdir()
     with RogueModelServer(session, rogue_artifact(tmp_path / "rogue", readout_scale=1.5)) as rogue:
-        client, (inter, _) = _realtime_stack(services, session, sid, (
+        client, (inter, server_proc) = _realtime_stack(services, session, sid, (
             "services.interaction", ("--sampler-id", sid, "--thresholds-nm", THRESHOLDS, "--torque-model", "fixed_0kg",
                                      "--trust-key-file", trust_key(signed_models), "--model-timeout-s", "0.5"),
             f"interaction-{sid}"), ("services.model_server", ("--model-dir", models, "--scan-period-s", "0.2"),
@@ -105,6 +112,75 @@ def test_rogue_model_server_and_bad_metadata_never_move_the_arm(services, sessio
         assert s["server_id"] == server["server_id"] and s["model_trust"] == "signed with key synthetic"
         s = stats.wait(lambda s: s["meta_foreign"] > 0, timeout_s=10)   # the rogue's metadata, dropped
         assert s["model_loads"] == 1 and inter.alive()
+        held = client.wait_state(timeout_s=10)
+        with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[hub])) as other:   # a session of its own
+            _rogue_first_rename_rollback(services, session, other, stats, server_proc, signed_models, models,
+                                         tmp_path, s["server_id"])
+        np.testing.assert_allclose(client.wait_state(timeout_s=10)["q"], held["q"], atol=1e-3)
+
+
+def _rogue_first_rename_rollback(services, session, other, stats, server_proc, signed_models, models, tmp_path,
+                                 real_id):
+    """13: with the stack of the test above (a rogue with an unsigned model alive throughout); the
+    second rogue on the session `other` (a server is known by its session's id)."""
+    from shared.trust import sign_artifact
+    key = trust_key(signed_models)
+    genuine = signed_models / "fixed_0kg.json"
+    loads = stats.wait(timeout_s=10)["model_loads"]
+    # The server in use goes: holding, and the rogue's token (its model refused) lifts nothing.
+    server_proc.stop()
+    s = stats.wait(lambda s: s["hold_reason"] == "model server gone" and s["server_id"] is None, timeout_s=30)
+    s = stats.wait(lambda x: x["models_untrusted"] >= s["models_untrusted"] + 2, timeout_s=30)
+    assert s["holding"] and s["hold_reason"] == "model server gone" and s["servers_lost"] == 1
+    # A rogue that copied the genuine signed artifact is trusted for that artifact alone.
+    renamed, older = tmp_path / "renamed", tmp_path / "older"
+    for d, name in ((renamed, "fixed_3kg"), (older, "fixed_0kg")):
+        d.mkdir()
+        for suffix in (".npz", ".json"):
+            (d / f"{name}{suffix}").write_bytes(genuine.with_suffix(suffix).read_bytes())
+    sign_artifact(renamed / "fixed_3kg", key)             # genuine weights, signed for another name
+    sign_artifact(older / "fixed_0kg", key, release=1)    # genuine weights, an older release
+    with RogueModelServer(other, genuine) as copier:
+        s = stats.wait(lambda s: s["server_id"] == copier.id and not s["holding"], timeout_s=30)
+        assert s["model_loads"] == loads     # the same artifact: nothing new loaded
+        copier.serve(renamed / "fixed_3kg.json")
+        stats.wait(lambda s: s["renames"] >= 1, timeout_s=30)
+        copier.serve(older / "fixed_0kg.json")
+        s = stats.wait(lambda s: s["rollbacks"] >= 1, timeout_s=30)
+        assert s["model_loads"] == loads and s["server_id"] == copier.id and not s["holding"]
+        # The real server restarts while the rogue lives: its metadata is foreign, the rogue stays in use.
+        services("services.model_server", "--model-dir", models, "--scan-period-s", "0.2", name="model_server-2")
+        new_id = StatsWatch(session, keys.model_stats()).wait(lambda x: x["server_id"] != real_id, timeout_s=30)["server_id"]
+        s = stats.wait(lambda s: s["servers_seen"] == 3, timeout_s=30)
+        assert s["server_id"] == copier.id
+    # The rogue goes: the real server is taken again, and only a verified server lifts the hold.
+    s = stats.wait(lambda s: s["server_id"] == new_id and not s["holding"], timeout_s=30)
+    assert s["servers_lost"] == 2 and s["model_loads"] == loads
+
+
+# --- 14: the robot description -------------------------------------------------------------------------
+def test_a_rogue_robot_description_never_sticks(services, session, tmp_path):
+    sid = "ar"
+    models_dir = tmp_path / "ur5-models"
+    write_synthetic_artifacts(models_dir, hidden=200, n=1500, param=False, profile="ur5")
+    ur5 = robot_of("ur5")
+    with RogueRobotDescription(session, sid, ideal_robot()) as rogue:
+        # The simulator is down: the rogue's answer is all there is, and the ur5 model is refused for it.
+        services("services.interaction", "--sampler-id", sid, "--model-source", "file",
+                 "--torque-model", models_dir / "fixed_0kg", "--trust-key-file", trust_key(models_dir),
+                 "--friction-mode", "admittance", "--thresholds-nm", THRESHOLDS, name=f"interaction-{sid}")
+        wait_alive(session, keys.interaction_alive(sid))
+        stats = StatsWatch(session, keys.interaction_stats(sid))
+        s = stats.wait(lambda s: s["sim_robot_hash"] == ideal_robot()["hash"], timeout_s=30)
+        assert s["holding"] and rogue.queries >= 1
+        # The real ur5 simulator starts: its token makes the service ask again; two answers differ,
+        # so neither is taken (a conflict, held), however long the rogue goes on.
+        client, _ = _realtime_stack(services, session, sid, profile="ur5")
+        s = stats.wait(lambda s: s["sim_robot_conflicts"] >= 2, timeout_s=40)
+        assert s["holding"] and s["sim_robot_hash"] is None and not s["friction_aware"]
+    # The rogue goes: the simulator's own description is taken, the ur5 rule with it, and guiding starts.
+    s = stats.wait(lambda s: s["sim_robot_hash"] == ur5["hash"] and not s["holding"], timeout_s=40)
+    assert s["friction_aware"] and s["model_refused"] is None
 
 
 # --- 10: the model server's bounds ----------------------------------------------------------------------
