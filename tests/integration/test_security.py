@@ -10,6 +10,8 @@ import zenoh
 
 from lab.datacheck import check
 from lab.fixtures import trust_key, write_synthetic_artifacts
+from shared.models import NominalModel, save_artifact
+from shared.trust import sign_artifact
 from lab.harness import ServiceProcess, StatsWatch, free_port, wait_port
 from shared import codec, keys
 from shared.codec import Kind
@@ -105,7 +107,8 @@ def _put_until_seen(session, key, inboxes, payload, timeout_s=30.0) -> bool:
 def test_roles_at_the_router(secure):
     target = codec.encode(Kind.TARGET, 7, 0.0, Q)
     with zenoh.open(_conf(secure, f"pid-{SID}")) as pid, zenoh.open(_conf(secure, "collector")) as col, \
-            zenoh.open(_conf(secure, "observer")) as obs, zenoh.open(_conf(secure, f"sim-{SID}")) as sim:
+            zenoh.open(_conf(secure, "observer")) as obs, zenoh.open(_conf(secure, f"sim-{SID}")) as sim, \
+            zenoh.open(_conf(secure, f"interaction-{SID}")) as inter:
         at_pid = _Inbox(pid, keys.pid_target(SID))
         at_obs = _Inbox(obs, keys.pid_target(SID))
         # The collector's target reaches the PID (and the observer, who may read everything).
@@ -144,6 +147,19 @@ def test_roles_at_the_router(secure):
         assert not at_obs_state.got
         # An observer cannot query the simulator either.
         assert list(obs.get(keys.sim_static_torque(SID), timeout=0.5)) == []
+        # Reading everything includes wildcard subscriptions: every service's stats of a sampler id.
+        early = pid.declare_publisher(keys.pid_stats(SID))     # declared before the wildcard subscriber
+        every_stats = _Inbox(obs, keys.sim_stats(SID).replace("/sim/", "/*/"))
+        deadline = time.monotonic() + 5
+        while b"early" not in every_stats.got and time.monotonic() < deadline:
+            early.put(b"early")
+            time.sleep(0.05)
+        assert b"early" in every_stats.got
+        assert _put_until_seen(pid, keys.pid_stats(SID), every_stats, b'{"pid": 1}')
+        assert _put_until_seen(sim, keys.sim_stats(SID), every_stats, b'{"sim": 1}')
+        assert _put_until_seen(inter, keys.interaction_stats(SID), every_stats, b'{"interaction": 1}', timeout_s=5)
+        everything = _Inbox(obs, keys.everything())
+        assert _put_until_seen(inter, keys.interaction_payload(SID), everything, b'{"arms": []}', timeout_s=5)
 
 
 def test_full_sampling_flow_under_the_profile(secure, tmp_path):
@@ -177,15 +193,18 @@ def _start(secure, log_dir, module, user, *args):
 
 
 def test_hand_guiding_demo_under_the_profile(secure, tmp_path):
-    """Real-time sim, PID, model server, interaction, recorder and a push, each under its own role."""
+    """Real-time sim, PID, model server, interaction (payload mode estimated: its payload key
+    under the profile too), recorder and a push, each under its own role."""
     models = tmp_path / "models"
     write_synthetic_artifacts(models, hidden=300, n=2000, param=False)
+    save_artifact(models / "nominal", NominalModel(0.0, (0.0, 0.0, 0.05)))
+    sign_artifact(models / "nominal", trust_key(models))
     q0 = np.array([1.0, -1.2, 1.9, -1.5, 0.3, 0.2])
     procs = [_start(secure, tmp_path, "services.sim", f"sim-{SID}", "--sampler-id", SID, "--clock-mode", "realtime"),
              _start(secure, tmp_path, "services.pid", f"pid-{SID}", "--sampler-id", SID),
              _start(secure, tmp_path, "services.model_server", "model-server", "--model-dir", models),
              _start(secure, tmp_path, "services.interaction", f"interaction-{SID}", "--sampler-id", SID,
-                    "--torque-model", "fixed_0kg", "--trust-key-file", trust_key(models),
+                    "--torque-model", "nominal", "--payload-mode", "estimated", "--trust-key-file", trust_key(models),
                     "--thresholds-nm", "1.5,1.5,1.0,0.6,0.5,0.3", "--friction-mode", "admittance",
                     "--max-rate-radps", "1,1,1,2,2,2"),
              _start(secure, tmp_path, "services.recorder", "recorder", "--sampler-ids", SID, "--save",
@@ -210,6 +229,11 @@ def test_hand_guiding_demo_under_the_profile(secure, tmp_path):
             report = json.loads(push.output()[push.output().index("{"):])
             assert report["along_push_final_m"] > 0.01 and report["stopped"], json.dumps(report)
             s = stats.wait(lambda s: s["target_updates"] > 10, timeout_s=60)
+            assert s["payload_mode"] == "estimated" and s["model_kind"] == "nominal"
+            # The estimate, published and answered under the interaction's role.
+            estimate = json.loads(next(r.ok for r in op.get(keys.interaction_payload(SID), timeout=5)
+                                       if r.ok is not None).payload.to_bytes())
+            assert estimate["sampler_id"] == SID and len(estimate["arms"]) == 1
             rec = StatsWatch(op, keys.recorder_stats()).wait(
                 lambda r: r["samplers"].get(SID, {}).get("rows", {}).get("state", 0) > 500, timeout_s=60)
             assert rec["rejected_total"] == 0
@@ -255,7 +279,7 @@ def test_rogue_repliers_are_never_asked(secure):
             zenoh.open(_conf(secure, f"interaction-{SID}")) as inter:
         rogues = [_Replier(obs, [static, *model_keys], b"rogue"), _Replier(pid, [static], b"rogue"),
                   _Replier(human, [static, *model_keys], b"rogue")]
-        obs_token = obs.liveliness().declare_token(keys.model_alive())        # not the observer's to hold
+        obs_token = obs.liveliness().declare_token(keys.model_alive(str(obs.info.zid())))   # not the observer's to hold
         legit = [_Replier(sim, [static], b"sim"), _Replier(server, model_keys, b"server")]
         # Every rogue declaration has reached the router (which handles one session's messages in
         # order): a put each rogue sent after them has, and an observer subscription declared after
@@ -267,7 +291,7 @@ def test_rogue_repliers_are_never_asked(secure):
             assert set(_asked_until(inter, k, b"server")) == {b"server"}, k
         # The model server's token: only the model server's own counts.
         assert list(inter.liveliness().get(keys.model_alive(), timeout=1.0)) == []
-        token = server.liveliness().declare_token(keys.model_alive())
+        token = server.liveliness().declare_token(keys.model_alive(str(server.info.zid())))
         wait_alive(inter, keys.model_alive(), 30)
         token.undeclare()
         obs_token.undeclare()

@@ -11,12 +11,13 @@ Roles (docs/security.md), every key from shared/keys.py (ahl/<sampler_id>/... an
   controller   user pid-<sid>: publishes its own torque and stats, its own liveliness token; receives
                its own state and targets
   collector    users collector, operator: publishes targets, teleports, payloads, wrenches and
-               assignments of any sampler, its progress and liveliness; queries static torque, robot
-               and job; reads everything
-  model server user model-server: publishes ahl/model/meta and stats, holds ahl/model/alive, answers
+               assignments of any sampler, its progress and liveliness; queries static torque, robot,
+               job and the payload estimate; reads everything
+  model server user model-server: publishes ahl/model/meta and stats, holds ahl/model/alive/<id>, answers
                ahl/model/predict, weights and meta; nothing else
-  interaction  user interaction-<sid>: publishes its own target, status and stats, its own token;
-               receives its own state, the model server's metadata and token; queries its own
+  interaction  user interaction-<sid>: publishes its own target, status, stats and payload estimate,
+               its own token; answers its own payload query; receives its own state, its own
+               simulator's token, the model server's metadata and tokens; queries its own
                simulator's robot and the model server (weights, meta, predict)
   virtual human user human-<sid>: publishes its own wrench, its own token (alive/push); receives its
                own state
@@ -30,8 +31,10 @@ so that being allowed to receive a key never allows publishing it; only its own 
 queryable and reply on a key, so a rogue static-torque, predict or weights replier logged in under
 any other role is never asked. A publisher also needs the egress `declare_subscriber` of the keys it
 publishes: a declared Zenoh publisher sends only once the router has told it of a matching
-subscriber (without it, measured: only the first put got through); a querier, likewise, the egress
-`declare_queryable` of the keys it queries.
+subscriber (without it, measured: only the first put got through); every role is told of every
+subscriber, so that a wildcard subscription of a role that reads everything (``ahl/s0/*/stats``)
+reaches publishers declared before it; a querier, likewise, the egress `declare_queryable` of the
+keys it queries.
 """
 import argparse
 import json
@@ -49,6 +52,13 @@ def _rule(rid, flow, messages, key_exprs):
     return {"id": rid, "permission": "allow", "flows": [flow], "messages": messages, "key_exprs": key_exprs}
 
 
+def _readers(rid):
+    """A publisher is told of every subscriber: a wildcard one (``ahl/s0/*/stats``) is no
+    subscription of the publisher's exact keys, and a publisher declared before it would never
+    send to it (measured). What the router then forwards is still its ingress rules' own keys."""
+    return _rule(rid, "egress", ["declare_subscriber"], [keys.everything()])
+
+
 def sampler_rules(sid: str) -> list[dict]:
     inputs = [keys.sim_teleport(sid), keys.sim_payload(sid), keys.sim_wrench(sid), keys.pid_torque(sid),
               keys.sampler_assign(sid)]
@@ -64,7 +74,7 @@ def sampler_rules(sid: str) -> list[dict]:
         _rule(f"sim-{sid}-in", "egress", ["put"], inputs),
         _rule(f"sim-{sid}-queries", "egress", ["query"], served),
         # A declared publisher sends only where the router has told it of a matching subscriber.
-        _rule(f"sim-{sid}-readers", "egress", ["declare_subscriber"], outputs),
+        _readers(f"sim-{sid}-readers"),
     ]
 
 
@@ -75,7 +85,7 @@ def controller_rules(sid: str) -> list[dict]:
         _rule(f"pid-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "pid")]),
         _rule(f"pid-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
         _rule(f"pid-{sid}-in", "egress", ["put"], inputs),
-        _rule(f"pid-{sid}-readers", "egress", ["declare_subscriber"], [keys.pid_torque(sid), keys.pid_stats(sid)]),
+        _readers(f"pid-{sid}-readers"),
     ]
 
 
@@ -83,14 +93,15 @@ def collector_rules() -> list[dict]:
     every = keys.any_sampler
     commands = [every(keys.sim_teleport), every(keys.sim_payload), every(keys.sim_wrench), every(keys.pid_target),
                 every(keys.sampler_assign)]
-    served = [every(keys.sim_static_torque), every(keys.sim_robot), every(keys.sampler_job)]
+    served = [every(keys.sim_static_torque), every(keys.sim_robot), every(keys.sampler_job),
+              every(keys.interaction_payload)]
     return [
         _rule("collector-commands", "ingress", ["put"], commands + [keys.collector_progress()]),
         _rule("collector-token", "ingress", ["liveliness_token"], [keys.collector_alive()]),
         _rule("collector-read", "ingress", DECLARES, [keys.everything()]),
         _rule("collector-query", "ingress", ["query"], served),
         _rule("collector-recv", "egress", ["put", "liveliness_token", "reply"], [keys.everything()]),
-        _rule("collector-readers", "egress", ["declare_subscriber"], commands + [keys.collector_progress()]),
+        _readers("collector-readers"),
         _rule("collector-servers", "egress", ["declare_queryable"], served),
     ]
 
@@ -110,25 +121,29 @@ def model_server_rules() -> list[dict]:
         _rule("model-token", "ingress", ["liveliness_token"], [keys.model_alive()]),
         _rule("model-serve", "ingress", ["declare_queryable", "reply"], served),
         _rule("model-queries", "egress", ["query"], served),
-        _rule("model-readers", "egress", ["declare_subscriber"], outputs),
+        _readers("model-readers"),
     ]
 
 
 def interaction_rules(sid: str) -> list[dict]:
-    outputs = [keys.pid_target(sid), keys.interaction_status(sid), keys.interaction_stats(sid)]
+    outputs = [keys.pid_target(sid), keys.interaction_status(sid), keys.interaction_stats(sid),
+               keys.interaction_payload(sid)]
     inputs = [keys.sim_state(sid), keys.model_meta()]
     queried = [keys.sim_robot(sid), keys.model_weights(), keys.model_meta(), keys.model_predict()]
+    served = [keys.interaction_payload(sid)]        # payload mode estimated: the newest estimate
+    watched = [keys.model_alive(), keys.alive(sid, "sim")]
     return [
         _rule(f"interaction-{sid}-out", "ingress", ["put"], outputs),
         _rule(f"interaction-{sid}-token", "ingress", ["liveliness_token"], [keys.interaction_alive(sid)]),
         _rule(f"interaction-{sid}-listen", "ingress", ["declare_subscriber"], inputs),
-        _rule(f"interaction-{sid}-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"],
-              [keys.model_alive()]),
+        _rule(f"interaction-{sid}-watch", "ingress", ["declare_liveliness_subscriber", "liveliness_query"], watched),
         _rule(f"interaction-{sid}-query", "ingress", ["query"], queried),
+        _rule(f"interaction-{sid}-serve", "ingress", ["declare_queryable", "reply"], served),
+        _rule(f"interaction-{sid}-queries", "egress", ["query"], served),
         _rule(f"interaction-{sid}-in", "egress", ["put"], inputs),
-        _rule(f"interaction-{sid}-server", "egress", ["liveliness_token"], [keys.model_alive()]),
+        _rule(f"interaction-{sid}-server", "egress", ["liveliness_token"], watched),
         _rule(f"interaction-{sid}-replies", "egress", ["reply"], queried),
-        _rule(f"interaction-{sid}-readers", "egress", ["declare_subscriber"], outputs),
+        _readers(f"interaction-{sid}-readers"),
         _rule(f"interaction-{sid}-servers", "egress", ["declare_queryable"], queried),
     ]
 
@@ -139,7 +154,7 @@ def virtual_human_rules(sid: str) -> list[dict]:
         _rule(f"human-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "push")]),
         _rule(f"human-{sid}-listen", "ingress", ["declare_subscriber"], [keys.sim_state(sid)]),
         _rule(f"human-{sid}-in", "egress", ["put"], [keys.sim_state(sid)]),
-        _rule(f"human-{sid}-readers", "egress", ["declare_subscriber"], [keys.sim_wrench(sid)]),
+        _readers(f"human-{sid}-readers"),
     ]
 
 
@@ -147,7 +162,7 @@ def recorder_rules() -> list[dict]:
     return observer_rules("recorder") + [
         _rule("recorder-out", "ingress", ["put"], [keys.recorder_stats()]),
         _rule("recorder-token", "ingress", ["liveliness_token"], [keys.any_sampler(lambda s: keys.alive(s, "recorder"))]),
-        _rule("recorder-readers", "egress", ["declare_subscriber"], [keys.recorder_stats()]),
+        _readers("recorder-readers"),
     ]
 
 
@@ -156,7 +171,7 @@ def replay_rules(sid: str) -> list[dict]:
     return [
         _rule(f"replay-{sid}-out", "ingress", ["put"], outputs),
         _rule(f"replay-{sid}-token", "ingress", ["liveliness_token"], [keys.alive(sid, "replay")]),
-        _rule(f"replay-{sid}-readers", "egress", ["declare_subscriber"], outputs),
+        _readers(f"replay-{sid}-readers"),
     ]
 
 
