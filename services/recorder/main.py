@@ -4,6 +4,8 @@ Callbacks only enqueue (sampler, port, bytes); the loop decodes, batches rows pe
 flushes every flush_period_s with send_columns (services/recorder/core.py). Samplers are the ones
 named in sampler_ids, or, if none are named, every sampler whose simulator announces itself by its
 liveliness token. Sinks: --save FILE.rrd, --serve (gRPC + web viewer on 127.0.0.1), --viewer-url.
+The file is rotated at --max-file-mb (FILE.rrd -> FILE.1.rrd ..., --keep-files kept): its disk use
+is bounded however long the recorder runs (rerun_log.FileRotation).
 """
 import json
 import logging
@@ -15,7 +17,7 @@ from pathlib import Path
 import zenoh
 
 from services.recorder.core import PAYLOAD_ESTIMATE_PORT, ROBOT_PORT, SIGNALS, STATS, RecorderConfig, RecorderCore
-from services.recorder.rerun_log import RerunSink, SinkConfig, blueprint, open_recording
+from services.recorder.rerun_log import FileRotation, RerunSink, SinkConfig, blueprint, open_recording
 from shared import keys
 from shared.config import as_dict
 from shared.service import Periodic, Service, parse, serve
@@ -38,8 +40,11 @@ class RecorderService(Service):
                  stats_path: str = ""):
         super().__init__(session, cfg, log, None, keys.recorder_stats(), 1.0)
         self.sink_cfg, self.stats_path = sink_cfg, stats_path
-        self.rec, self.served = open_recording(sink_cfg, blueprint(cfg.blueprint_sampler_id, cfg.blueprint_arm), log)
-        self.core = RecorderCore(cfg, RerunSink(self.rec), self.rejections)
+        bp = blueprint(cfg.blueprint_sampler_id, cfg.blueprint_arm)
+        self.rec, self.served = open_recording(sink_cfg, bp, log)
+        sink = RerunSink(self.rec)
+        self.core = RecorderCore(cfg, sink, self.rejections)
+        self.rotation = FileRotation(self.rec, sink, sink_cfg, self.served, bp)
         self.inbox_q = queue.SimpleQueue()   # (sid, port, bytes) | (LIVE, key, alive)
         self._subscribed = set()
         for sid in cfg.sampler_ids:
@@ -113,7 +118,7 @@ class RecorderService(Service):
                 return n
 
     def stats(self) -> dict:
-        return {**self.base_stats(), **self.core.stats()}
+        return {**self.base_stats(), **self.core.stats(), **self.rotation.stats()}
 
     def run(self, stop) -> None:
         flush_due = Periodic(self.cfg.flush_period_s)
@@ -122,6 +127,9 @@ class RecorderService(Service):
             self.drain(min(0.05, self.cfg.flush_period_s))
             if flush_due.due():
                 self.core.flush()
+                if self.rotation.check():
+                    self.log.info("recording rotated at %.0f MB (%d rotations, %d old files deleted)",
+                                  self.sink_cfg.max_file_mb, self.rotation.rotations, self.rotation.deleted)
             if log_due.due():
                 self.log.info("stats %s", json.dumps(self.core.stats()))
             self.publish_stats_if_due()

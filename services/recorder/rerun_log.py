@@ -69,9 +69,15 @@ class SinkConfig:
     grpc_port: int = field(default=9876, metadata={"help": "gRPC port of the served viewer"})
     web_port: int = field(default=9090, metadata={"help": "HTTP port of the served web viewer"})
     recording_id: str = field(default="", metadata={"help": "recording id shared by processes ('' = new)"})
+    max_file_mb: float = field(default=256.0, metadata={
+        "help": "rotate the .rrd file at this size: FILE.rrd becomes FILE.1.rrd (0 = never)"})
+    keep_files: int = field(default=3, metadata={
+        "help": "rotated files kept beside FILE.rrd (FILE.1.rrd newest); older ones are deleted"})
 
     def __post_init__(self):
         require(0 <= self.grpc_port < 65536 and 0 <= self.web_port < 65536, "ports must be in 0..65535")
+        require(self.max_file_mb >= 0 and np.isfinite(self.max_file_mb), f"max_file_mb must be >= 0, got {self.max_file_mb}")
+        require(self.keep_files >= 0, f"keep_files must be >= 0, got {self.keep_files}")
         require(not self.viewer_url or self.viewer_url.startswith(("rerun://", "rerun+http://", "rerun+https://")),
                 f"viewer_url must be a rerun:// or rerun+http(s):// URL, got {self.viewer_url!r}")
 
@@ -92,6 +98,10 @@ def add_sink_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--grpc-port", dest="grpc_port", type=int, default=None, help="gRPC port of --serve (9876)")
     g.add_argument("--web-port", dest="web_port", type=int, default=None, help="web viewer port of --serve (9090)")
     g.add_argument("--recording-id", dest="recording_id", default=None, help="shared recording id")
+    g.add_argument("--max-file-mb", dest="max_file_mb", type=float, default=None,
+                   help="rotate the --save file at this size (256; 0 = never)")
+    g.add_argument("--keep-files", dest="keep_files", type=int, default=None,
+                   help="rotated files kept (3): the disk used is at most (keep + 1) x max-file-mb")
 
 
 def rerun_cli() -> list[str]:
@@ -144,22 +154,87 @@ class ServedViewer:
         children.stop(self.proc)
 
 
+def _sinks(cfg: SinkConfig, served) -> list:
+    sinks = [rr.FileSink(cfg.save_path)] if cfg.save_path else []
+    if served is not None:
+        sinks.append(rr.GrpcSink(served.grpc_url))
+    if cfg.viewer_url:
+        sinks.append(rr.GrpcSink(cfg.viewer_url))
+    return sinks
+
+
 def open_recording(cfg: SinkConfig, default_blueprint=None, log: logging.Logger | None = None,
                    app_id: str = APP_ID):
     """A RecordingStream with the sinks cfg asks for; returns (recording, ServedViewer | None)."""
     rec = rr.RecordingStream(app_id, recording_id=cfg.recording_id or str(uuid.uuid4()))
-    sinks, served = [], None
-    if cfg.save_path:
-        sinks.append(rr.FileSink(cfg.save_path))
-    if cfg.serve:
-        served = ServedViewer(cfg.bind_address, cfg.grpc_port, cfg.web_port, log)
-        sinks.append(rr.GrpcSink(served.grpc_url))
-    if cfg.viewer_url:
-        sinks.append(rr.GrpcSink(cfg.viewer_url))
+    served = ServedViewer(cfg.bind_address, cfg.grpc_port, cfg.web_port, log) if cfg.serve else None
+    sinks = _sinks(cfg, served)
     if not sinks:
         raise ValueError("no Rerun sink: give --save FILE.rrd, --serve or --viewer-url URL")
     rec.set_sinks(*sinks, default_blueprint=default_blueprint)
     return rec, served
+
+
+def rotated_path(path: str, n: int) -> str:
+    """FILE.rrd's n-th rotated file, FILE.n.rrd (1 = the newest)."""
+    stem, ext = os.path.splitext(path)
+    return f"{stem}.{n}{ext or '.rrd'}"
+
+
+def shift_rotated(path: str, keep: int) -> list[str]:
+    """Make room for a new FILE.rrd: FILE.(keep).rrd is deleted, FILE.n.rrd becomes FILE.(n+1).rrd
+    and FILE.rrd becomes FILE.1.rrd (keep 0: FILE.rrd is deleted). Returns the paths deleted."""
+    deleted = []
+    oldest = rotated_path(path, keep) if keep > 0 else path
+    if os.path.exists(oldest):
+        os.remove(oldest)
+        deleted.append(oldest)
+    for n in range(keep - 1, 0, -1):
+        if os.path.exists(rotated_path(path, n)):
+            os.replace(rotated_path(path, n), rotated_path(path, n + 1))
+    if keep > 0 and os.path.exists(path):
+        os.replace(path, rotated_path(path, 1))
+    return deleted
+
+
+class FileRotation:
+    """Keeps a recording's --save file under max_file_mb: past it, the file is closed as
+    FILE.1.rrd (older ones shifted, beyond keep_files deleted) and a new FILE.rrd is started with
+    the recording's static data (blueprint, styles, robot, geometry) logged again, so each file
+    opens on its own; all carry the same recording id, so the viewer merges those opened together.
+    The disk used is at most (keep_files + 1) x max_file_mb, plus what one flush writes."""
+
+    def __init__(self, rec: rr.RecordingStream, sink: "RerunSink", cfg: SinkConfig, served=None,
+                 default_blueprint=None):
+        self.rec, self.sink, self.cfg, self.served, self.blueprint = rec, sink, cfg, served, default_blueprint
+        self.max_bytes = int(cfg.max_file_mb * 1e6)
+        self.rotations = 0
+        self.deleted = 0
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.cfg.save_path) and self.max_bytes > 0
+
+    def file_bytes(self) -> int:
+        try:
+            return os.path.getsize(self.cfg.save_path)
+        except OSError:
+            return 0
+
+    def check(self) -> bool:
+        """Rotate if the file is past its size (call after a flush); True when it rotated."""
+        if not self.enabled or self.file_bytes() < self.max_bytes:
+            return False
+        self.rec.flush()
+        # The old file sink still holds FILE.rrd open: renamed, it finishes writing into FILE.1.rrd.
+        self.deleted += len(shift_rotated(self.cfg.save_path, self.cfg.keep_files))
+        self.rec.set_sinks(*_sinks(self.cfg, self.served), default_blueprint=self.blueprint)
+        self.sink.log_statics_again()
+        self.rotations += 1
+        return True
+
+    def stats(self) -> dict:
+        return {"file_rotations": self.rotations, "files_deleted": self.deleted, "file_bytes": self.file_bytes()}
 
 
 # --- the recorder core's sink, on Rerun ------------------------------------------------------------
@@ -173,6 +248,16 @@ class RerunSink:
     def __init__(self, rec: rr.RecordingStream):
         self.rec = rec
         self._styled = set()
+        self._statics: dict[tuple[str, int], object] = {}   # (path, slot) -> archetype, for a new file
+
+    def _static(self, path: str, arch, slot: int = 0) -> None:
+        self._statics[(path, slot)] = arch
+        self.rec.log(path, arch, static=True)
+
+    def log_statics_again(self) -> None:
+        """Everything logged statically so far, again (into a new file after a rotation)."""
+        for (path, _), arch in self._statics.items():
+            self.rec.log(path, arch, static=True)
 
     @staticmethod
     def _indexes(times_s, seqs):
@@ -186,7 +271,7 @@ class RerunSink:
         leaf = path.rsplit("/", 1)[-1]
         if path not in self._styled:
             self._styled.add(path)
-            self.rec.log(path, series_style(leaf, values.shape[1]), static=True)
+            self._static(path, series_style(leaf, values.shape[1]))
         self.rec.send_columns(path, indexes=self._indexes(times_s, seqs),
                               columns=rr.Scalars.columns(scalars=values))
 
@@ -205,7 +290,7 @@ class RerunSink:
         self.rec.log(path, rr.TextLog(text, level=_LEVELS.get(level, rr.TextLogLevel.INFO)))
 
     def static_transform(self, path: str, translation, quat_xyzw) -> None:
-        self.rec.log(path, rr.Transform3D(translation=translation, quaternion=quat_xyzw), static=True)
+        self._static(path, rr.Transform3D(translation=translation, quaternion=quat_xyzw))
 
     def geometry(self, path: str, geom) -> None:
         """geom: a core.GeomSpec (shape, size, pos, quat_xyzw, rgba), logged once, statically."""
@@ -223,11 +308,11 @@ class RerunSink:
             arch = rr.Boxes3D(half_sizes=[geom.size[:3]], colors=[color], fill_mode="solid")
         else:
             return
-        self.rec.log(path, rr.Transform3D(translation=geom.pos, quaternion=geom.quat_xyzw), static=True)
-        self.rec.log(path, arch, static=True)
+        self._static(path, rr.Transform3D(translation=geom.pos, quaternion=geom.quat_xyzw), 0)
+        self._static(path, arch, 1)
 
     def document(self, path: str, text: str) -> None:
-        self.rec.log(path, rr.TextDocument(text, media_type=rr.MediaType.TEXT), static=True)
+        self._static(path, rr.TextDocument(text, media_type=rr.MediaType.TEXT))
 
     def flush(self) -> None:
         self.rec.flush()
