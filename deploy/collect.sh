@@ -3,6 +3,7 @@
 #   deploy/collect.sh PRESET [SAMPLERS=1] [ARMS=256] [extra collector flags...]
 # e.g. deploy/collect.sh fixed_0kg 1 256   -> data/fixed_0kg (15625 postures)
 # Resumes when data/PRESET already holds part of the dataset. AHL_RECORD=FILE.rrd records sampler s0.
+# Data: ${AHL_DATA_DIR:-data}/PRESET; logs and PID files: ${AHL_RUN_DIR:-runs/collect-PRESET}.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"

@@ -5,23 +5,24 @@
 # the mass/CoG presets of the payload estimation (cond_5kg_{x,y,z}, random_cog_0_5kg). A complete
 # dataset is checked and kept; a partial one is resumed. Every preset is collected even when the check
 # of another one (lab.datacheck) reports problems; those are listed at the end (exit status 1).
-# Logs: runs/datasets-PROFILE-PRESET.log.
+# Data: ${AHL_DATA_DIR:-data}/PROFILE/PRESET; logs: ${AHL_RUN_DIR:-runs}/datasets-PROFILE-PRESET.log.
 set -uo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PROFILE=ur5
 if [ "${1:-}" = "--profile" ]; then PROFILE="${2:?--profile ideal|ur5}"; shift 2; fi
-export AHL_PROFILE="$PROFILE" AHL_DATA_DIR="$ROOT/data/$PROFILE" AHL_HUB_PORT="${AHL_HUB_PORT:-7491}"
-mkdir -p "$ROOT/runs"
+RUNS="${AHL_RUN_DIR:-$ROOT/runs}"
+export AHL_PROFILE="$PROFILE" AHL_DATA_DIR="${AHL_DATA_DIR:-$ROOT/data}/$PROFILE" AHL_HUB_PORT="${AHL_HUB_PORT:-7491}"
+mkdir -p "$RUNS"
 failed=()
 for preset in fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg \
               uniform_0kg uniform_1kg uniform_3kg uniform_5kg \
               cond_5kg_x cond_5kg_y cond_5kg_z random_cog_0_5kg; do
-  log="$ROOT/runs/datasets-$PROFILE-$preset.log"
+  log="$RUNS/datasets-$PROFILE-$preset.log"
   echo "[$PROFILE] $preset" >&2
-  AHL_RUN_DIR="$ROOT/runs/datasets-$PROFILE-$preset" \
+  AHL_RUN_DIR="$RUNS/datasets-$PROFILE-$preset" \
     bash "$ROOT/deploy/collect.sh" "$preset" "${1:-1}" "${2:-256}" > "$log" 2>&1 || failed+=("$preset")
 done
 if [ ${#failed[@]} -gt 0 ]; then
-  echo "[$PROFILE] collection failed or lab.datacheck reported problems: ${failed[*]} (see runs/datasets-$PROFILE-<preset>.log)" >&2
+  echo "[$PROFILE] collection failed or lab.datacheck reported problems: ${failed[*]} (see $RUNS/datasets-$PROFILE-<preset>.log)" >&2
   exit 1
 fi
