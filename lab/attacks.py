@@ -159,10 +159,13 @@ def query_garbage(session, key: str, n: int, seed: int, window: int = 64, timeou
     return errors[0]
 
 
-def fuzz_collector(session, progress_watch, sid: str, n: int, seed: int, batch: int = 200, timeout_s: float = 30.0) -> int:
+def fuzz_collector(session, progress_watch, sid: str, n: int, seed: int, batch: int = 200, timeout_s: float = 30.0,
+                   samples_key: bytes | None = None) -> int:
     """Malformed SAMPLES messages (one sample each: malformed, or well-formed but not of the
     collector's job) to a collector that has joined fake sampler sid; in batches, each waited for
-    until counted. Returns how many the collector rejected."""
+    until counted. samples_key: the key of the job the fake sampler took, so that the messages get
+    past the collector's authentication to its decoder (None: unsigned, refused before it). Returns
+    how many the collector rejected."""
     pub = session.declare_publisher(keys.sampler_samples(sid), congestion_control=zenoh.CongestionControl.BLOCK)
     deadline = time.monotonic() + timeout_s
     while not pub.matching_status.matching:
@@ -174,7 +177,7 @@ def fuzz_collector(session, progress_watch, sid: str, n: int, seed: int, batch: 
     it = stream(Kind.SAMPLES, 1, n, seed, any_k=True)
     while sent < n:
         for _, raw in (next(it) for _ in range(min(batch, n - sent))):
-            pub.put(raw)
+            pub.put(raw, attachment=None if samples_key is None else codec.samples_mac(samples_key, raw))
             sent += 1
         progress_watch.wait(lambda p: p["rejected_total"] >= base + sent, timeout_s=timeout_s)
     pub.undeclare()
@@ -314,16 +317,17 @@ class FakeSampler(_Closing):
 
 class RogueSampleReplier(_Closing):
     """Listens to a sampler stack's assignments and answers every posture first, as the stack
-    would (same posture, payload, id and job token: all of it is on the wire), with its own static
-    torque: tau as the nominal model says, tau_static = tau_static_nm. The collector takes the first
-    answer for a posture; `ahl-data check` must then fail on the rows."""
+    would (same posture, payload, id and job token: all of it is on the wire): tau_static as the
+    nominal model says (or tau_static_nm on every joint), tau = the nominal static torque +
+    tau_offset_nm. It cannot sign its answers with the job's key (the key is never on a key it can
+    read), so the collector refuses every one (counted ``forged``)."""
 
-    def __init__(self, session, sampler_id: str, tau_static_nm: float = 1234.5):
+    def __init__(self, session, sampler_id: str, tau_static_nm: float | None = 1234.5, tau_offset_nm=(0.0,) * 6):
         from shared.ur5 import dh
         self.answered = 0
         self._pub = session.declare_publisher(keys.sampler_samples(sampler_id), congestion_control=zenoh.CongestionControl.BLOCK)
         self._queue, self._stop = [], threading.Event()
-        self._dh, self._value = dh, tau_static_nm
+        self._dh, self._value, self._offset = dh, tau_static_nm, np.asarray(tau_offset_nm, float)
         self._sub = session.declare_subscriber(keys.sampler_assign(sampler_id), lambda s: self._queue.append(s.payload.to_bytes()))
         self._thread = threading.Thread(target=self._work, daemon=True)   # no Zenoh calls in a callback
         self._thread.start()
@@ -346,7 +350,8 @@ class RogueSampleReplier(_Closing):
                 meta[:, codec.META_TOKEN] = msg["meta"][:, codec.META_TOKEN]
                 meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = 100, 1
                 meta[:, codec.META_SAMPLE_APPROACH] = msg["meta"][:, codec.META_ASSIGN_APPROACH]
-                self._pub.put(codec.encode(Kind.SAMPLES, 1, 0.0, msg["q"], tau, np.full((n, 6), self._value), pay, meta,
+                static = tau if self._value is None else np.full((n, 6), self._value)
+                self._pub.put(codec.encode(Kind.SAMPLES, 1, 0.0, msg["q"], tau + self._offset, static, pay, meta,
                                            np.full((n, 6), -1.0)))
                 self.answered += n
 

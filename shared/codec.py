@@ -17,6 +17,8 @@ kind, K or length, infinities, and NaN except where a kind allows a whole NaN ro
 alone" / "hold the current posture"). It raises CodecError with a message that says which.
 """
 import enum
+import hashlib
+import hmac
 import struct
 from dataclasses import dataclass
 
@@ -84,6 +86,20 @@ INFO_PAYLOAD_KG, INFO_HOLDING, INFO_MODEL_VERSION, INFO_PAYLOAD_ESTIMATE, INFO_I
 # ASSIGN.meta and SAMPLES.meta columns.
 META_POSTURE_ID, META_TOKEN, META_SETTLE_TICKS, META_SETTLED = 0, 1, 2, 3
 META_ASSIGN_APPROACH, META_SAMPLE_APPROACH = 2, 4
+
+# SAMPLES are authenticated: the collector hands each sampler a random key in its job query (a
+# query reaches only the queryables it asks, never a subscriber), and the sampler attaches
+# HMAC-SHA256(key, message) to every SAMPLES message. Whoever only reads the assignments (the token
+# is on the wire) cannot answer for the sampler.
+SAMPLES_KEY_BYTES = 16
+
+
+def samples_mac(key: bytes, raw: bytes) -> bytes:
+    return hmac.new(key, raw, hashlib.sha256).digest()
+
+
+def samples_mac_ok(key: bytes, raw: bytes, mac: bytes | None) -> bool:
+    return mac is not None and hmac.compare_digest(samples_mac(key, raw), bytes(mac))
 
 
 def braked(status: np.ndarray) -> np.ndarray:

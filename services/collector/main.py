@@ -1,8 +1,12 @@
 """Collector service: hands postures to sampler stacks and writes the samples they return into a dataset.
 
 Samplers (lockstep simulators, liveliness ``ahl/*/alive/sampler``) are joined when they appear: the
-collector checks that each simulates the dataset's robot, gives it the job (a token and the settle
-rule, acknowledged before any assignment) and keeps it filled up to its capacity. A sampler decides
+collector checks that each simulates the dataset's robot, gives it the job (a token, the settle
+rule and a key of its own, acknowledged before any assignment) and keeps it filled up to its
+capacity. Samples count only from the sampler a posture was assigned to, proven by the HMAC of the
+job's key on every SAMPLES message (shared.codec.samples_mac: the key travels in the job query,
+which no subscriber sees; a job answered by two sessions is refused), and only for the assigned
+posture, payload and approach. A sampler decides
 equilibrium itself, on every tick, and answers with finished samples (services/sim/sampling.py), so
 nothing here can change a row: not its speed, not a stall, not a restart. A sampler that disappears
 has the postures it held put back at the front of the queue; a posture not answered within
@@ -35,6 +39,9 @@ from shared.ur5.description import compatibility
 
 SERVICE = "collector"
 IDLE_WAIT_S = 0.01
+# A sample's measured posture lies within the settle tolerance of its assigned one (measured on ur5,
+# two-sided: at most 1e-4 rad); anything farther is not the posture that was asked for.
+POSTURE_TOL_RAD = 0.01
 
 
 @dataclass
@@ -46,6 +53,8 @@ class Sampler:
     period_s: float
     sub: object
     pub: object
+    key: bytes          # the job's samples key: its SAMPLES carry HMAC(key, message)
+    replier: str = ""   # the Zenoh id of the session that took the job
     samples: int = 0
 
     def close(self):
@@ -106,6 +115,7 @@ class Collector(Service):
         self.token = int.from_bytes(os.urandom(6), "little") | 1     # this run's job: 1..2^48
         self.dir = Path(cfg.dataset_dir)
         self.robot = None     # the robot description every sampler must share (the manifest's "robot")
+        self.attachment = None  # the attachment scenario every sampler must share ("" = none; the manifest's)
         done = self._resume()
         self.work = WorkQueue(range(self.total), done)
         self.resumed = len(done)
@@ -117,7 +127,7 @@ class Collector(Service):
         self.complete = False
         self._working = False
         self.counters.update(samples=0, unsettled=0, requeued=0, timed_out=0, duplicates=0, refused=0, joins=0,
-                             losses=0, robot_mismatch=0)
+                             losses=0, robot_mismatch=0, forged=0, job_conflicts=0)
         self.started = time.monotonic()
         self.pub_progress = self.declare(session.declare_publisher(keys.collector_progress()))
         self.declare(session.liveliness().declare_subscriber(keys.alive_all("sampler"), self._on_liveliness,
@@ -129,13 +139,14 @@ class Collector(Service):
 
     def _write_manifest(self, complete: bool, **extra) -> None:
         write_manifest(self.dir, self.manifest_config(), self.cfg.seed,
-                       extra={"complete": complete, "total": self.total, "robot": self.robot, **extra})
+                       extra={"complete": complete, "total": self.total, "robot": self.robot,
+                              "attachment": self.attachment, **extra})
 
     def _resume(self) -> set:
         if not shard_paths(self.dir):
             return set()
         manifest = read_manifest(self.dir)
-        self.robot = manifest.get("robot")
+        self.robot, self.attachment = manifest.get("robot"), manifest.get("attachment")
         old = CollectorConfig(**{k: (tuple(v) if isinstance(v, list) else v) for k, v in manifest.get("config", {}).items()
                                  if k in CollectorConfig.__dataclass_fields__})
         diff = {k: (v, self.cfg.identity()[k]) for k, v in old.identity().items() if v != self.cfg.identity()[k]}
@@ -167,6 +178,23 @@ class Collector(Service):
                 return d
         return None
 
+    def _job_acks(self, sid: str, job: bytes, timeout_s: float = 5.0) -> list[tuple[str, dict]]:
+        """(replier id, acknowledgement) of every session that answered the job query of sid."""
+        acks = []
+        for reply in self.session.get(keys.sampler_job(sid), payload=job, target=zenoh.QueryTarget.ALL,
+                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s):
+            rid = getattr(reply, "replier_id", None)
+            who = "" if rid is None else str(rid.zid)
+            if reply.ok is None:
+                self.log.warning("job of %s: %s", sid, reply.err.payload.to_bytes().decode(errors="replace"))
+                continue
+            try:
+                ack = json.loads(reply.ok.payload.to_bytes())
+            except ValueError:
+                ack = None
+            acks.append((who, ack if isinstance(ack, dict) else None))
+        return acks
+
     def join(self, key: str) -> None:
         try:
             sid = keys.sampler_of(key)
@@ -184,23 +212,37 @@ class Collector(Service):
             self.counters["robot_mismatch"] += 1
             self.log.error("sampler %s refused: %s", sid, problem)
             return
-        ack = self._query_json(keys.sampler_job(sid), json.dumps(
-            {"token": self.token, "settle_rule": as_dict(self.rule)}).encode())
+        key = os.urandom(codec.SAMPLES_KEY_BYTES)
+        acks = self._job_acks(sid, json.dumps({"token": self.token, "settle_rule": as_dict(self.rule),
+                                                "samples_key": key.hex()}).encode())
+        if len(acks) > 1:
+            # Two sessions took the job (a rogue beside the sampler): both hold the key, neither is used.
+            self.counters["job_conflicts"] += 1
+            self.log.error("sampler %s refused: %d sessions answered its job (%s)", sid, len(acks),
+                           ", ".join(who for who, _ in acks))
+            return
+        replier, ack = acks[0] if acks else ("", None)
         if ack is None or ack.get("token") != self.token or not isinstance(ack.get("capacity"), int) \
                 or not 1 <= ack["capacity"] <= codec.MAX_ARMS:
             self.log.error("sampler %s refused: it did not take the job (%s)", sid, ack)
             return
+        attachment = ack.get("attachment", "")
+        if self.attachment is not None and attachment != self.attachment:
+            self.counters["robot_mismatch"] += 1
+            self.log.error("sampler %s refused: it carries attachment %r, the dataset %r", sid, attachment,
+                           self.attachment)
+            return
         if self.robot is None:
-            self.robot = robot
+            self.robot, self.attachment = robot, attachment
             self._write_manifest(complete=False)
         sub = self.session.declare_subscriber(keys.sampler_samples(sid), lambda s, sid=sid: self.events.put(
-            ("samples", sid, s.payload.to_bytes())))
+            ("samples", sid, (s.payload.to_bytes(), None if s.attachment is None else s.attachment.to_bytes()))))
         # DROP, not BLOCK: across hosts a put towards a dead link (cable pulled) blocks the router's
         # receive from the collector, and every other sampler's work with it, until the dead host is
         # dropped; a dropped assignment comes back after assign_timeout_s like any unanswered one.
         pub = self.session.declare_publisher(keys.sampler_assign(sid), congestion_control=zenoh.CongestionControl.DROP)
         self.samplers[sid] = Sampler(sid, ack["capacity"], ack.get("arms", 0), float(ack.get("control_period_s", 0.002)),
-                                     sub, pub)
+                                     sub, pub, key, replier)
         self.counters["joins"] += 1
         self.log.info("sampler joined: %s (%s arms, capacity %d)", sid, ack.get("arms"), ack["capacity"])
         self.feed()
@@ -243,9 +285,15 @@ class Collector(Service):
             meta[:, codec.META_ASSIGN_APPROACH] = self.approach_plan[ids]
             smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], pay, meta))
 
-    def on_samples(self, sid: str, raw: bytes) -> None:
+    def on_samples(self, sid: str, message: tuple[bytes, bytes | None]) -> None:
         smp = self.samplers.get(sid)
         if smp is None:
+            return
+        raw, mac = message
+        if not codec.samples_mac_ok(smp.key, raw, mac):
+            self.counters["forged"] += 1
+            self.rejections.reject(f"samples/{sid}", "not signed with the job's key: not from the sampler that "
+                                   "took the job")
             return
         try:
             msg = codec.decode(raw, Kind.SAMPLES)
@@ -260,6 +308,7 @@ class Collector(Service):
                 continue
             pid = int(pid_f)
             if pid != pid_f or not 0 <= pid < self.total or \
+                    not np.abs(msg["q"][i] - self.q_plan[pid]).max() <= POSTURE_TOL_RAD or \
                     not np.array_equal(msg["payload"][i, :4], self.payload_plan[pid]) or \
                     meta[i, codec.META_SAMPLE_APPROACH] != self.approach_plan[pid] or \
                     not self._band_ok(msg["band"][i]):

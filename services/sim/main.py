@@ -149,6 +149,7 @@ class SimService(Service):
                 keys.collector_alive(), lambda s: self.commands.put(("collector", s.kind == zenoh.SampleKind.PUT))))
         self.seq = 0
         self._samples_seq = 0
+        self._samples_key: bytes | None = None   # the job's key: SAMPLES carry its HMAC (shared.codec)
         self._published_at = time.monotonic()
 
     def announce(self) -> None:
@@ -228,6 +229,7 @@ class SimService(Service):
                     if not item and self.episodes is not None:
                         n = self.episodes.abort()
                         self.episodes.token = 0
+                        self._samples_key = None
                         self.counters["aborted"] += n
                         self.log.info("the collector is gone at tick %d: %d assigned postures dropped", self.seq, n)
                 else:
@@ -265,11 +267,17 @@ class SimService(Service):
             if not isinstance(token, int) or isinstance(token, bool) or not 0 < token < 2 ** 52:
                 raise ValueError(f"token must be an integer in 1..2^52, got {token!r}")
             rule = SettleRule.from_json(job.get("settle_rule", {}))
+            key = job.get("samples_key")
+            if key is not None and not (isinstance(key, str) and len(key) == 2 * codec.SAMPLES_KEY_BYTES
+                                        and all(c in "0123456789abcdef" for c in key)):
+                raise ValueError(f"samples_key must be {2 * codec.SAMPLES_KEY_BYTES} lowercase hex digits")
+            self._samples_key = None if key is None else bytes.fromhex(key)
             if self.episodes.set_job(token, rule):
                 self.counters["jobs"] += 1
                 self.log.info("sampling job %d at tick %d: %s", token, self.seq, rule)
             ack = {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
-                   "control_period_s": self.cfg.control_period_s, "robot_hash": json.loads(self.robot_json)["hash"]}
+                   "control_period_s": self.cfg.control_period_s, "robot_hash": json.loads(self.robot_json)["hash"],
+                   "attachment": self.cfg.scenario}
             query.reply(query.key_expr, json.dumps(ack).encode())
         except (ValueError, TypeError) as e:
             self.rejections.reject("job", e)
@@ -316,8 +324,10 @@ class SimService(Service):
             meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
             meta[:, codec.META_SAMPLE_APPROACH] = fin.approach
             self._samples_seq += 1
-            self.pub_samples.put(codec.encode(Kind.SAMPLES, self._samples_seq, self.sim.sim_time_s, fin.q, fin.tau,
-                                              static, pay, meta, fin.band))
+            raw = codec.encode(Kind.SAMPLES, self._samples_seq, self.sim.sim_time_s, fin.q, fin.tau, static, pay,
+                               meta, fin.band)
+            key = self._samples_key
+            self.pub_samples.put(raw, attachment=None if key is None else codec.samples_mac(key, raw))
             self.counters["samples"] += len(fin)
 
     def _on_torques(self, batch: list[bytes]) -> None:

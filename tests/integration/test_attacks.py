@@ -5,7 +5,8 @@ the counts: ``python -m benchmarks.attack_suite`` (AHL_ATTACK_SCALE=10). Each te
  1 bad JSON on the model metadata        2 a rogue model server (unsigned model)
  3 large static-torque queries at 500 Hz 4 a target with seq 2^64 - 1 to the recorder
  5 an invalid sampler id token           6 a malformed flood (stale/fresh flapping)
- 7 rogue static torques in the rows      8 a fake sampler holding postures
+ 7 forged rows (rogue static torques; tau
+   5 Nm off on J2), answered first         8 a fake sampler holding postures
  9 the Rerun viewer binary outliving the recorder
 10 a flood of predict queries, postures outside the joint limits, answers beyond the actuator limits
 12 TORQUE commands beyond the motor limits (1e308 Nm)
@@ -42,6 +43,7 @@ from lab.fixtures import (
 )
 from lab.harness import StatsWatch, free_port, start_stack
 from shared import codec, keys
+from shared import dataset as ds
 from shared.codec import Kind
 from shared.model_client import encode_request
 from shared.stack_client import StackClient, wait_alive
@@ -331,16 +333,25 @@ def test_invalid_token_and_a_fake_sampler_do_not_stall_the_collector(services, s
 
 
 # --- 7: rogue static torques in the rows -------------------------------------------------------------
-def test_rows_with_rogue_static_torques_fail_the_data_check(services, session, tmp_path):
-    with RogueSampleReplier(session, "rg", tau_static_nm=1234.5) as rogue:
-        start_stack(services, session, "rg", "--arms", "2")
+@pytest.mark.parametrize("forged", ["static_1234", "tau_plus_5nm_j2"])
+def test_forged_rows_are_never_recorded(services, session, tmp_path, forged):
+    """7: a stranger who reads the assignments answers every posture first, as the stack would
+    (rogue static torques; or the nominal static torque with tau 5 Nm off on J2): the collector
+    takes none of it, the dataset is the simulator's own and passes the check."""
+    sid = "rg"
+    rogue_args = {"static_1234": dict(tau_static_nm=1234.5),
+                  "tau_plus_5nm_j2": dict(tau_static_nm=None, tau_offset_nm=(0, 5.0, 0, 0, 0, 0))}[forged]
+    with RogueSampleReplier(session, sid, **rogue_args) as rogue:
+        start_stack(services, session, sid, "--arms", "2")
         out = tmp_path / "ds"
         col = services("services.collector", "--dataset-dir", out, "--generator", "uniform", "--count",
                        str(20 * SCALE), "--progress-period-s", "0", name="collector")
         assert col.proc.wait(120) == 0, col.output()[-3000:]
+    final = ds.read_manifest(out)["collector"]            # its counters at the end
+    assert rogue.answered > 0 and final["forged"] >= 1 and final["complete"]
     r = check(out)
-    assert rogue.answered > 0 and not r["ok"] and r["tau_static_off_rows"] > 0
-    assert any("tau_static off their measured tau" in p for p in r["problems"]), r["problems"]
+    assert r["ok"] and r["rows"] == 20 * SCALE and r["tau_static_off_rows"] == 0, r["problems"]
+    assert (ds.read_dataset(out)["sampler"] == sid).all()
 
 
 # --- 9: the viewer binary ends with the recorder -------------------------------------------------------

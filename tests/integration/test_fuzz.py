@@ -77,7 +77,8 @@ def test_collector_rejects_every_malformed_state(services, session, tmp_path):
     col = services("services.collector", "--dataset-dir", str(tmp_path / "ds"), "--generator", "uniform",
                    "--count", "10", "--progress-period-s", "0.05", "--log-level", "ERROR", name="collector")
     progress.wait(lambda p: sid in p["per_sampler"], timeout_s=30)
-    rejected = fuzz_collector(session, progress, sid, COUNT, SEED + 20)
+    # Signed with the job's key, as the sampler that took the job: the collector's decoder gets them.
+    rejected = fuzz_collector(session, progress, sid, COUNT, SEED + 20, samples_key=bytes.fromhex(jobs[0]["samples_key"]))
     final = progress.wait(lambda p: p["rejected_total"] >= COUNT)
     print(f"fuzz: collector rejected {rejected} of {COUNT} malformed states")
     assert rejected == COUNT and final["rejected_total"] == COUNT
