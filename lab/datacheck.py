@@ -15,6 +15,15 @@ the gain error times |tau_static|, one quantisation step and six standard deviat
 noise (of a synthetic dataset: of the noise it was made with). A row beyond that was not measured where its static torque says (e.g. a static-torque reply
 that did not come from the simulator that measured the row).
 
+Plausibility (rows that were not measured by the manifest's robot): tau_static must be the static
+torque of the manifest's arm at the row's posture and payload (shared.ur5.dh, within
+``MODEL_TOL_NM``; not checked where the manifest names an attachment, whose forces the simulator
+adds); no two rows of different postures may carry the same torque vector; on a robot whose torque
+sensing has noise, tau - tau_static may not be the same on every row; and on a two-sided dataset
+(each row the centre of its friction band) the mean of tau less what the sensing reports of the
+static torque may not exceed ``CENTRE_BIAS_SHARE`` of the joint's friction (measured on ur5:
+|mean| <= 0.004 Nm over 2000 rows): rows offset by a constant (a forged +5 Nm on J2) fail.
+
 Unreadable shards (a truncated or corrupt parquet file) are reported by name, and the other checks
 run on the readable ones. ``--repair`` moves them into ``<dataset>/quarantine/``: the same collector
 command then resumes and collects their rows again.
@@ -47,6 +56,9 @@ WORKSPACE_TOL_RAD = 2e-3
 TAU_STATIC_TOL_NM = 0.05   # see the module docstring
 QUARANTINE_DIR = "quarantine"
 NOISE_SIGMAS = 6.0
+MODEL_TOL_NM = 1e-4        # MuJoCo's static torque against the DH model: 1e-13 Nm measured
+CENTRE_BIAS_SHARE = 0.1    # two-sided: |mean(tau - sensed static)| <= this x the joint's friction + tolerance
+MIN_ROWS_FOR_STATISTICS = 20
 
 
 def _per_joint(v, signed: bool = False) -> np.ndarray:
@@ -80,6 +92,83 @@ def profile_allowance(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
     friction = np.maximum.reduce([get("coulomb_nm"), get("stiction_nm"), get("frictionloss_nm")])
     fixed = friction + get("torque_offset_nm") + get("torque_quantum_nm") + NOISE_SIGMAS * get("torque_noise_std_nm")
     return fixed[None, :] + get("torque_gain_error")[None, :] * np.abs(tau_static)
+
+
+def _friction(robot: dict | None) -> np.ndarray:
+    get = _profile_fields(robot)
+    if get is None:
+        return np.zeros(6)
+    return np.maximum.reduce([get("coulomb_nm"), get("stiction_nm"), get("frictionloss_nm")])
+
+
+def _noise_std(robot: dict | None) -> np.ndarray:
+    get = _profile_fields(robot)
+    return np.zeros(6) if get is None else get("torque_noise_std_nm")
+
+
+def model_static(robot: dict | None, q: np.ndarray, payload_kg: np.ndarray, cog_m: np.ndarray) -> np.ndarray | None:
+    """(N, 6) the static torque of the manifest's arm at the rows' postures and payloads, or None
+    when the manifest's arm is not the UR5 this project models (nothing to compare with)."""
+    from shared.ur5 import description, dh
+    if not isinstance(robot, dict) or robot.get("arm_hash") != description.describe(None)["arm_hash"]:
+        return None
+    out = np.empty_like(q)
+    cogs, which = np.unique(cog_m, axis=0, return_inverse=True)
+    for i, cog in enumerate(cogs):
+        rows = np.flatnonzero(which.reshape(-1) == i)
+        out[rows] = dh.static_torque(q[rows], payload_kg[rows], cog)
+    return out
+
+
+def plausibility_problems(manifest: dict, data: dict, settled: np.ndarray, two_sided: bool) -> tuple[list[str], dict]:
+    """What says the rows were not measured by the manifest's robot (see the module docstring), and
+    the figures the report carries."""
+    robot = manifest.get("robot")
+    q, tau, static = get_q(data), get_tau(data), get_tau_static(data)
+    problems, report = [], {}
+    attachment = manifest.get("attachment")
+    expected = None if attachment else model_static(
+        robot, q, np.asarray(data["payload_kg"], float),
+        np.stack([np.asarray(data[c], float) for c in ds.COG_COLUMNS], axis=1))
+    if expected is None:
+        report["tau_static_model"] = f"not checked (attachment {attachment!r})" if attachment else \
+            "not checked (the manifest's arm is not the modelled UR5)"
+    else:
+        off = np.abs(static - expected).max(axis=1) > MODEL_TOL_NM
+        report["tau_static_model_off_rows"] = int(off.sum())
+        report["tau_static_model"] = "checked"
+        if off.any():
+            r = int(np.flatnonzero(off)[0])
+            problems.append(f"{int(off.sum())} rows' tau_static is not the static torque of the manifest's robot at "
+                            f"their posture and payload (e.g. posture {int(data['posture_id'][r])}: "
+                            f"{np.round(static[r], 3).tolist()} against {np.round(expected[r], 3).tolist()} Nm)")
+    _, first, counts = np.unique(tau, axis=0, return_index=True, return_counts=True)
+    repeated = counts > 1
+    if repeated.any():
+        same_q = [np.unique(q[(tau == tau[i]).all(axis=1)], axis=0).shape[0] > 1 for i in first[repeated]]
+        n_same = int(sum(c for c, s in zip(counts[repeated], same_q) if s))
+        report["identical_torque_rows"] = n_same
+        if n_same:
+            problems.append(f"{n_same} rows of different postures carry the very same torque vector: not measured")
+    err = (tau - static)[settled]
+    noisy = _noise_std(robot) > 0
+    if len(err) >= MIN_ROWS_FOR_STATISTICS and noisy.any():
+        constant = noisy & (np.ptp(err, axis=0) < 1e-9)
+        if constant.any():
+            problems.append(f"tau - tau_static is the same on every settled row on joints "
+                            f"{(np.flatnonzero(constant) + 1).tolist()}, on a robot whose torque sensing has noise: "
+                            f"not measured")
+    if two_sided and settled.sum() >= MIN_ROWS_FOR_STATISTICS:
+        centre = (tau - sensed_static(robot, static))[settled].mean(axis=0)
+        bound = TAU_STATIC_TOL_NM + CENTRE_BIAS_SHARE * _friction(robot)
+        report["centre_bias_nm"] = centre.round(4).tolist()
+        far = np.abs(centre) > bound
+        if far.any():
+            j = int(np.argmax(np.abs(centre) - bound))
+            problems.append(f"the rows sit {centre[j]:+.3f} Nm off the centre of the friction band on joint {j + 1} "
+                            f"on average (a two-sided dataset: at most {bound[j]:.3f} Nm): a constant offset, not "
+                            f"a measurement")
+    return problems, report
 
 
 def sensed_static(robot: dict | None, tau_static: np.ndarray) -> np.ndarray:
@@ -176,6 +265,8 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
                         f"{int(ids[settled][r])} joint {j + 1}: tau {tau[settled][r, j]:.4f}, tau_static "
                         f"{static[settled][r, j]:.4f} Nm: these static torques were not computed where the rows "
                         f"were measured")
+    implausible, plausibility = plausibility_problems(manifest, data, settled, two_sided)
+    problems += implausible
     settle = data["settle_s"]
     report = {
         "path": str(path), "rows": int(len(ids)), "total": total, "ok": not problems, "problems": problems,
@@ -195,7 +286,7 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
         "band_half_width_median_nm": np.median(band, axis=0).round(4).tolist() if two_sided and len(band) else None,
         "tau_min_nm": tau.min(axis=0).round(3).tolist(), "tau_max_nm": tau.max(axis=0).round(3).tolist(),
         "payload_kg": [float(data["payload_kg"].min()), float(data["payload_kg"].max())],
-        "unreadable_shards": [str(p) for p, _ in bad_shards], "quarantined": moved,
+        "unreadable_shards": [str(p) for p, _ in bad_shards], "quarantined": moved, **plausibility,
     }
     return report
 

@@ -45,9 +45,9 @@ def test_rogue_static_torques_fail_the_check(dataset, capsys):
 
 
 def test_the_tolerance_is_an_option_and_unsettled_rows_do_not_count(dataset):
-    # 0.08 Nm off on joint 2 of five rows: beyond the 0.05 Nm default, within 0.1 Nm.
+    # measured 0.08 Nm off on joint 2 of five rows: beyond the 0.05 Nm default, within 0.1 Nm.
     def shift(t):
-        t["tau_static2"] = [v + (0.08 if i < 5 else 0.0) for i, v in enumerate(t["tau_static2"])]
+        t["tau2"] = [v + (0.08 if i < 5 else 0.0) for i, v in enumerate(t["tau2"])]
     _rewrite(dataset, shift)
     assert TAU_STATIC_TOL_NM == 0.05
     assert check(dataset)["tau_static_off_rows"] == 15          # 5 rows in each of the 3 shards
@@ -132,3 +132,61 @@ def test_the_friction_side_bias_takes_the_sensing_out(dataset):
     r = check(dataset)
     np.testing.assert_allclose(r["friction_side_bias_nm"], 0.0, atol=1e-9)      # the band's centre
     assert abs(r["gravity_side_bias_nm"][2]) > 0.01                            # the sensing, not friction
+
+
+def _ur5_two_sided(path):
+    """The manifest of a two-sided dataset of the ur5 profile (the rows stay the synthetic ones)."""
+    from lab.fixtures import robot_of
+    m = json.loads((path / ds.MANIFEST_NAME).read_text())
+    m["robot"], m["config"]["sides"] = robot_of("ur5"), 2
+    (path / ds.MANIFEST_NAME).write_text(json.dumps(m))
+
+
+def _centred(t, rng):
+    """Rows as a two-sided ur5 dataset has them: the sensed static torque, noise of the centre."""
+    from lab.datacheck import sensed_static
+    from lab.fixtures import robot_of
+    static = np.stack([t[c] for c in ds.TAU_STATIC_COLUMNS], axis=1)
+    tau = sensed_static(robot_of("ur5"), static) + 0.05 * rng.standard_normal(static.shape)
+    t.update({c: tau[:, j].tolist() for j, c in enumerate(ds.TAU_COLUMNS)})
+    t.update({c: [0.5] * len(t[c]) for c in ds.BAND_COLUMNS})
+
+
+def test_forged_rows_fail_the_plausibility_checks(dataset):
+    rng = np.random.default_rng(3)
+    _ur5_two_sided(dataset)
+    _rewrite(dataset, lambda t: _centred(t, rng))
+    r = check(dataset)
+    assert r["ok"], r["problems"]
+    assert r["tau_static_model"] == "checked" and r["tau_static_model_off_rows"] == 0
+    assert np.abs(r["centre_bias_nm"]).max() < 0.05
+    # Every row 5 Nm off on J2 (within the one-row tolerance of ur5's friction): a constant offset.
+    _rewrite(dataset, lambda t: t.update(tau2=(np.asarray(t["tau2"]) + 5.0).tolist()))
+    r = check(dataset)
+    assert not r["ok"] and r["tau_static_off_rows"] == 0
+    assert any("off the centre of the friction band on joint 2" in p for p in r["problems"]), r["problems"]
+    # The forger's own static torques: not the robot's.
+    _rewrite(dataset, lambda t: t.update(tau_static2=(np.asarray(t["tau_static2"]) + 0.3).tolist()))
+    assert any("not the static torque of the manifest's robot" in p for p in check(dataset)["problems"])
+
+
+def test_identical_torques_and_a_noiseless_residual_are_not_measurements(dataset):
+    _ur5_two_sided(dataset)
+    # tau = tau_static exactly on every row: on a robot with sensing noise no measurement does that.
+    r = check(dataset)
+    assert any("the same on every settled row" in p for p in r["problems"]), r["problems"]
+    # the same torque vector for every posture
+    _rewrite(dataset, lambda t: t.update({c: [1.5] * len(t[c]) for c in ds.TAU_COLUMNS}))
+    r = check(dataset)
+    assert r["identical_torque_rows"] == 60
+    assert any("the very same torque vector" in p for p in r["problems"])
+
+
+def test_an_attachment_dataset_is_not_compared_with_the_plain_arm(dataset):
+    _rewrite(dataset, lambda t: t.update(tau_static2=(np.asarray(t["tau_static2"]) + 0.01).tolist()))
+    assert any("not the static torque" in p for p in check(dataset)["problems"])
+    m = json.loads((dataset / ds.MANIFEST_NAME).read_text())
+    m["attachment"] = "hose"
+    (dataset / ds.MANIFEST_NAME).write_text(json.dumps(m))
+    r = check(dataset)
+    assert r["ok"] and r["tau_static_model"] == "not checked (attachment 'hose')"
