@@ -1,12 +1,18 @@
 """A client written from docs/protocol.md alone, against a real stack.
 
 It imports no project module: the keys, the message layout and the JSON fields below are typed in
-from the document (sections "Messages", "Keys", "Commands: seq and time", "Queries", "Stats").
+from the document (sections "Messages", "Keys", "Commands: seq and time", "Queries", "Stats"), and
+the stack is started as docs/deploy.md says (`deploy/ahl` with its environment variables: the hub's
+port, the run directory, the profile), on a port and in a directory of the test's own.
 """
 import json
+import os
+import socket
 import struct
+import subprocess
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,6 +45,31 @@ def decode(buf: bytes):
     return kind, seq, t, fields
 
 
+AHL = Path(__file__).resolve().parents[2] / "deploy" / "ahl"
+
+
+@pytest.fixture
+def deployed(tmp_path):
+    """A hub and one stack started with deploy/ahl, configured only by documented variables;
+    yields the hub endpoint (tcp/127.0.0.1:AHL_HUB_PORT); everything stopped after."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {**os.environ, "AHL_HUB_PORT": str(port), "AHL_RUN_DIR": str(tmp_path / "run"), "AHL_PROFILE": "ideal"}
+
+    def ahl(*args):
+        return subprocess.run(["bash", str(AHL), *args], env=env, capture_output=True, text=True, timeout=120)
+    try:
+        r = ahl("hub", "start")
+        assert r.returncode == 0, r.stderr
+        r = ahl("stack", "start", SID)
+        assert r.returncode == 0, r.stderr
+        yield f"tcp/127.0.0.1:{port}"
+    finally:
+        ahl("stop-all")
+        assert (tmp_path / "run" / "logs" / f"sim-{SID}.log").exists()   # the run directory as documented
+
+
 def session_for(endpoint: str) -> zenoh.Session:
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("peer"))
@@ -49,6 +80,7 @@ def session_for(endpoint: str) -> zenoh.Session:
 
 
 def wait_token(session, key: str, timeout_s: float = 60.0) -> None:
+    """docs/protocol.md, "Waiting for a token": one empty get proves nothing; ask again until it answers."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if any(r.ok is not None for r in session.liveliness().get(key, timeout=1.0)):
@@ -83,10 +115,8 @@ class Latest:
         raise TimeoutError("no matching message")
 
 
-def test_a_client_from_the_protocol_document(services, hub):
-    services("services.sim", "--sampler-id", SID, name="sim")
-    services("services.pid", "--sampler-id", SID, name="pid")
-    with session_for(hub) as s:
+def test_a_client_from_the_protocol_document(deployed):
+    with session_for(deployed) as s:
         wait_token(s, f"ahl/{SID}/alive/sim")
         wait_token(s, f"ahl/{SID}/alive/pid")
         states = Latest(s, f"ahl/{SID}/sim/state", keep=True)
