@@ -172,3 +172,27 @@ def rogue_artifact(model_dir, name="fixed_0kg", readout_scale=1.5, hidden=200, n
     if key_file is not None:
         trust.sign_artifact(js, key_file)
     return js
+
+
+# --- unannounced payloads (payload mode estimated) -----------------------------------------------
+def hold_band_rad(name: str) -> np.ndarray:
+    """(6,) how far from its target the PID leaves a joint at rest: 1 mrad on a rigid arm; with
+    friction its integral deadband plus the hop of a break-away, 2 (tau_s - tau_c) / Kp (a wrist of
+    ur5: 1 + 1.1 mrad; J1-J3 0.2 + 0.15 mrad)."""
+    from shared.ur5.profiles import profile
+    prof = profile(name)
+    if not prof.has_friction:
+        return np.full(6, 1e-3)
+    kp = np.asarray(prof.pid_gains()[0])
+    hop = 2 * (np.asarray(prof.stiction_nm) - np.asarray(prof.coulomb_nm)) / kp
+    return np.asarray(prof.pid_integral_deadband_rad) + hop
+
+
+def random_payloads(n: int, seed: int) -> np.ndarray:
+    """(n, 4): mass uniform 0-5 kg, CoG uniform in the ball of 0.15 m; row 0 is 2 kg at (0.05, 0, 0.08) m."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    out = np.column_stack([rng.uniform(0, 5, n), d * 0.15 * rng.uniform(0, 1, (n, 1)) ** (1 / 3)])
+    out[0] = (2.0, 0.05, 0.0, 0.08)
+    return out

@@ -41,6 +41,10 @@ and it writes per-profile outputs (lab/handling/common.py lists the places).
       The results page from the JSONs in runs/experiments (lab/handling/results.py; no simulation):
       Table IV beside the paper's, Fig. 5, drift at rest, the friction experiment, the demo push, the
       attachments' summary; per section the command that writes its JSON, the model and the load.
+  python -m lab.handling payloads --profile P [--arms 48] [--seed 3]
+      Unannounced payloads under payload mode estimated, in process on the services' cores
+      (lab/handling/payloads.py): target updates and posture change from the payload, then a push.
+      Writes runs/experiments/payloads_P.json. Exit 1 when a payload moved a target or an arm.
   python -m lab.handling stability --profile P [--postures 100]
       In-process PID check of every scenario at random Table I postures on P.
 """
@@ -54,6 +58,7 @@ from lab.handling import thresholds
 from lab.handling.attachments import cmd_attachments, cmd_report, cmd_stability
 from lab.handling.common import add_profile_arg, cmd_models
 from lab.handling.friction import cmd_friction
+from lab.handling.payloads import cmd_payloads
 from lab.handling.measure import cmd_drift
 from lab.handling.results import cmd_results
 from lab.handling.sensitivity import cmd_fig5
@@ -109,6 +114,10 @@ def build_parser() -> argparse.ArgumentParser:
     dr.add_argument("--thresholds", type=floats, default=None, help="[Nm], 6 comma-separated (default: the settings')")
     dr.add_argument("--thresholds-file", default="", help="a thresholds JSON (e.g. models/table4/ur5/thresholds_0kg.json)")
     dr.add_argument("--out", type=Path, default=None, help="default runs/experiments/drift_<rule>_<profile>.json")
+    pl = sub.add_parser("payloads", help="unannounced payloads in payload mode estimated: absorbed without motion?")
+    pl.add_argument("--arms", type=int, default=48)
+    pl.add_argument("--seed", type=int, default=3)
+    pl.add_argument("--out", type=Path, default=None)
     st = sub.add_parser("stability", help="in-process PID check of every scenario at random postures")
     st.add_argument("--postures", type=int, default=100)
     st.add_argument("--seed", type=int, default=11)
@@ -145,7 +154,7 @@ def main(argv=None) -> int:
     import signal
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # run the finally blocks: stop the stacks
     return {"attachments": cmd_attachments, "fig5": cmd_fig5, "drift": cmd_drift, "models": cmd_models, "report": cmd_report,
-            "stability": cmd_stability, "friction": cmd_friction, "results": cmd_results}[a.cmd](a)
+            "stability": cmd_stability, "friction": cmd_friction, "results": cmd_results, "payloads": cmd_payloads}[a.cmd](a)
 
 
 if __name__ == "__main__":

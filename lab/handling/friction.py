@@ -33,6 +33,7 @@ from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
 from shared.codec import STATUS_PAYLOAD
+from shared.models import inertial_terms
 from shared.ur5 import dh
 
 
@@ -80,6 +81,7 @@ class GuidedArms:
                                 np.array([approach_velocity(int(m), approach_speed_radps) for m in masks]))
         self.tau = self.pid.on_state(self.sim.measured_q(), self.sim.qd.copy(), np.ones(k, bool), 0.0,
                                      self.sim.status()[:, STATUS_PAYLOAD])
+        self.target_updates = np.zeros(k, dtype=np.int64)   # per arm: ticks whose target changed
         self.guiding = False
         self.run(settle_s)
         self.guiding = True
@@ -99,8 +101,15 @@ class GuidedArms:
                                      self.sim.status()[:, STATUS_PAYLOAD])
         if self.guiding:
             qp = self.core.prediction_posture(q)
-            tau_hat = self.model.predict_torque(qp, np.full(self.k, self.payload_kg))
-            res = self.core.tick(q, qd, tau_meas, tau_hat, self.period)
+            before = self.core.target.copy()
+            if self.core.online is not None:   # payload mode estimated: at the payload in use, mass and CoG
+                tau_hat = self.model.predict_torque(qp, self.core.online.rows_in_use())
+                res = self.core.tick(q, qd, tau_meas, tau_hat, self.period,
+                                     terms=lambda x: inertial_terms(self.model, x))
+            else:
+                tau_hat = self.model.predict_torque(qp, np.full(self.k, self.payload_kg))
+                res = self.core.tick(q, qd, tau_meas, tau_hat, self.period)
+            self.target_updates += np.any(res.target != before, axis=1)
             self.pid.set_target(res.target)
 
     def run(self, seconds: float, force_fn=None, direction=(1.0, 0.0, 0.0), trace: Trace | None = None) -> None:

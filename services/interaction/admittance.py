@@ -70,6 +70,7 @@ class AdmittanceSettings:
     guided_joints: int = 6
     breakaway_rest_s: float = 0.05
     breakaway_window_s: float = 0.05
+    breakaway_starts: bool = True
 
     def __post_init__(self):
         for name in ("coulomb_nm", "viscous_nms_per_rad", "stiction_nm", "armature_kgm2", "kp_nm_per_rad",
@@ -126,6 +127,9 @@ class AdmittanceRule:
         self.rest_q = np.zeros((arms, N_JOINTS))
         self.rest_error = np.zeros((arms, N_JOINTS))
         self.unloaded = np.zeros(arms, bool)
+        # a rest after the payload decisions held the arm (a payload change being decided or
+        # absorbed) is not unloaded: its target stays untouched until it is guided or reset again
+        self.unload_armed = np.ones(arms, bool)
 
     def reset(self, arms_mask=None) -> None:
         m = slice(None) if arms_mask is None else np.asarray(arms_mask, bool)
@@ -138,6 +142,7 @@ class AdmittanceRule:
         self.qd_prev = None
         self.rest_s[m] = 0.0
         self.unloaded[m] = False
+        self.unload_armed[m] = True
 
     @property
     def guided(self) -> np.ndarray:
@@ -188,10 +193,13 @@ class AdmittanceRule:
         jjt = np.einsum("kij,klj->kil", jac, jac) + mu2 * np.eye(3)
         return np.einsum("kji,kj->ki", jac, np.linalg.solve(jjt, v[..., None])[..., 0])
 
-    def update(self, q, qd, error, thresholds, gain, target, dt_s) -> tuple[np.ndarray, np.ndarray]:
+    def update(self, q, qd, error, thresholds, gain, target, dt_s, held=None, start=None) -> tuple[np.ndarray, np.ndarray]:
         """New targets (K, 6) and the joints whose push moved them (K, 6 bool), from the measured
         q, qd, the torque error e = tau_hat - tau_meas, the thresholds T (K, 6), beta (6,) and the
-        current targets."""
+        current targets. held (K,) bool: arms the payload decisions hold (their error is a payload
+        being decided, or absorbed): not guided, and their next rest is not unloaded. start (K,)
+        bool: arms the payload decisions found pushed (at a rest, where no payload explains the
+        error): guided from now on their error over the band, moving or not."""
         q, qd, error = (np.asarray(a, float) for a in (q, qd, error))
         t = np.asarray(thresholds, float)
         self.observe(qd, dt_s)
@@ -210,7 +218,18 @@ class AdmittanceRule:
         raw = moving & (np.abs(error) > t) & (np.sign(qd) == np.sign(error)) & self.law_joints
         kept = moving & (e_g != 0) & (np.sign(qd) == np.sign(e_g))
         was = self.guided
-        pushed = np.where(was[:, None], kept | raw, raw | (kept & self.broke_away(moving, qd, dt_s) & self.law_joints))
+        # A payload put on the flange starts the arm exactly as a push does (its weight accelerates
+        # the arm before the measured torque shows it): where the payload decisions must tell the
+        # two apart (breakaway_starts off), the arm starts only from its raw error, which they see.
+        starts = kept & self.broke_away(moving, qd, dt_s) & self.law_joints if self.s.breakaway_starts else False
+        pushed = np.where(was[:, None], kept | raw, raw | starts)
+        if start is not None:
+            start = np.asarray(start, bool)
+            pushed[start] |= (e_g[start] != 0) & self.law_joints
+        if held is not None:
+            held = np.asarray(held, bool)
+            pushed[held] = False
+            self.unload_armed &= ~held
         self.guided_s = np.where(pushed.any(axis=1), self.s.guided_hold_s, np.maximum(self.guided_s - dt_s, 0.0))
         guided = self.guided
         new = np.array(target, float, copy=True)
@@ -232,6 +251,7 @@ class AdmittanceRule:
             qd_star = self.joint_velocity(jac, self.v[g])
             new[g] = target[g] + qd_star * dt_s
         ended = was & ~guided                  # came to rest: hold where it is
+        self.unload_armed |= ended
         if ended.any():
             new[ended] = q[ended]
             self.v[ended] = 0.0
@@ -266,11 +286,12 @@ class AdmittanceRule:
         if not self.unload_max.any():
             return
         rest = ~guided & ~moving.any(axis=1)
+        self.unloaded &= rest
+        rest &= self.unload_armed
         fresh = rest & (self.rest_s == 0)
         self.rest_q[fresh] = target[fresh]
         self.rest_error[fresh] = error[fresh]
         self.rest_s = np.where(rest, self.rest_s + dt_s, 0.0)
-        self.unloaded &= rest
         a = min(1.0, dt_s / 0.1)                 # 0.1 s average of the error at rest
         self.rest_error[rest] += a * (error[rest] - self.rest_error[rest])
         due = rest & ~self.unloaded & (self.rest_s >= self.s.unload_after_s)

@@ -277,7 +277,9 @@ class InteractionCore:
                 c.slip_velocity_radps, c.guided_hold_s, kp_nm_per_rad=tuple(tuning.pid_gains()[0]),
                 integral_deadband_rad=tuple(tuning.pid_integral_deadband_rad),
                 unload_after_s=c.admittance_unload_after_s, guided_joints=c.admittance_guided_joints,
-                breakaway_rest_s=c.admittance_breakaway_rest_s, breakaway_window_s=c.admittance_breakaway_window_s)
+                breakaway_rest_s=c.admittance_breakaway_rest_s, breakaway_window_s=c.admittance_breakaway_window_s,
+                # payload or push is decided from the raw error at a rest (undecided): no break-away start
+                breakaway_starts=c.payload_mode not in ("estimated", "inferred"))
             self.friction = AdmittanceRule(settings, self.arms)
             return
         if self.cfg.friction_mode != "aware":
@@ -341,6 +343,7 @@ class InteractionCore:
         error = tau_hat - tau_meas
         over = np.abs(error) > self.threshold
         absorbed = np.zeros(self.arms, bool)
+        decided_before = np.isinf(self.pending_s)
         if self.cfg.payload_mode == "inferred" and predict is not None:
             fresh = over.any(axis=1) & (self.idle_s >= self.cfg.quiet_s)
             for k in self.undecided(fresh, over, qd, dt):
@@ -362,18 +365,29 @@ class InteractionCore:
                     self.pending_s[k] = 0.0
                 else:
                     self.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
+        threshold = self.threshold
         if self.online is not None and terms is not None:
             absorbed |= self.online.step(self, q, qd, tau_meas, tau_hat, error, over, dt, terms)
+            # error the payload in use may be off by (an absorbed estimate's own uncertainty) is no push
+            threshold = self.threshold + self.online.torque_uncertainty(self.prediction_posture(q), terms)
+            over &= np.abs(error) > threshold
         over &= self.workspace_ok[:, None]
         if self.friction is not None:
             if isinstance(self.friction, AdmittanceRule):
                 # an arm whose error over its threshold the payload decisions above cleared (held:
                 # a sag, or absorbed) or that is outside the workspace is pushed on no joint (a
                 # sagging joint's slip would read as a break-away with the push)
-                cleared = (np.abs(error) > self.threshold) & ~over
-                quiet = cleared.any(axis=1) | ~self.workspace_ok
-                thresholds = np.where(quiet[:, None], np.inf, self.threshold)
-                proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt)
+                cleared = (np.abs(error) > threshold) & ~over
+                held = cleared.any(axis=1) | absorbed
+                quiet = held | ~self.workspace_ok
+                thresholds = np.where(quiet[:, None], np.inf, threshold)
+                # decided a push at a rest, now: a rigid arm is started by the decision (nothing of
+                # it slips while the PID holds it against the push); a joint with friction starts
+                # when the push breaks it loose (its raw error with the slip)
+                pushed = np.isinf(self.pending_s) & ~decided_before & (self.robot is not None
+                                                                       and not self.robot.has_friction)
+                proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt, held=held,
+                                                      start=pushed)
             else:
                 proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)
             over &= self.workspace_ok[:, None]

@@ -38,9 +38,14 @@ payload (the nearest to theta_use), it is adopted and the rows are dropped (a ne
 the target does not move (``absorbed``) and the estimate is marked not confident until the rule
 holds again. Otherwise the error is a push, and the arm follows it.
 
+Uncertainty. The payload in use carries the covariance of the estimate it came from (0 for the
+declared payload): guiding counts only error beyond UNCERTAINTY_SIGMAS standard deviations of the
+torque it predicts (torque_uncertainty), so an absorbed payload that one rest could not pin down
+does not push the arm elsewhere.
+
 Limit: until the arm has rested at a second posture after a payload change, the first moment along
 gravity at the first rest is the old payload's; guided far from that posture the torque error of
-that moment is followed as a push would be, until the arm rests again.
+that moment beyond its uncertainty is followed as a push would be, until the arm rests again.
 """
 from __future__ import annotations
 
@@ -53,6 +58,7 @@ from shared.payload import (
 PRIOR_STD = np.array([5.0, 0.5, 0.5, 0.5])   # kg, kg m: of the order of the payload range
 SIGMA_FLOOR_NM = 0.02                          # least torque error assumed per joint
 COG_MIN_MASS_KG = 0.2
+UNCERTAINTY_SIGMAS = 3.0                       # guiding ignores error within this many std of the payload in use
 
 
 def confident(est: PayloadEstimate, n_rows: int, cfg) -> bool:
@@ -94,6 +100,7 @@ class PayloadEstimator:
         self.default_cog_m = np.asarray(default_cog_m, float)
         start = np.concatenate([[cfg.declared_payload_kg], np.asarray(cfg.payload_cog_m, float)])
         self.theta_use = np.tile(theta_from_rows(start[None])[0], (arms, 1))
+        self.cov_use = np.zeros((arms, 4, 4))   # the uncertainty of theta_use (0: the declared payload)
         self.sigma = np.full(6, SIGMA_FLOOR_NM)
         self.set_model_error(None)
         self.rows = [[] for _ in range(arms)]          # per arm: [(q, a, B, tau)]
@@ -122,6 +129,20 @@ class PayloadEstimator:
         self.confident[:] = False
         self.in_use[:] = False
         self.version += 1
+
+    def torque_uncertainty(self, q, terms) -> np.ndarray:
+        """(K, 6) [Nm]: UNCERTAINTY_SIGMAS x the std of the torque the payload in use predicts at q,
+        sqrt(diag(B Sigma_use B^T)): what an absorbed payload whose CoG one rest could not tell
+        apart may be off by elsewhere. Guiding counts only error beyond it (InteractionCore.tick),
+        so a payload estimated wrong within its own uncertainty never pushes the arm; it shrinks
+        as rests at other postures make the estimate confident. 0 for the declared payload."""
+        out = np.zeros((self.arms, 6))
+        arms = np.flatnonzero(np.abs(self.cov_use).reshape(self.arms, -1).max(axis=1) > 0)
+        if arms.size:
+            _, b = terms(np.asarray(q, float)[arms])
+            var = np.einsum("kij,kjl,kil->ki", b, self.cov_use[arms], b)
+            out[arms] = UNCERTAINTY_SIGMAS * np.sqrt(np.maximum(var, 0.0))
+        return out
 
     def rows_in_use(self) -> np.ndarray:
         """(K, 4) payload rows (mass, CoG) of theta_use, for the model's predict_torque."""
@@ -189,7 +210,7 @@ class PayloadEstimator:
                     core.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
                     continue
                 self.rows[k] = []
-            self._use(k, est.theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=False)
+            self._use(k, est.theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=False, cov=est.cov)
             self.estimate[k], self.confident[k] = est, False
             absorbed[k] = True
             self.absorbed[k] += 1
@@ -210,7 +231,8 @@ class PayloadEstimator:
                 a, b = terms(qp[k:k + 1])
                 tau_new = a[0] + b[0] @ self.estimate[k].theta
                 if np.all(np.abs(tau_new - tau_meas[k]) <= self.threshold[k]):
-                    self._use(k, self.estimate[k].theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=True)
+                    self._use(k, self.estimate[k].theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=True,
+                              cov=self.estimate[k].cov)
                     self.switches[k] += 1
         core.payload_kg[:] = self.theta_use[:, 0]
         for k in range(self.arms):
@@ -218,8 +240,9 @@ class PayloadEstimator:
                 core.payload_estimate[k] = self.estimate[k].mass_kg
         return absorbed
 
-    def _use(self, k, theta, a, b, tau_hat, error, over, tau_meas, in_use: bool) -> None:
+    def _use(self, k, theta, a, b, tau_hat, error, over, tau_meas, in_use: bool, cov) -> None:
         self.theta_use[k] = theta
+        self.cov_use[k] = cov
         self.in_use[k] = in_use
         tau_hat[k] = a + b @ theta
         error[k] = tau_hat[k] - tau_meas[k]

@@ -7,44 +7,19 @@ within the PID's own hold band on ur5), and on the ideal arm a push afterwards i
 import numpy as np
 import pytest
 
+from lab.fixtures import hold_band_rad, random_payloads
 from lab.harness import StatsWatch
 from services.virtual_human.core import PushConfig
 from services.virtual_human.main import push
 from shared import codec, keys
+from shared.config import REPO_ROOT
 from shared.stack_client import StackClient, wait_alive
-from shared.ur5.profiles import profile
 from shared.workspace import uniform_postures
 
 pytestmark = pytest.mark.integration
 K = 12
-# ideal: the paper's rule; ur5: the deploy settings (friction-aware rule, its thresholds and gains)
-SETTINGS = {
-    "ideal": ("--thresholds-nm", "1.5,1.5,1.0,0.6,0.5,0.3"),
-    "ur5": ("--thresholds-nm", "1.5,1.5,1.5,0.15,0.15,0.15", "--friction-mode", "aware",
-            "--gain-rad-per-nm-s", "0.004,0.003,0.006,0.1,0.1,0.1"),
-}
-
-
-def hold_band_rad(name: str) -> np.ndarray:
-    """(6,) how far from its target the PID leaves a joint at rest: 1 mrad on a rigid arm; with
-    friction its integral deadband plus the hop of a break-away, 2 (tau_s - tau_c) / Kp (a wrist of
-    ur5: 1 + 1.1 mrad; J1-J3 0.2 + 0.15 mrad)."""
-    prof = profile(name)
-    if not prof.has_friction:
-        return np.full(6, 1e-3)
-    kp = np.asarray(prof.pid_gains()[0])
-    hop = 2 * (np.asarray(prof.stiction_nm) - np.asarray(prof.coulomb_nm)) / kp
-    return np.asarray(prof.pid_integral_deadband_rad) + hop
-
-
-def random_payloads(n: int, seed: int) -> np.ndarray:
-    """(n, 4): mass uniform 0-5 kg, CoG uniform in the ball of 0.15 m; row 0 the case that once moved the arm."""
-    rng = np.random.default_rng(seed)
-    d = rng.normal(size=(n, 3))
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    out = np.column_stack([rng.uniform(0, 5, n), d * 0.15 * rng.uniform(0, 1, (n, 1)) ** (1 / 3)])
-    out[0] = (2.0, 0.05, 0.0, 0.08)
-    return out
+# the deploy settings of each profile (the admittance law, its thresholds and gains)
+SETTINGS = {"ideal": REPO_ROOT / "deploy/config/handling-ideal.toml", "ur5": REPO_ROOT / "deploy/config/handling.toml"}
 
 
 @pytest.mark.parametrize("profile", ["ideal", "ur5"])
@@ -55,7 +30,7 @@ def test_unannounced_payloads_are_absorbed_without_moving_the_arm(services, sess
              name=f"sim-{sid}")
     services("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}")
     services("services.interaction", "--sampler-id", sid, "--model-source", "nominal", "--payload-mode", "estimated",
-             "--declared-payload-kg", "0", *SETTINGS[profile], name=f"interaction-{sid}")
+             "--declared-payload-kg", "0", "--settings", SETTINGS[profile], name=f"interaction-{sid}")
     for key in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.interaction_alive(sid)):
         wait_alive(session, key, 90)
     client = StackClient(session, sid)

@@ -3,7 +3,9 @@ loop of the services' cores on the ur5 and ideal profiles (lab/handling/friction
 import numpy as np
 import pytest
 
+from lab.fixtures import hold_band_rad, random_payloads
 from lab.handling.friction import GuidedArms, demo_push, drift, passive_floor, start_forces
+from lab.handling.guiding import rule_config
 from services.interaction.admittance import AdmittanceRule, AdmittanceSettings
 from services.interaction.core import InteractionConfig, InteractionCore
 from shared.models import NominalModel
@@ -201,3 +203,30 @@ def test_a_push_starts_the_arm_at_its_first_break_away_not_after_the_pids_catch(
             arms.core.friction.s = replace(arms.core.friction.s, breakaway_rest_s=1e9)
         ratio[gate] = start_forces(arms, DIRECTIONS["+x"], rate_n_per_s=10.0, max_n=2.5 * floor)["force_n"][0] / floor
     assert ratio[True] < 1.2 and ratio[False] > 2.0, ratio
+
+
+@pytest.mark.parametrize("profile", ["ideal", "ur5"])
+def test_estimated_payload_mode_absorbs_unannounced_payloads_without_a_target_update(profile):
+    """A payload put on starts the arm as a push does (its weight accelerates the arm before the
+    measured torque shows it): in the payload modes the law starts only from the raw error, which
+    the payload decisions see, hold and absorb. 12 arms, the deploy settings, in the loop."""
+    from dataclasses import replace
+
+    from shared.workspace import uniform_postures
+    cfg = replace(rule_config(profile, "settings"), payload_mode="estimated", declared_payload_kg=0.0)
+    arms = GuidedArms(profile, NominalModel(), uniform_postures(12, seed=7), cfg, seed=1, settle_s=0.6)
+    arms.run(1.5)
+    before, q_ref = arms.target_updates.copy(), arms.sim.measured_q().copy()
+    arms.sim.set_payload(random_payloads(12, seed=11))
+    arms.run(3.0)
+    assert (arms.target_updates == before).all(), arms.target_updates - before
+    dev = np.abs(arms.sim.measured_q() - q_ref)
+    assert (dev < np.maximum(hold_band_rad(profile), 1e-3)).all(), dev.max(axis=0)
+    assert (arms.core.online.absorbed >= 1).any()       # (a light payload may stay inside the thresholds)
+    if profile == "ideal":
+        # a push afterwards is decided a push at its rest and followed from there
+        start = dh.flange_position(arms.sim.q)
+        arms.run(1.0, force_fn=lambda t: 30.0, direction=(1.0, 0.0, 0.0))
+        arms.sim.set_wrench(np.zeros((12, 6)))
+        arms.run(2.0)
+        assert np.median((dh.flange_position(arms.sim.q) - start)[:, 0]) > 0.10

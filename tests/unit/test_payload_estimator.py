@@ -126,3 +126,26 @@ def test_estimated_mode_needs_a_model_affine_in_mass_and_cog():
         assert model_problem(cfg, kind, True, None) is None
     with pytest.raises(ValueError, match="estimate_torque_std_nm"):
         InteractionConfig(estimate_torque_std_nm=(0.1, 0.1))
+
+
+def test_an_absorbed_payload_counts_its_own_uncertainty_out_of_the_push(decided):
+    c = _core()
+    np.testing.assert_array_equal(c.online.torque_uncertainty(Q1, _terms), 0.0)   # the declared payload
+    decided(lambda: _tick(c, Q0))                     # absorbed at Q0: the moment along gravity unseen
+    cov = c.online.cov_use[0]
+    assert np.all(np.linalg.eigvalsh(cov) >= 0) and cov.max() > 0
+    u = c.online.torque_uncertainty(Q1, _terms)[0]
+    _, b = _terms(Q1)
+    np.testing.assert_allclose(u, 3.0 * np.sqrt(np.diag(b[0] @ cov @ b[0].T)))
+    assert u.max() > 0.5                              # Nm: one rest leaves that much unknown at Q1
+    # At Q1 an error over the threshold but within that uncertainty is no push; beyond it, it is.
+    c.reset(Q1)
+    tau_hat = NOM.predict_torque(Q1, c.online.rows_in_use())
+    j = int(np.argmax(u))
+    within = tau_hat.copy()
+    within[0, j] -= c.threshold[0, j] + 0.5 * u[j]
+    c.pending_s[:] = np.inf                           # decided a push already: only the thresholds count
+    assert not _tick(c, Q1, tau=within).active.any()
+    beyond = tau_hat.copy()
+    beyond[0, j] -= c.threshold[0, j] + u[j] + 0.5
+    assert _tick(c, Q1, tau=beyond).active[0, j]
