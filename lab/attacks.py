@@ -218,8 +218,9 @@ class RogueModelServer(_Closing):
     """A process pretending to be the model server: it holds a model server's liveliness token,
     answers ahl/model/weights with an artifact it chose (one of its own, e.g.
     lab.fixtures.rogue_artifact, or genuine signed ones copied from disk: ``serve`` swaps it) and
-    ahl/model/meta with metadata announcing it, and publishes that metadata with a new sha256 every
-    period_s (to trigger refetches). Counts the weights queries it answered."""
+    ahl/model/meta with metadata announcing it, and an identity query with a proof of its own making
+    (it has no server key), and publishes that metadata with a new sha256 every period_s (to trigger
+    refetches). Counts the weights and identity queries it answered."""
 
     def __init__(self, session, artifact_json, name: str = "fixed_0kg", period_s: float = 0.2):
         self.id = str(session.info.zid())
@@ -229,9 +230,11 @@ class RogueModelServer(_Closing):
             name: {"name": name, "kind": "fixed", "version": i,
                    "sha256": self.sha if i == 0 else f"{self.sha[:-8]}{i:08x}"}}}).encode()
         self._stop = threading.Event()
+        self.identity_queries = 0
         self._ents = [session.liveliness().declare_token(keys.model_alive(self.id)),
                       session.declare_queryable(keys.model_weights(), self._on_weights, complete=True),
-                      session.declare_queryable(keys.model_meta(), self._on_meta, complete=True)]
+                      session.declare_queryable(keys.model_meta(), self._on_meta, complete=True),
+                      session.declare_queryable(keys.model_identity(), self._on_identity, complete=True)]
         self._pub = session.declare_publisher(keys.model_meta())
         self._thread = threading.Thread(target=self._announce, args=(period_s,), daemon=True)
         self._thread.start()
@@ -250,6 +253,11 @@ class RogueModelServer(_Closing):
 
     def _on_meta(self, query):
         query.reply(query.key_expr, self._meta(0))
+
+    def _on_identity(self, query):
+        # it has no server key: a proof of its own making
+        self.identity_queries += 1
+        query.reply(query.key_expr, json.dumps({"server_id": self.id, "key_id": "srv", "proof": "0" * 64}).encode())
 
     def _announce(self, period_s):
         i = 0

@@ -170,6 +170,11 @@ def model_alive(server_id: str | None = None) -> str:
     return f"{ROOT}/model/alive/{server_id}" if server_id else f"{ROOT}/model/alive/*"
 
 
+def model_identity() -> str:
+    """Queryable of the model server: ?nonce=HEX -> its proof of holding the server key (JSON)."""
+    return f"{ROOT}/model/identity"
+
+
 def model_server_of(token_key: str) -> str:
     """The server id that a model_alive token names."""
     return str(token_key).rsplit("/", 1)[-1]

@@ -71,6 +71,7 @@ class TrustConfig:
     trust_key_file: str = field(default="", metadata={"help": "key file (KEY_ID HEX lines, mode 600) whose keys verify model signatures ('' = none)"})
     require_signed_models: bool = field(default=True, metadata={"help": "refuse a model that no key or pin vouches for (false: load it, with a warning)"})
     pinned_sha256: tuple[str, ...] = field(default=(), metadata={"help": "artifact digests accepted even unsigned (python -m lab.trainer digest ARTIFACT)"})
+    server_key_file: str = field(default="", metadata={"help": "key file (KEY_ID HEX, mode 600) the model server proves its identity with: only a server that does is used ('' = any server that hands out verified models)"})
 
     def __post_init__(self):
         bad = [p for p in self.pinned_sha256 if not _HEX64_RE.match(str(p))]
@@ -201,6 +202,29 @@ def signature_of(metadata) -> dict | None:
     return None
 
 
+# --- server identity ---------------------------------------------------------------------------
+SERVER_PROOF_TAG = b"ahl-model-server-v1\n"
+_NONCE_RE = re.compile(r"^[0-9a-f]{16,64}$")
+
+
+def new_nonce() -> str:
+    return secrets.token_hex(16)
+
+
+def server_proof(key: bytes, nonce: str, server_id: str) -> str:
+    """HMAC-SHA256 of the client's nonce and the answering server's own Zenoh id: a proof that a
+    relaying rogue (another id) cannot reuse."""
+    return hmac.new(key, SERVER_PROOF_TAG + nonce.encode() + b"\n" + server_id.encode(), hashlib.sha256).hexdigest()
+
+
+def identity_reply(keys: dict[str, bytes], nonce: str, server_id: str) -> dict:
+    """What the model server answers an identity query with (its first key); ValueError on a bad nonce."""
+    if not isinstance(nonce, str) or not _NONCE_RE.match(nonce):
+        raise ValueError("nonce must be 16 to 64 lowercase hex digits")
+    kid = next(iter(keys))
+    return {"server_id": server_id, "key_id": kid, "proof": server_proof(keys[kid], nonce, server_id)}
+
+
 # --- verifying -----------------------------------------------------------------------------------
 class Verifier:
     """Says whether an artifact may be loaded, from a TrustConfig (keys are read once, here: a
@@ -209,10 +233,25 @@ class Verifier:
     def __init__(self, cfg: TrustConfig):
         self.cfg = cfg
         self.keys = load_keys(cfg.trust_key_file) if cfg.trust_key_file else {}
+        self.server_keys = load_keys(cfg.server_key_file) if cfg.server_key_file else {}
         self.pins = frozenset(cfg.pinned_sha256)
 
     def describe(self) -> dict:
-        return {"key_ids": sorted(self.keys), "pinned": len(self.pins), "require_signed_models": self.cfg.require_signed_models}
+        return {"key_ids": sorted(self.keys), "pinned": len(self.pins), "require_signed_models": self.cfg.require_signed_models,
+                "server_key_ids": sorted(self.server_keys)}
+
+    def server_proven(self, reply, nonce: str, server_id: str) -> str | None:
+        """None when an identity reply (JSON object) proves that server_id holds a server key, else why not."""
+        if not isinstance(reply, dict) or not all(isinstance(reply.get(k), str) for k in ("server_id", "key_id", "proof")):
+            return "not an identity reply"
+        if reply["server_id"] != server_id:
+            return f"the proof names server {reply['server_id']!r}, the reply came from {server_id!r} (relayed)"
+        key = self.server_keys.get(reply["key_id"])
+        if key is None:
+            return f"key {reply['key_id']!r} is not in the server key file"
+        if not hmac.compare_digest(server_proof(key, nonce, server_id), reply["proof"]):
+            return "wrong proof (another key, or another nonce)"
+        return None
 
     def verify(self, npz: bytes, metadata, name: str | None = None) -> str:
         """How the artifact is trusted ("signed with key ID", "pinned digest ...", "unverified ...");
@@ -272,7 +311,10 @@ __all__ = [
     "Verifier",
     "artifact_digest",
     "generate_key",
+    "identity_reply",
     "load_keys",
+    "new_nonce",
+    "server_proof",
     "next_release",
     "release_of",
     "sign_artifact",

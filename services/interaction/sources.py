@@ -19,7 +19,9 @@ weights queryable and takes the first verified reply whose signed release is not
 use (a rollback); the Zenoh id of the session that sent it becomes the one model server in use,
 and replies (and metadata) from any other session are refused until that server's liveliness token
 goes; then the next server to hand out a verified model is taken (a rogue that copied genuine
-artifacts is only ever trusted for those). Refused artifacts are counted (``models_untrusted``,
+artifacts is only ever trusted for those). With a server key (``trust.server_key_file``) a server is
+taken only once it proves it holds that key (``_proven_server``: HMAC of a fresh nonce and its own
+id), so a rogue is never used at all. Refused artifacts are counted (``models_untrusted``,
 ``renames``, ``rollbacks``, ``foreign_replies``), logged with a rate limit and never loaded; a newer version
 that fails leaves the verified model in use. Without a verifier (``verifier=None``) nothing is
 authenticated: the service warns once at start.
@@ -32,10 +34,12 @@ import threading
 import time
 from dataclasses import dataclass
 
-from shared import models
-from shared.model_client import MetaWatch, ModelServerError, NoAcceptableReply, fetch_model, fetch_verified
+import zenoh
+
+from shared import keys, models
+from shared.model_client import MetaWatch, ModelServerError, NoAcceptableReply, fetch_model, fetch_verified, replier_of
 from shared.service import Rejections
-from shared.trust import UntrustedModel, release_of
+from shared.trust import UntrustedModel, new_nonce, release_of
 
 
 class BackgroundTask:
@@ -140,7 +144,7 @@ class ServerSource:
         self.refusals = Rejections(log)     # rate-limited log of refused replies
         self.releases: dict[str, int] = {}  # artifact name -> the highest release taken into use
         self.counters = dict(fetches=0, fetch_errors=0, models_untrusted=0, renames=0, rollbacks=0,
-                             foreign_replies=0, servers_lost=0)
+                             foreign_replies=0, servers_lost=0, servers_unproven=0)
         if verifier is None:
             log.warning("models from the model server are NOT authenticated: no trust settings (shared.trust)")
         else:
@@ -160,7 +164,10 @@ class ServerSource:
                 payload = fetch_model(self.session, self.payload_name)[0] if self.payload_name else None
                 server, trust = None, "unverified"
             else:
-                t = self._verified(self.torque_name, self.server_id)
+                server_id = self.server_id
+                if server_id is None and self.verifier.server_keys:
+                    server_id = self._proven_server()     # the operator names its server by a key
+                t = self._verified(self.torque_name, server_id)
                 p = self._verified(self.payload_name, t.replier) if self.payload_name else None
                 for name, got in ((self.torque_name, t), (self.payload_name, p)):
                     if got is not None:
@@ -182,6 +189,28 @@ class ServerSource:
             if server is not None and self.server_id != server:
                 self.server_id = self.watch.server_id = server
                 self.log.info("model server in use: %s (%s)", server, trust)
+
+    def _proven_server(self, timeout_s: float = 5.0) -> str:
+        """The Zenoh id of a model server that proves it holds a server key (trust.server_key_file):
+        every identity queryable is asked with a fresh nonce; the proof must name the replier."""
+        nonce, why = new_nonce(), []
+        for reply in self.session.get(f"{keys.model_identity()}?nonce={nonce}", target=zenoh.QueryTarget.ALL,
+                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s):
+            who = replier_of(reply)
+            if reply.ok is None:
+                problem = "error reply: " + reply.err.payload.to_bytes().decode(errors="replace")[:200]
+            else:
+                try:
+                    problem = self.verifier.server_proven(json.loads(reply.ok.payload.to_bytes()), nonce, who)
+                except (ValueError, RecursionError):
+                    problem = "identity reply is not JSON"
+            if problem is None:
+                return who
+            self.counters["servers_unproven"] += 1
+            why.append(f"{who or '?'}: {problem}")
+            self.refusals.reject("server identity", f"model server {who or '?'} not used: {problem}")
+        raise ModelServerError("no model server proved its identity with the server key "
+                               f"({'; '.join(why) or f'no identity reply within {timeout_s} s'})")
 
     def _verified(self, name: str, server_id: str | None):
         try:

@@ -42,6 +42,7 @@ class ModelServerConfig:
     inline_max_postures: int = field(default=16, metadata={"help": "a predict query of at most this many postures, with none waiting, is answered on the receiving thread (0: never)"})
     predict_queue: int = field(default=16, metadata={"help": "predict queries waiting at most (more get a 'busy' error reply at once)"})
     max_batch_postures: int = field(default=1024, metadata={"help": "most postures answered per predict query"})
+    server_key_file: str = field(default="", metadata={"help": "key file (KEY_ID HEX, mode 600) this server proves its identity with on ahl/model/identity ('' = none)"})
 
     def __post_init__(self):
         require(self.scan_period_s > 0 and self.meta_period_s > 0 and self.stats_period_s > 0, "periods must be > 0")

@@ -4,6 +4,8 @@ Ports (docs/protocol.md, "Adaptive handling"):
   queryable ahl/model/predict?model=NAME   PREDICT_REQUEST -> PREDICT_REPLY (error reply if malformed)
   queryable ahl/model/weights?model=NAME   -> .npz bytes, attachment: the artifact's JSON metadata
   queryable ahl/model/meta                 -> JSON of every artifact (name, kind, version, sha256, ...)
+  queryable ahl/model/identity?nonce=HEX   -> {"server_id", "key_id", "proof"}: HMAC of the nonce and its id
+                                              with its server key (server_key_file; error reply without one)
   publisher ahl/model/meta                 same JSON, on every change and once per meta_period_s
   publisher ahl/model/stats                JSON counters, once per stats_period_s
   liveliness ahl/model/alive/<server id>   (its Zenoh id: a client tells which server went)
@@ -34,6 +36,7 @@ from shared import keys
 from shared import codec
 from shared.codec import CodecError, Kind
 from shared.service import Periodic, Service, parse, serve
+from shared.trust import identity_reply, load_keys
 
 SERVICE = "model_server"
 
@@ -52,7 +55,7 @@ class ModelServer(Service):
         self.server_id = str(session.info.zid())
         self.counters.update(predict_queries=0, predicted_postures=0, weights_queries=0, meta_queries=0, reloads=0,
                              predict_busy=0, predict_inline=0, predict_refused=0, predict_outside_limits=0,
-                             predict_torque_beyond_limits=0, predict_batch_too_large=0)
+                             predict_torque_beyond_limits=0, predict_batch_too_large=0, identity_queries=0)
         self._latency_us = collections.deque(maxlen=4096)
         self.store.scan()
         log.info("models: %s", {n: (e.metadata.get("kind"), e.version, e.describe()["signed_key_id"])
@@ -64,6 +67,9 @@ class ModelServer(Service):
         self.declare(session.declare_queryable(keys.model_predict(), self._submit, complete=True))
         self.declare(session.declare_queryable(keys.model_weights(), self._on_weights, complete=True))
         self.declare(session.declare_queryable(keys.model_meta(), self._on_meta, complete=True))
+        # its identity: a key file read once (a missing or unsafe one stops the server at start)
+        self.server_keys = load_keys(cfg.server_key_file) if cfg.server_key_file else {}
+        self.declare(session.declare_queryable(keys.model_identity(), self._on_identity, complete=True))
 
     # Weights and metadata queries are rare and cheap (file bytes): answered from Zenoh's thread.
     def _on_weights(self, query: zenoh.Query) -> None:
@@ -73,6 +79,19 @@ class ModelServer(Service):
             query.reply(query.key_expr, npz, attachment=meta)
         except (RequestError, OSError) as e:
             self.rejections.reject("weights", e)
+            query.reply_err(str(e).encode())
+        finally:
+            query.drop()
+
+    def _on_identity(self, query: zenoh.Query) -> None:
+        self.counters["identity_queries"] += 1
+        try:
+            if not self.server_keys:
+                raise ValueError("this model server has no server key (server_key_file)")
+            reply = identity_reply(self.server_keys, query.parameters.get("nonce") or "", self.server_id)
+            query.reply(query.key_expr, json.dumps(reply).encode())
+        except ValueError as e:
+            self.rejections.reject("identity", e)
             query.reply_err(str(e).encode())
         finally:
             query.drop()

@@ -11,6 +11,7 @@ the counts: ``python -m benchmarks.attack_suite`` (AHL_ATTACK_SCALE=10). Each te
 10 a flood of predict queries, postures outside the joint limits, answers beyond the actuator limits
 12 TORQUE commands beyond the motor limits (1e308 Nm)
 14 a rogue robot description, answered while the simulator is down and beside it
+15 with a server key: a rogue serving copied genuine artifacts, first and beside the real server
 13 the model server in use gone: a stranger's token, a rogue serving genuine artifacts copied from
    disk, a renamed and a rolled-back signed artifact from it, the real server back beside it
 (11, real time under CPU overload, is the overload policy's test.)
@@ -158,6 +159,32 @@ def _rogue_first_rename_rollback(services, session, other, stats, server_proc, s
     # The rogue goes: the real server is taken again, and only a verified server lifts the hold.
     s = stats.wait(lambda s: s["server_id"] == new_id and not s["holding"], timeout_s=30)
     assert s["servers_lost"] == 2 and s["model_loads"] == loads
+
+
+# --- 15: a server key ---------------------------------------------------------------------------------
+def test_with_a_server_key_a_rogue_is_never_used(services, session, signed_models, tmp_path):
+    from shared.trust import generate_key
+    sid = "ak"
+    server_key = tmp_path / "server.key"
+    generate_key(server_key, "srv")
+    models = tmp_path / "models"
+    models.mkdir()
+    for f in signed_models.iterdir():
+        if f.suffix in (".npz", ".json"):
+            (models / f.name).write_bytes(f.read_bytes())
+    with RogueModelServer(session, signed_models / "fixed_0kg.json") as rogue:
+        _realtime_stack(services, session, sid, (
+            "services.interaction", ("--sampler-id", sid, "--thresholds-nm", THRESHOLDS, "--trust-key-file",
+                                     trust_key(signed_models), "--server-key-file", server_key, "--model-timeout-s", "0.5"),
+            f"interaction-{sid}"))
+        stats = StatsWatch(session, keys.interaction_stats(sid))
+        # Genuine artifacts, but no key: never used.
+        s = stats.wait(lambda s: s["servers_unproven"] >= 2, timeout_s=30)
+        assert s["model_loads"] == 0 and s["holding"] and s["server_id"] is None and rogue.weights_queries == 0
+        services("services.model_server", "--model-dir", models, "--server-key-file", server_key, name="model_server")
+        real = StatsWatch(session, keys.model_stats()).wait(lambda x: x["models"], timeout_s=30)["server_id"]
+        s = stats.wait(lambda s: s["model_loads"] == 1 and not s["holding"], timeout_s=40)
+        assert s["server_id"] == real and s["model_trust"] == "signed with key synthetic"
 
 
 # --- 14: the robot description -------------------------------------------------------------------------

@@ -114,7 +114,7 @@ def observer_rules(role: str = "observer") -> list[dict]:
 
 
 def model_server_rules() -> list[dict]:
-    served = [keys.model_predict(), keys.model_weights(), keys.model_meta()]
+    served = [keys.model_predict(), keys.model_weights(), keys.model_meta(), keys.model_identity()]
     outputs = [keys.model_meta(), keys.model_stats()]
     return [
         _rule("model-out", "ingress", ["put"], outputs),
@@ -129,7 +129,8 @@ def interaction_rules(sid: str) -> list[dict]:
     outputs = [keys.pid_target(sid), keys.interaction_status(sid), keys.interaction_stats(sid),
                keys.interaction_payload(sid)]
     inputs = [keys.sim_state(sid), keys.model_meta()]
-    queried = [keys.sim_robot(sid), keys.model_weights(), keys.model_meta(), keys.model_predict()]
+    queried = [keys.sim_robot(sid), keys.model_weights(), keys.model_meta(), keys.model_predict(),
+               keys.model_identity()]
     served = [keys.interaction_payload(sid)]        # payload mode estimated: the newest estimate
     watched = [keys.model_alive(), keys.alive(sid, "sim")]
     return [
