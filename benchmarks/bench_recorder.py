@@ -10,7 +10,6 @@ last message the recorder has flushed and exited (what it still had to do), plus
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,6 +25,7 @@ from shared import codec, keys  # noqa: E402
 from shared.codec import Kind  # noqa: E402
 from shared.stack_client import wait_alive  # noqa: E402
 from shared.zenoh_cli import zenoh_config  # noqa: E402
+from shared.net import free_port  # noqa: E402
 
 TICK = os.sysconf("SC_CLK_TCK")
 
@@ -33,12 +33,6 @@ TICK = os.sysconf("SC_CLK_TCK")
 def cpu_s(pid: int) -> float:
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / TICK
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def run_one(arms: int, duration_s: float, rate_hz: float, tmp: Path, extra: list[str]) -> dict:

@@ -11,7 +11,6 @@ that started them, kill -9 included.
 """
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -24,29 +23,13 @@ import zenoh
 from shared import children, codec, keys
 from shared.codec import STATUS_EPOCH
 from shared.config import REPO_ROOT
+from shared.net import free_port, wait_port  # noqa: F401  (re-exported: tests and benchmarks)
 from shared.service import decode_stats
 from shared.stack_client import StackClient, wait_alive
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config
 
 REALTIME_SETTINGS = REPO_ROOT / "deploy" / "config" / "realtime.toml"
 SAMPLER_SETTINGS = REPO_ROOT / "deploy" / "config" / "sampler.toml"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_port(port: int, timeout_s: float = 20.0, host: str = "127.0.0.1") -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection((host, port), timeout=0.2):
-                return
-        except OSError:
-            time.sleep(0.02)
-    raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s} s")
 
 
 class ServiceProcess:

@@ -12,7 +12,6 @@ import base64
 import io
 import json
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
@@ -20,8 +19,9 @@ import urllib.request
 
 import numpy as np
 
-from services.recorder.rerun_log import rerun_cli, wait_port
+from services.recorder.rerun_log import rerun_cli
 from shared import children
+from shared.net import free_port, wait_port
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -34,12 +34,6 @@ def find_chromium() -> str | None:
         if path:
             return path
     return None
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def image_stats(png: bytes) -> tuple[float, np.ndarray]:
@@ -106,7 +100,7 @@ def screenshot_url(url: str, out_png: str, timeout_s: float = 90.0, width: int =
                                f"--window-size={width},{height}", "about:blank"],
                               stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            wait_port("127.0.0.1", port, 30.0)
+            wait_port(port, timeout_s=30.0)
             deadline = time.monotonic() + 30.0
             while True:
                 pages = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list", timeout=5))
@@ -152,7 +146,7 @@ class ServedFile:
                                                   "--web-viewer-port", str(self.web_port)],
                                    stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            wait_port("127.0.0.1", self.web_port, 30.0)
+            wait_port(self.web_port, timeout_s=30.0)
         except BaseException:
             self.close()
             raise

@@ -778,8 +778,6 @@ def save_artifact(path, model: Model, metadata: dict[str, Any] | None = None) ->
     return npz_path, json_path
 
 
-def read_artifact_metadata(path) -> dict:
-    return json.loads(artifact_paths(path)[1].read_text())
 
 
 def load_artifact_bytes(npz: bytes, meta_json: bytes | str | dict, device=None, verify: bool = True,

@@ -510,9 +510,6 @@ class RecorderCore:
                 s.rows["pose"] = s.rows.get("pose", 0) + len(t)
                 s.pose_t, s.pose_xyz, s.pose_quat, s.arrow_origin, s.arrow_vec = [], [], [], [], []
 
-    def pending_rows(self) -> int:
-        return sum(b.n for s in self.samplers.values() for b in s.buffers.values())
-
     def stats(self) -> dict:
         return dict(received=self.received, rejected=dict(self.rejections.counts), rejected_total=self.rejections.total,
                     samplers={sid: dict(arms=s.arms, rows=dict(s.rows)) for sid, s in self.samplers.items()})

@@ -39,10 +39,6 @@ GLOBAL_EVENTS = "/events"
 
 
 # --- entity paths ---------------------------------------------------------------------------------
-def sampler_path(sid: str) -> str:
-    return f"/{sid}"
-
-
 def arm_path(sid: str, arm: int) -> str:
     return f"/{sid}/arm{arm}"
 

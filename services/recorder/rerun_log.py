@@ -9,7 +9,6 @@ import dataclasses
 import logging
 import os
 import shutil
-import socket
 import subprocess
 import sys
 import time
@@ -22,11 +21,12 @@ import rerun.blueprint as rrb
 
 from services.recorder.entities import (  # noqa: F401  (re-exported)
     APP_ID, ERROR_LEAVES, GLOBAL_EVENTS, JOINT_COLORS, JOINTS, POSITION_LEAVES, SEQ_TIMELINE, SERIES_NAMES,
-    TIMELINE, TORQUE_LEAVES, arm_path, body_path, events_path, sampler_path, signal_path, stats_path, world_path,
+    TIMELINE, TORQUE_LEAVES, arm_path, body_path, events_path, signal_path, stats_path, world_path,
     wrench_arrow_path,
 )
 from shared import children
 from shared.config import require
+from shared.net import wait_port
 
 
 def series_style(leaf: str, width: int) -> rr.SeriesLines:
@@ -119,18 +119,6 @@ def rerun_cli() -> list[str]:
     return [exe]
 
 
-def wait_port(host: str, port: int, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            with socket.create_connection((host, port), timeout=0.5):
-                return
-        except OSError:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"nothing listens on {host}:{port} after {timeout_s} s") from None
-            time.sleep(0.05)
-
-
 class ServedViewer:
     """A `rerun --serve-web` child bound to one address: the SDK's own serve_grpc/serve_web_viewer
     bind 0.0.0.0 in 0.41 (checked), the CLI takes --bind."""
@@ -143,7 +131,7 @@ class ServedViewer:
         self.grpc_url = f"rerun+http://{bind_address}:{grpc_port}/proxy"
         self.web_url = f"http://{bind_address}:{web_port}/?url=rerun%2Bhttp%3A%2F%2F{bind_address}%3A{grpc_port}%2Fproxy"
         try:
-            wait_port(bind_address, grpc_port)
+            wait_port(grpc_port, host=bind_address)
         except BaseException:
             children.stop(self.proc)
             raise
@@ -316,7 +304,3 @@ class RerunSink:
 
     def flush(self) -> None:
         self.rec.flush()
-
-
-def sink_config_fields() -> tuple[str, ...]:
-    return tuple(f.name for f in dataclasses.fields(SinkConfig))

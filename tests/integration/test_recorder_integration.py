@@ -16,17 +16,12 @@ import zenoh
 from shared import codec, keys
 from shared.codec import Kind
 from lab.harness import StatsWatch
+from shared.net import free_port
 from shared.stack_client import wait_alive
 from shared.zenoh_cli import zenoh_config
 
 pytestmark = pytest.mark.integration
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Procs:
