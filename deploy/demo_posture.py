@@ -9,6 +9,7 @@ import zenoh
 
 from shared import keys
 from shared.stack_client import StackClient, wait_alive
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.ur5.profiles import RobotProfile
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
@@ -27,7 +28,7 @@ def main():
         wait_alive(s, keys.alive(args.sampler_id, "pid"))
         c = StackClient(s, args.sampler_id)
         start = c.wait_state()
-        payload = np.array([[args.payload_kg, 0.0, 0.0, 0.05]])
+        payload = np.array([[args.payload_kg, *DEFAULT_PAYLOAD_COG_M]])
         c.payload(payload)
         c.target(TARGET[None])
         t0 = time.monotonic()

@@ -19,6 +19,7 @@ from lab.trainer.solver import fit_readout, ridge_readout
 from shared import dataset as ds
 from shared import elm, models, trust
 from shared.ur5 import dh
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import uniform_postures
 
 
@@ -34,7 +35,7 @@ def robot_of(profile: str) -> dict:
 
 
 def make_synthetic_dataset(dataset_dir, postures, payload_kg, noise_std_nm, seed: int,
-                           cog_m=(0.0, 0.0, 0.05), sampler: str = "synthetic", split_seed: int | None = None,
+                           cog_m=DEFAULT_PAYLOAD_COG_M, sampler: str = "synthetic", split_seed: int | None = None,
                            shard_rows: int = 8192, band_nm=None) -> dict:
     """SYNTHETIC dataset: tau = nominal static torque + N(0, noise_std^2) noise.
 

@@ -32,6 +32,7 @@ import numpy as np
 from lab.sampling_reference import sample_assignments
 from services.collector.core import CollectorConfig, settle_rule
 from services.sim.core import SimConfig
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.ur5.profiles import PROFILE_NAMES
 from shared.workspace import uniform_postures
 
@@ -47,7 +48,7 @@ def band(profile: str, postures: int = 256, repeats: int = 8, seed: int = 41, ar
     same = np.repeat(rng.integers(0, 64, (postures, 1)), repeats, axis=1)
     rows_q = np.repeat(q, 2 * repeats, axis=0)
     approach = np.column_stack([masks, same]).ravel()
-    payload = np.tile([payload_kg, 0.0, 0.0, 0.05], (len(rows_q), 1))
+    payload = np.tile([payload_kg, *DEFAULT_PAYLOAD_COG_M], (len(rows_q), 1))
     t0 = time.perf_counter()
     rows, _ = sample_assignments(rows_q, payload, approach, rule, SimConfig(profile=profile), arms=arms)
     tau = np.array([rows[i]["tau"] for i in range(len(rows_q))]).reshape(postures, 2, repeats, 6)

@@ -20,6 +20,7 @@ from lab.handling.sensitivity import start_force
 from lab.harness import Stack
 from shared import models
 from shared.ur5 import dh
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import uniform_postures
 
 
@@ -51,7 +52,7 @@ def predicted_start_forces(scenario: str, model, postures, thresholds, direction
     from services.sim.core import SimConfig, Simulator
     sim = Simulator(SimConfig(profile=profile, scenario="" if scenario == "none" else scenario))
     q = np.asarray(postures, float)
-    r = model.predict_torque(q) - sim.static_torque(q, np.tile([0.0, 0.0, 0.0, 0.05], (len(q), 1)))
+    r = model.predict_torque(q) - sim.static_torque(q, np.tile([0.0, *DEFAULT_PAYLOAD_COG_M], (len(q), 1)))
     jac = dh.flange_jacobian(q)
     return [start_force(r, np.einsum("nki,k->ni", jac, np.asarray(d, float)), thresholds).tolist() for d in directions]
 

@@ -35,6 +35,7 @@ from services.sim.sampling import approach_velocity
 from shared.codec import STATUS_PAYLOAD
 from shared.models import inertial_terms
 from shared.ur5 import dh
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 
 
 def passive_floor(q, direction, stiction_nm) -> np.ndarray:
@@ -76,7 +77,7 @@ class GuidedArms:
         self.model, self.payload_kg = model, payload_kg
         self.period = self.sim.cfg.control_period_s
         masks = np.random.default_rng(seed).integers(0, 64, k)
-        pay = np.tile([payload_kg, 0.0, 0.0, 0.05], (k, 1))
+        pay = np.tile([payload_kg, *DEFAULT_PAYLOAD_COG_M], (k, 1))
         self.sim.start_episodes(np.arange(k), self.q0, pay, np.arange(k),
                                 np.array([approach_velocity(int(m), approach_speed_radps) for m in masks]))
         self.tau = self.pid.on_state(self.sim.measured_q(), self.sim.qd.copy(), np.ones(k, bool), 0.0,

@@ -33,6 +33,7 @@ import zenoh
 from lab.handling.common import PROFILES, experiment_models, load_avg, log, run_path, table4_dir
 from shared import models
 from shared.stack_client import StackClient
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import clamp_to_workspace, uniform_postures
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
@@ -51,7 +52,7 @@ def settle(client: StackClient, after_seq: int, ticks: int = 300, timeout_s: flo
                              predicate=lambda m: m.seq > first.seq + ticks and np.abs(m["qd"]).max() < 1e-4)
 
 
-def measure_errors(client: StackClient, model, postures, payload_kg: float, cog_m=(0.0, 0.0, 0.05)):
+def measure_errors(client: StackClient, model, postures, payload_kg: float, cog_m=DEFAULT_PAYLOAD_COG_M):
     """(postures, |tau_hat(q) - tau| per posture (N, 6)) with the model evaluated at measured q."""
     m = client.wait_state()
     arms = m.arms

@@ -18,6 +18,7 @@ import numpy as np
 from lab.trainer import core
 from shared import dataset as ds
 from shared.models import KINDS, NominalModel, provenance, save_artifact
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 
 
 def _bar(desc: str):
@@ -265,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--eval", help="dataset to compute metrics on")
     t.add_argument("--eval-split", choices=("test", "all"), default="test")
     t.add_argument("--payload-kg", type=float, default=0.0, help="nominal: the declared payload [kg]")
-    t.add_argument("--payload-cog-m", type=_floats, default=(0.0, 0.0, 0.05), help="nominal: its CoG x,y,z [m]")
+    t.add_argument("--payload-cog-m", type=_floats, default=DEFAULT_PAYLOAD_COG_M, help="nominal: its CoG x,y,z [m]")
     t.add_argument("--inertial-method", choices=("auto", "conditions", "kronecker"), default="auto",
                    help="inertial_affine: per-condition readouts + affine fit, or one ridge on h(q) x (1, theta)")
     t.add_argument("--sign-key", default="", help="sign the artifact with the first key of this key file")

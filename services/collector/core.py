@@ -17,6 +17,7 @@ import numpy as np
 from shared.sampling import SETTLE_MODES, SettleRule
 from shared.config import require
 from shared.limits import MAX_COG_OFFSET_M
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import grid_postures, uniform_postures
 
 GENERATORS = ("grid", "uniform")
@@ -74,7 +75,7 @@ class CollectorConfig:
     seed: int = field(default=0, metadata={"help": "seed of postures, payloads and split"})
     payload_kg_min: float = field(default=0.0, metadata={"help": "payload drawn uniformly per posture in [min, max]"})
     payload_kg_max: float = field(default=0.0, metadata={"help": "payload upper bound (= min: fixed payload)"})
-    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "payload CoG in the flange frame [m] (with payload_cog_max_m: the centre of the CoGs drawn)"})
+    payload_cog_m: tuple[float, ...] = field(default=DEFAULT_PAYLOAD_COG_M, metadata={"help": "payload CoG in the flange frame [m] (with payload_cog_max_m: the centre of the CoGs drawn)"})
     payload_cog_max_m: float = field(default=0.0, metadata={"help": "CoG drawn per posture uniformly in the ball of this radius around payload_cog_m [m] (0: every posture at payload_cog_m)"})
     settle_mode: str = field(default="detect", metadata={"help": "detect (equilibrium detector) | fixed (the paper's wait)"})
     fixed_wait_s: float = field(default=3.5, metadata={"help": "fixed mode: simulated wait before recording"})

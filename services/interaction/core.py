@@ -41,7 +41,7 @@ from services.interaction.estimator import PayloadEstimator
 from services.interaction.friction import FrictionAwareRule, FrictionSettings
 from shared.config import require
 from shared.payload import INERTIAL_TERM_KINDS
-from shared.ur5.params import JOINT_LIMIT_RAD, N_JOINTS
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M, JOINT_LIMIT_RAD, N_JOINTS
 from shared.workspace import clamp_to_workspace, in_workspace
 
 PAYLOAD_MODES = ("fixed", "declared", "inferred", "estimated")
@@ -62,7 +62,7 @@ class InteractionConfig:
     model_source: str = field(default="server", metadata={"help": "server (the model server) | nominal (the analytic model, in this process) | file (artifact files)"})
     torque_model: str = field(default="fixed_0kg", metadata={"help": "torque model: artifact name on the model server, or a path with model_source file"})
     payload_model: str = field(default="", metadata={"help": "payload predictor, named like torque_model ('' = fit in the torque model's space)"})
-    payload_cog_m: tuple[float, ...] = field(default=(0.0, 0.0, 0.05), metadata={"help": "CoG of the declared payload in the flange frame [m] (model_source nominal; payload_mode estimated: the initial one)"})
+    payload_cog_m: tuple[float, ...] = field(default=DEFAULT_PAYLOAD_COG_M, metadata={"help": "CoG of the declared payload in the flange frame [m] (model_source nominal; payload_mode estimated: the initial one)"})
     payload_mode: str = field(default="fixed", metadata={"help": "fixed | declared | inferred | estimated (mass and CoG online: estimator.py)"})
     declared_payload_kg: float = field(default=0.0, metadata={"help": "payload given to a parameterised model (declared/initial for inferred)"})
     payload_range_kg: tuple[float, ...] = field(default=(), metadata={"help": "inferred payloads are clipped to this range (empty: the range the model was trained on)"})

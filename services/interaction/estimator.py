@@ -54,6 +54,7 @@ import numpy as np
 from shared.payload import (
     MIN_MASS_FOR_COG_KG, PayloadEstimate, estimate_theta, mass_cog_cov, rows_from_theta, theta_from_rows,
 )
+from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 
 PRIOR_STD = np.array([5.0, 0.5, 0.5, 0.5])   # kg, kg m: of the order of the payload range
 SIGMA_FLOOR_NM = 0.02                          # least torque error assumed per joint
@@ -94,7 +95,7 @@ class PayloadEstimator:
     """Per-arm rows, estimates and the payload in use (module docstring). ``step`` is called from
     InteractionCore.tick; ``rows_in_use()`` is what the service predicts with."""
 
-    def __init__(self, cfg, arms: int, thresholds_nm, default_cog_m=(0.0, 0.0, 0.05)):
+    def __init__(self, cfg, arms: int, thresholds_nm, default_cog_m=DEFAULT_PAYLOAD_COG_M):
         self.cfg, self.arms = cfg, arms
         self.threshold = np.broadcast_to(np.asarray(thresholds_nm, float), (arms, 6)).copy()
         self.default_cog_m = np.asarray(default_cog_m, float)

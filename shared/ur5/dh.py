@@ -7,12 +7,13 @@ theta = (m_i, m_i c_ix, m_i c_iy, m_i c_iz) of every body, which gives the gravi
 """
 import numpy as np
 
+from shared.ur5 import params
 from shared.ur5.params import (
     A_M, ALPHA_RAD, D_M, GRAVITY_MPS2, LINK_COM_M, LINK_INERTIA_DIAG, LINK_MASS_KG, N_JOINTS,
 )
 
 # Default payload CoG: on the flange axis, 5 cm out (matches the measured facts in ur5.md).
-DEFAULT_PAYLOAD_COG_M = np.array([0.0, 0.0, 0.05])
+DEFAULT_PAYLOAD_COG_M = np.array(params.DEFAULT_PAYLOAD_COG_M)
 
 
 def forward_frames(q):

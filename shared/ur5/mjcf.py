@@ -15,8 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from shared.ur5.params import (
-    A_M, ALPHA_RAD, D_M, GRAVITY_MPS2, JOINT_LIMIT_RAD, LINK_COM_M, LINK_INERTIA_DIAG, LINK_MASS_KG,
-    N_JOINTS, TORQUE_LIMIT_NM,
+    A_M, ALPHA_RAD, DEFAULT_PAYLOAD_COG_M, D_M, GRAVITY_MPS2, JOINT_LIMIT_RAD, LINK_COM_M, LINK_INERTIA_DIAG,
+    LINK_MASS_KG, N_JOINTS, TORQUE_LIMIT_NM,
 )
 
 ARM_SPACING_M = 0.0          # the physics: every arm at the same base (see the module docstring)
@@ -143,7 +143,7 @@ def _arm_xml(k: int, joints: JointSettings, payload_kg: float, payload_cog_m, at
 
 
 def build_mjcf(arms: int = 1, timestep_s: float = 0.002, joints: JointSettings = JointSettings(),
-               payload_kg: float = 0.0, payload_cog_m=(0.0, 0.0, 0.05), attachment: Attachment = NO_ATTACHMENT,
+               payload_kg: float = 0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M, attachment: Attachment = NO_ATTACHMENT,
                arm_spacing_m: float = ARM_SPACING_M) -> str:
     """MJCF text of K UR5 arms, each carrying the same attachment (none by default)."""
     if arms < 1:

@@ -33,6 +33,8 @@ LINK_INERTIA_DIAG = np.array([
 ])
 
 TORQUE_LIMIT_NM = np.array([150.0, 150.0, 150.0, 28.0, 28.0, 28.0])
+# The CoG of a payload nobody specified, in the flange frame [m]: 5 cm out along the tool axis.
+DEFAULT_PAYLOAD_COG_M = (0.0, 0.0, 0.05)
 VELOCITY_LIMIT_RADPS = np.full(N_JOINTS, np.pi)
 JOINT_LIMIT_RAD = np.full(N_JOINTS, 2 * np.pi)  # symmetric: -limit .. +limit
 GRAVITY_MPS2 = 9.81
