@@ -12,13 +12,24 @@ samplers="${2:-1}"; arms="${3:-256}"; shift $(( $# < 3 ? $# : 3 ))
 export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/collect-$preset}"
 export AHL_HUB_PORT="${AHL_HUB_PORT:-7451}"
 DATA="${AHL_DATA_DIR:-$ROOT/data}"
-trap '"$ROOT/deploy/ahl" stop-all >/dev/null' EXIT
+# Stopped (SIGTERM, Ctrl-C) or done: the collector and every stack it started end with this script.
+col=""
+cleanup() {
+  if [ -n "$col" ]; then kill "$col" 2>/dev/null || true; wait "$col" 2>/dev/null || true; fi
+  "$ROOT/deploy/ahl" stop-all >/dev/null || true
+}
+trap cleanup EXIT
+trap 'exit 143' TERM INT
 "$ROOT/deploy/ahl" hub start >/dev/null
 for n in $(seq 0 $((samplers - 1))); do "$ROOT/deploy/ahl" stack start "s$n" --arms "$arms" >/dev/null; done
 if [ -n "${AHL_RECORD:-}" ]; then "$ROOT/deploy/ahl" record s0 "$AHL_RECORD" >/dev/null; fi
 # An arm with joint friction (every profile but ideal) is rested at from both sides: each row is the
 # centre of the friction band, with its half-width (docs/data.md). Flags given win over this.
 SIDES=(--sides 2); [ "${AHL_PROFILE:-ur5}" = ideal ] && SIDES=()
+# In the background and waited for: a signal to this script is handled at once, not after the collector.
 "$PY" -m services.collector --connect "tcp/127.0.0.1:$AHL_HUB_PORT" --preset "$preset" \
-  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "${SIDES[@]}" "$@"
+  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "${SIDES[@]}" "$@" &
+col=$!
+wait "$col"
+col=""
 "$PY" -m lab.datacheck "$DATA/$preset"

@@ -14,13 +14,19 @@ RUNS="${AHL_RUN_DIR:-$ROOT/runs}"
 export AHL_PROFILE="$PROFILE" AHL_DATA_DIR="${AHL_DATA_DIR:-$ROOT/data}/$PROFILE" AHL_HUB_PORT="${AHL_HUB_PORT:-7491}"
 mkdir -p "$RUNS"
 failed=()
+child=""
+# Stopped (SIGTERM, Ctrl-C): the collection under way ends too (collect.sh stops what it started).
+trap '[ -n "$child" ] && kill "$child" 2>/dev/null; wait 2>/dev/null; exit 143' TERM INT
 for preset in fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg \
               uniform_0kg uniform_1kg uniform_3kg uniform_5kg \
               cond_5kg_x cond_5kg_y cond_5kg_z random_cog_0_5kg; do
   log="$RUNS/datasets-$PROFILE-$preset.log"
   echo "[$PROFILE] $preset" >&2
   AHL_RUN_DIR="$RUNS/datasets-$PROFILE-$preset" \
-    bash "$ROOT/deploy/collect.sh" "$preset" "${1:-1}" "${2:-256}" > "$log" 2>&1 || failed+=("$preset")
+    bash "$ROOT/deploy/collect.sh" "$preset" "${1:-1}" "${2:-256}" > "$log" 2>&1 &
+  child=$!
+  wait "$child" || failed+=("$preset")
+  child=""
 done
 if [ ${#failed[@]} -gt 0 ]; then
   echo "[$PROFILE] collection failed or lab.datacheck reported problems: ${failed[*]} (see $RUNS/datasets-$PROFILE-<preset>.log)" >&2
