@@ -165,7 +165,7 @@ class Simulator:
         self.wrench = np.zeros((k, 6))
         self.applied_tau = np.zeros((k, N_JOINTS))
         self._pushed = np.zeros(0, dtype=int)  # arms with a non-zero wrench
-        self.braked = False                     # the brakes hold every arm (see brake())
+        self.braked = False                     # the brakes hold every arm (see Simulator.brake)
         self._prepared = False  # mj_step1 of the next step already done
         self._status = np.zeros((k, 6))
         self._refresh_status()
@@ -455,20 +455,19 @@ class Simulator:
         return StaticTorque(build_mjcf(1, self.cfg.physics_step_s, self.cfg.joints, self.cfg.payload_kg,
                                        self.cfg.payload_cog_m, self.attachment), extra_forces=extra)
 
+    def brake(self) -> None:
+        """Safe hold when no command arrives in real time: the brakes lock the joints.
+
+        Time advances, the posture stays, velocity is zero and the motors carry no torque."""
+        self.qd[:] = 0.0
+        self._prepared = False
+        self.applied_tau = np.zeros_like(self.applied_tau)
+        self.data.ctrl[:] = 0.0
+        self.tick += 1
+        if not self.braked:
+            self.braked = True  # published in every STATE's status until the next step
+            self._refresh_status()
+
     def static_torque(self, q: np.ndarray, payload: np.ndarray) -> np.ndarray:
         """Exact static torque (qvel = qacc = 0) of postures q (N, 6) with payload rows (N, >=4)."""
         return self._static(q, payload)
-
-
-def brake(sim: Simulator) -> None:
-    """Safe hold when no command arrives in real time: the brakes lock the joints.
-
-    Time advances, the posture stays, velocity is zero and the motors carry no torque."""
-    sim.qd[:] = 0.0
-    sim._prepared = False
-    sim.applied_tau = np.zeros_like(sim.applied_tau)
-    sim.data.ctrl[:] = 0.0
-    sim.tick += 1
-    if not sim.braked:
-        sim.braked = True  # published in every STATE's status until the next step
-        sim._refresh_status()

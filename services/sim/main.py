@@ -31,7 +31,7 @@ import time
 import numpy as np
 import zenoh
 
-from services.sim.core import SimConfig, Simulator, brake
+from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import Assignment, Episodes, start_due
 from shared.sampling import SettleRule
 from shared import codec, keys
@@ -432,7 +432,7 @@ class SimService(Service):
                     self.counters["brake_events"] += 1
                     self.log.error("no torque command for %.0f ms: brakes hold the arms", (now - last_command_at) * 1e3)
                 self.braked = True
-                brake(self.sim)
+                self.sim.brake()
             else:
                 if self.braked:
                     self.log.info("torque commands back: brakes released")

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from services.pid.core import PidConfig, PidCore
-from services.sim.core import SimConfig, Simulator, brake
+from services.sim.core import SimConfig, Simulator
 from shared.ur5 import dh
 from shared.ur5.params import TORQUE_LIMIT_NM
 
@@ -78,7 +78,7 @@ def test_brake_holds_posture_without_torque():
     sim.step(np.zeros(6))
     q = sim.q.copy()
     for _ in range(50):
-        brake(sim)
+        sim.brake()
     np.testing.assert_array_equal(sim.q, q)
     assert (sim.qd == 0).all() and (sim.applied_tau == 0).all() and sim.tick == 51
     from shared.codec import braked, wrench_norm
