@@ -59,7 +59,9 @@ def payload_experiment(profile: str, arms: int = 48, seed: int = 3, payload_s: f
             "absorbed_arms": int((g.core.online.absorbed > 0).sum()),
             "push_follow_median_m": float(np.median(along)), "push_follow_min_m": float(along.min()),
             "push_follow_max_m": float(along.max()),
-            "late_travel_max_m": float(late_m.max()), "arms_moving_late": int((late_m > 1e-3).sum())}
+            "late_travel_max_m": float(late_m.max()), "arms_moving_late": int((late_m > 1e-3).sum()),
+            "absorbed": (g.core.online.absorbed > 0).tolist(), "push_follow_m": along.tolist(),
+            "late_travel_m": late_m.tolist()}
 
 
 def markdown(r: dict) -> str:
