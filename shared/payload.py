@@ -174,6 +174,41 @@ def estimate_theta(a, b, tau, sigma_nm=None, prior_theta=None, prior_std=None) -
     return PayloadEstimate(theta, 0.5 * (cov + cov.T), resid, chi2, dof, k, cond)
 
 
+def minimax_theta(a, b, tau, tol_nm, prior_theta, prior_std, iterations: int = 80) -> PayloadEstimate:
+    """The payload whose largest residual relative to tol_nm is least, max_pj |r_pj| / tol_j (the
+    Chebyshev fit, by Lawson's reweighted least squares), over P postures as estimate_theta. Where
+    the least-squares fit leaves one joint outside its tolerance, a payload inside every one may still
+    exist (a joint held by friction rests anywhere in its band): this finds it if it does. The prior
+    (as estimate_theta's) keeps the direction no posture sees at prior_theta; a direction only the
+    smaller residuals see is not unique in a minimax fit and stays nearer the prior. The covariance
+    is estimate_theta's with sigma = tol_nm: refine with estimate_theta once more postures are in."""
+    a = np.asarray(a, dtype=np.float64).reshape(-1, np.shape(a)[-1])
+    p, n_j = a.shape
+    b = np.asarray(b, dtype=np.float64).reshape(p, n_j, 4)
+    tau = np.asarray(tau, dtype=np.float64).reshape(p, n_j)
+    tol = np.broadcast_to(np.asarray(tol_nm, dtype=np.float64), (n_j,))
+    ls = estimate_theta(a, b, tau, tol, prior_theta=prior_theta, prior_std=prior_std)
+    prior_info = np.diag(1.0 / np.broadcast_to(np.asarray(prior_std, dtype=np.float64), (4,)) ** 2)
+    prior_rhs = prior_info @ np.asarray(prior_theta, dtype=np.float64).reshape(4)
+    u = np.full((p, n_j), 1.0 / (p * n_j))          # Lawson's weights: mass moves to the worst residuals
+    theta, best, best_ratio = ls.theta, ls.theta, np.inf
+    for _ in range(iterations):
+        w2 = u * p * n_j / tol ** 2
+        info = np.einsum("pji,pj,pjk->ik", b, w2, b) + prior_info
+        rhs = np.einsum("pji,pj,pj->i", b, w2, tau - a) + prior_rhs
+        theta = np.linalg.solve(info, rhs)
+        ratio = np.abs(tau - a - np.einsum("pjk,k->pj", b, theta)) / tol
+        if ratio.max() < best_ratio:
+            best, best_ratio = theta, ratio.max()
+        u = u * ratio
+        total = u.sum()
+        if not total > 0:
+            break
+        u = u / total
+    resid = tau - a - np.einsum("pjk,k->pj", b, best)
+    return PayloadEstimate(best, ls.cov, resid, ls.chi2, ls.dof, ls.inflation, ls.condition)
+
+
 def _logdet(m) -> np.ndarray:
     sign, ld = np.linalg.slogdet(m)
     return np.where(sign > 0, ld, -np.inf)

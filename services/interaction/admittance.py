@@ -170,6 +170,15 @@ class AdmittanceRule:
             inertial[busy] = self.s.inertia_fraction * np.einsum("kij,kj->ki", self.inertia(q, busy), self.qdd[busy])
         return error + np.where(moving, ff, 0.0) + inertial
 
+    def unpushed_band_nm(self, qd, thresholds) -> np.ndarray:
+        """(K, 6) how far e_c of a joint may lie from 0 with no push on it: the threshold plus, on a
+        slipping joint, the friction share the compensation leaves ((1 - c) of its Coulomb and
+        viscous friction), on a stuck one its stiction (it rests anywhere in the band)."""
+        qd = np.asarray(qd, float)
+        moving = np.abs(qd) > self.s.slip_velocity_radps
+        left = (1 - self.s.coulomb_fraction) * self.tc + (1 - self.s.viscous_fraction) * self.b * np.abs(qd)
+        return np.asarray(thresholds, float) + np.where(moving, left, self.ts)
+
     def inertia(self, q, arms) -> np.ndarray:
         """M(q) of the given arms (bool mask), recomputed for an arm once it has moved more than
         MASS_MATRIX_STEP_RAD on a joint from where it was computed (M changes by ~1 % there)."""
@@ -211,6 +220,14 @@ class AdmittanceRule:
         e_g = np.sign(e_c) * np.maximum(np.abs(e_c) - band, 0.0)
         weights = np.where((moving | (e_g != 0)) & self.law_joints, 1.0 / np.maximum(band, 1e-3) ** 2, 0.0)
         e_g = np.where(self.law_joints, e_g, 0.0)
+        if start is not None:
+            # a push decided at a rest (no payload explains the error): its error over the
+            # threshold is the push, band or not (friction bears the rest of it while the PID holds
+            # the arm); the arm starts on it and, slipping, goes on as any guided arm
+            start = np.asarray(start, bool) & self.law_joints.any()
+            e_s = np.where(self.law_joints, np.sign(e_c) * np.maximum(np.abs(e_c) - t, 0.0), 0.0)
+            e_g[start] = e_s[start]
+            weights[start] = np.where(e_s[start] != 0, 1.0 / np.maximum(t[start], 1e-3) ** 2, 0.0)
         # Guided from rest only on the error itself (a slipping joint whose raw error is over its
         # threshold in its direction of motion): the compensation, which follows the motion, would
         # otherwise turn any creep of a resting joint into a push of its own. Once guided, the
@@ -224,8 +241,7 @@ class AdmittanceRule:
         starts = kept & self.broke_away(moving, qd, dt_s) & self.law_joints if self.s.breakaway_starts else False
         pushed = np.where(was[:, None], kept | raw, raw | starts)
         if start is not None:
-            start = np.asarray(start, bool)
-            pushed[start] |= (e_g[start] != 0) & self.law_joints
+            pushed[start] |= e_g[start] != 0
         if held is not None:
             held = np.asarray(held, bool)
             pushed[held] = False

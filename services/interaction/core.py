@@ -112,6 +112,8 @@ class InteractionConfig:
     estimate_mass_std_kg: float = field(default=0.05, metadata={"help": "confidence rule: mass std at most this [kg]"})
     estimate_cog_std_m: float = field(default=0.01, metadata={"help": "confidence rule: every CoG std at most this [m]"})
     estimate_torque_std_nm: tuple[float, ...] = field(default=(), metadata={"help": "estimated mode: torque error per joint the estimate assumes at least [Nm] (empty: the model's recorded error, >= 0.02)"})
+    estimate_max_mass_kg: float = field(default=6.0, metadata={"help": "estimated mode: a payload heavier than this (or lighter than -0.5 kg) is no payload the arm carries: never absorbed nor used [kg]"})
+    estimate_max_cog_m: float = field(default=0.3, metadata={"help": "estimated mode: a payload whose CoG lies farther than this from the flange is never absorbed nor used [m]"})
 
     def __post_init__(self):
         require(-20 <= self.nice <= 0, f"nice must be in -20..0, got {self.nice}")
@@ -145,7 +147,8 @@ class InteractionConfig:
         require(self.status_every >= 1 and self.stats_period_s > 0, "status_every >= 1, stats_period_s > 0")
         require(self.declared_payload_kg >= 0, "declared_payload_kg must be >= 0")
         for name in ("estimate_window_s", "estimate_rest_velocity_radps", "estimate_distinct_rad",
-                     "estimate_max_condition", "estimate_mass_std_kg", "estimate_cog_std_m"):
+                     "estimate_max_condition", "estimate_mass_std_kg", "estimate_cog_std_m",
+                     "estimate_max_mass_kg", "estimate_max_cog_m"):
             require(getattr(self, name) > 0, f"{name} must be > 0")
         require(1 <= self.estimate_min_postures <= self.estimate_max_postures,
                 "need 1 <= estimate_min_postures <= estimate_max_postures")
@@ -322,6 +325,21 @@ class InteractionCore:
         over[hold] = False
         return np.flatnonzero(decide)
 
+    def _absorb_in_motion(self, q, qd, tau_meas, tau_hat, error, over, threshold, terms) -> np.ndarray:
+        """Estimated mode on an arm with friction: a guided arm whose push is seen only on slipping
+        joints (where the compensation leaves little of the friction) and which a plausible payload
+        explains there is carrying a payload its rests could not show (estimator module docstring,
+        "In motion"). Returns absorbed (K,); updates tau_hat, error and over in place."""
+        law = self.friction
+        e_c = law.compensated(q, qd, error)
+        slipping = np.abs(qd) > law.s.slip_velocity_radps
+        pushed = (np.abs(e_c) > threshold) & law.law_joints
+        candidates = law.guided & self.workspace_ok & pushed.any(axis=1) & ~(pushed & ~slipping).any(axis=1)
+        # the band about the new payload: the uncertainty of the one in use is not the new one's
+        band = law.unpushed_band_nm(qd, self.threshold)
+        return self.online.absorb_in_motion(self, np.flatnonzero(candidates), q, e_c, band, tau_hat, error, over,
+                                            tau_meas, terms)
+
     def prediction_posture(self, q) -> np.ndarray:
         """The posture the model is evaluated at this tick (cfg.predict_at)."""
         return np.asarray(q, float) if self.cfg.predict_at == "measured" or self.target is None else self.target
@@ -374,6 +392,8 @@ class InteractionCore:
         over &= self.workspace_ok[:, None]
         if self.friction is not None:
             if isinstance(self.friction, AdmittanceRule):
+                if self.online is not None and terms is not None and self.robot is not None and self.robot.has_friction:
+                    absorbed |= self._absorb_in_motion(q, qd, tau_meas, tau_hat, error, over, threshold, terms)
                 # an arm whose error over its threshold the payload decisions above cleared (held:
                 # a sag, or absorbed) or that is outside the workspace is pushed on no joint (a
                 # sagging joint's slip would read as a break-away with the push)
@@ -381,11 +401,9 @@ class InteractionCore:
                 held = cleared.any(axis=1) | absorbed
                 quiet = held | ~self.workspace_ok
                 thresholds = np.where(quiet[:, None], np.inf, threshold)
-                # decided a push at a rest, now: a rigid arm is started by the decision (nothing of
-                # it slips while the PID holds it against the push); a joint with friction starts
-                # when the push breaks it loose (its raw error with the slip)
-                pushed = np.isinf(self.pending_s) & ~decided_before & (self.robot is not None
-                                                                       and not self.robot.has_friction)
+                # decided a push at a rest, now: the decision starts the arm (while the PID holds
+                # it against the push nothing slips, on a rigid arm or one with friction)
+                pushed = np.isinf(self.pending_s) & ~decided_before
                 proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt, held=held,
                                                       start=pushed)
             else:

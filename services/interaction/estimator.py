@@ -36,7 +36,23 @@ rows held and this posture are explained within the thresholds by one payload, t
 adopted (the same payload, seen at a new posture); else, if this posture alone is explained by a
 payload (the nearest to theta_use), it is adopted and the rows are dropped (a new payload); either way
 the target does not move (``absorbed``) and the estimate is marked not confident until the rule
-holds again. Otherwise the error is a push, and the arm follows it.
+holds again. Otherwise the error is a push, and the arm follows it. Only a plausible payload
+explains anything (``plausible``: mass in [-MASS_SLACK_KG, estimate_max_mass_kg], CoG within
+estimate_max_cog_m of the flange): within a friction band a push is often "explained" by 2 kg at
+35 m. The fits tried: least squares weighted by 1 / sigma, by 1 / tolerance, then the least largest
+residual relative to the tolerance (shared.payload.minimax_theta: a joint held by friction rests
+anywhere in its band, and least squares may leave one joint outside it where a payload inside
+every band exists).
+
+In motion (an arm with friction, the admittance law). A joint held by stiction rests anywhere in its
+band, so a payload whose torque lies inside the band is not seen at a rest (the payload in use
+explains the torque there). Guided, the joints slip and the band shrinks to what the compensation
+leaves of the friction (AdmittanceRule.unpushed_band_nm); the payload's torque then shows, and once
+the person lets go it would carry the arm on. So while a guided arm's push is seen only on slipping
+joints, it is fitted as a payload within that band, as at a rest (``absorb_in_motion``): a plausible
+payload that explains it is adopted (absorbed, rows dropped, not confident), and the arm, pushed by
+nothing now, stops. A push that such a payload explains (pressing down at the flange, along
+gravity) is taken for one: the arm stops under it.
 
 Uncertainty. The payload in use carries the covariance of the estimate it came from (0 for the
 declared payload): guiding counts only error beyond UNCERTAINTY_SIGMAS standard deviations of the
@@ -52,14 +68,27 @@ from __future__ import annotations
 import numpy as np
 
 from shared.payload import (
-    MIN_MASS_FOR_COG_KG, PayloadEstimate, estimate_theta, mass_cog_cov, rows_from_theta, theta_from_rows,
+    MIN_MASS_FOR_COG_KG, PayloadEstimate, estimate_theta, mass_cog_cov, minimax_theta, rows_from_theta,
+    theta_from_rows,
 )
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 
 PRIOR_STD = np.array([5.0, 0.5, 0.5, 0.5])   # kg, kg m: of the order of the payload range
 SIGMA_FLOOR_NM = 0.02                          # least torque error assumed per joint
 COG_MIN_MASS_KG = 0.2
+MASS_SLACK_KG = 0.5                            # an estimate of a light payload may fall this far below 0
 UNCERTAINTY_SIGMAS = 3.0                       # guiding ignores error within this many std of the payload in use
+
+
+def plausible(theta, cfg) -> bool:
+    """A payload the arm may carry: mass in [-MASS_SLACK_KG, estimate_max_mass_kg] and its CoG within
+    estimate_max_cog_m of the flange (for a mass under COG_MIN_MASS_KG, whose CoG no torque pins down,
+    the first moment within COG_MIN_MASS_KG x estimate_max_cog_m). A push at a rest is often
+    "explained" within a friction band by a payload of absurd size (2 kg at 35 m): it stays a push."""
+    m, moment = float(theta[0]), np.asarray(theta[1:], float)
+    if not -MASS_SLACK_KG <= m <= cfg.estimate_max_mass_kg:
+        return False
+    return bool(np.linalg.norm(moment) <= max(abs(m), COG_MIN_MASS_KG) * cfg.estimate_max_cog_m)
 
 
 def confident(est: PayloadEstimate, n_rows: int, cfg) -> bool:
@@ -110,6 +139,7 @@ class PayloadEstimator:
         self.in_use = np.zeros(arms, bool)
         self.switches = np.zeros(arms, np.int64)
         self.absorbed = np.zeros(arms, np.int64)
+        self.absorbed_moving = np.zeros(arms, np.int64)   # of them: while guided (absorb_in_motion)
         self.version = 0                                # counts changes of what report() says
         self._win = [_Window() for _ in range(arms)]
 
@@ -150,23 +180,27 @@ class PayloadEstimator:
         return rows_from_theta(self.theta_use, self.default_cog_m)
 
     # --- estimation ----------------------------------------------------------------------------
-    def _fit(self, k: int, extra=(), sigma=None, with_rows: bool = True) -> PayloadEstimate | None:
+    def _fit(self, k: int, extra=(), sigma=None, with_rows: bool = True, tol_nm=None) -> PayloadEstimate | None:
         """The rows held (unless not with_rows) and extra ones, weighted by 1 / sigma (default: the
-        estimator's sigma)."""
+        estimator's sigma; "minimax": minimax_theta within tol_nm)."""
         rows = (list(self.rows[k]) if with_rows else []) + list(extra)
         if not rows:
             return None
         a = np.array([r[1] for r in rows])
         b = np.array([r[2] for r in rows])
         tau = np.array([r[3] for r in rows])
+        if isinstance(sigma, str):
+            return minimax_theta(a, b, tau, tol_nm, prior_theta=self.theta_use[k], prior_std=PRIOR_STD)
         return estimate_theta(a, b, tau, self.sigma if sigma is None else sigma, prior_theta=self.theta_use[k],
                               prior_std=PRIOR_STD)
 
     def _explaining_fit(self, k: int, extra, tol_nm, with_rows: bool = True) -> PayloadEstimate | None:
-        """A fit whose every residual lies within tol_nm, or None."""
-        for sigma in (None, tol_nm):
-            est = self._fit(k, extra, sigma=sigma, with_rows=with_rows)
-            if bool(np.all(np.abs(est.residual_nm) <= tol_nm)):
+        """A fit of a plausible payload whose every residual lies within tol_nm, or None: least
+        squares weighted by 1 / sigma, by 1 / tol_nm, else the least largest residual relative to
+        tol_nm (minimax_theta)."""
+        for sigma in (None, tol_nm, "minimax"):
+            est = self._fit(k, extra, sigma=sigma, with_rows=with_rows, tol_nm=tol_nm)
+            if bool(np.all(np.abs(est.residual_nm) <= tol_nm)) and plausible(est.theta, self.cfg):
                 return est
         return None
 
@@ -211,11 +245,8 @@ class PayloadEstimator:
                     core.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
                     continue
                 self.rows[k] = []
-            self._use(k, est.theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=False, cov=est.cov)
-            self.estimate[k], self.confident[k] = est, False
+            self._absorb(core, k, est, a[0], b[0], tau_hat, error, over, tau_meas)
             absorbed[k] = True
-            self.absorbed[k] += 1
-            core.pending_s[k] = 0.0
         take = (speed < cfg.estimate_rest_velocity_radps) & quiet & ~over.any(axis=1)
         for k in range(self.arms):
             w = self._win[k]
@@ -228,7 +259,7 @@ class PayloadEstimator:
                 continue
             w.taken = True
             self._take_row(k, w.q, w.tau, terms)
-            if self.confident[k]:
+            if self.confident[k] and plausible(self.estimate[k].theta, cfg):
                 a, b = terms(qp[k:k + 1])
                 tau_new = a[0] + b[0] @ self.estimate[k].theta
                 if np.all(np.abs(tau_new - tau_meas[k]) <= self.threshold[k]):
@@ -240,6 +271,37 @@ class PayloadEstimator:
             if self.estimate[k] is not None:
                 core.payload_estimate[k] = self.estimate[k].mass_kg
         return absorbed
+
+    def absorb_in_motion(self, core, arms, q, e_c, band_nm, tau_hat, error, over, tau_meas, terms) -> np.ndarray:
+        """Guided arms whose push a payload explains (module docstring, "In motion"): for each of
+        arms (indices), the compensated error e_c (the push the guiding law sees) is fitted as a
+        payload change within band_nm (the error a joint holds with no push on it); a plausible
+        payload within every joint's band is adopted as at a payload change (rows dropped, not
+        confident). Updates tau_hat, error and over in place; returns absorbed (K,)."""
+        absorbed = np.zeros(self.arms, bool)
+        if len(arms) == 0:
+            return absorbed
+        qp = core.prediction_posture(q)
+        for k in arms:
+            a, b = terms(qp[k:k + 1])
+            # the static torque the arm would need for the error to vanish: tau_hat - e_c
+            now = (qp[k].copy(), a[0], b[0], tau_hat[k] - e_c[k])
+            est = self._explaining_fit(k, [now], band_nm[k], with_rows=False)
+            if est is None:
+                continue
+            self.rows[k] = []
+            self._absorb(core, k, est, a[0], b[0], tau_hat, error, over, tau_meas)
+            absorbed[k] = True
+            self.absorbed_moving[k] += 1
+        core.payload_kg[:] = self.theta_use[:, 0]
+        return absorbed
+
+    def _absorb(self, core, k, est, a, b, tau_hat, error, over, tau_meas) -> None:
+        """A payload change: est becomes the payload in use, not confident until the rule holds."""
+        self._use(k, est.theta, a, b, tau_hat, error, over, tau_meas, in_use=False, cov=est.cov)
+        self.estimate[k], self.confident[k] = est, False
+        self.absorbed[k] += 1
+        core.pending_s[k] = 0.0
 
     def _use(self, k, theta, a, b, tau_hat, error, over, tau_meas, in_use: bool, cov) -> None:
         self.theta_use[k] = theta

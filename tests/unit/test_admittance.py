@@ -223,10 +223,20 @@ def test_estimated_payload_mode_absorbs_unannounced_payloads_without_a_target_up
     dev = np.abs(arms.sim.measured_q() - q_ref)
     assert (dev < np.maximum(hold_band_rad(profile), 1e-3)).all(), dev.max(axis=0)
     assert (arms.core.online.absorbed >= 1).any()       # (a light payload may stay inside the thresholds)
-    if profile == "ideal":
-        # a push afterwards is decided a push at its rest and followed from there
-        start = dh.flange_position(arms.sim.q)
-        arms.run(1.0, force_fn=lambda t: 30.0, direction=(1.0, 0.0, 0.0))
-        arms.sim.set_wrench(np.zeros((12, 6)))
-        arms.run(2.0)
-        assert np.median((dh.flange_position(arms.sim.q) - start)[:, 0]) > 0.10
+    # A push afterwards is decided a push at its rest and followed from there. On ur5 the band hid
+    # some payloads at their rests: guided, their torque shows, and once the push ends it is
+    # absorbed in motion (no arm carried on by its payload). Measured: ideal 12 of 12 arms follow,
+    # ur5 8 of 12 (four pushes stay inside the rest band, explained by the payload in use).
+    start = dh.flange_position(arms.sim.q)
+    arms.run(1.0, force_fn=lambda t: 30.0, direction=(1.0, 0.0, 0.0))
+    arms.sim.set_wrench(np.zeros((12, 6)))
+    arms.run(1.5)
+    released = dh.flange_position(arms.sim.q)
+    arms.run(1.5)
+    end = dh.flange_position(arms.sim.q)
+    follow = (end - start)[:, 0]
+    assert np.median(follow) > (0.10 if profile == "ideal" else 0.05), follow
+    assert (follow > 0.02).sum() >= (12 if profile == "ideal" else 6), follow
+    assert np.linalg.norm(end - released, axis=1).max() < 1e-3          # every arm stopped
+    if profile == "ur5":
+        assert (arms.core.online.absorbed_moving > 0).any()

@@ -245,6 +245,32 @@ def test_stacked_least_squares_by_hand():
     assert c_std[0] == pytest.approx(np.sqrt((0.1 / 2) ** 2 / 200 + (1 / 100) / 4))
 
 
+def test_minimax_fit_finds_the_payload_inside_every_tolerance_that_least_squares_misses():
+    # Joints 1-3 see the mass alone (tolerances 0.2, 0.2, 1.0 Nm; measured 0, 0, 1.1 Nm over a), joints
+    # 4-6 the three moments exactly. Least squares weighted by 1 / tol: m = 1.1 / 51, leaving 1.08 Nm
+    # on joint 3, outside its 1.0. The least largest ratio: m / 0.2 = (1.1 - m) / 1 -> m = 0.1833, 0.917.
+    b = np.zeros((1, 6, 4))
+    b[0, :3, 0] = 1.0
+    b[0, 3, 1] = b[0, 4, 2] = b[0, 5, 3] = 1.0
+    a = np.zeros((1, 6))
+    tau = np.array([[0.0, 0.0, 1.1, 0.02, -0.01, 0.03]])
+    tol = np.array([0.2, 0.2, 1.0, 0.1, 0.1, 0.1])
+    prior = dict(prior_theta=[0.0, 0.0, 0.0, 0.0], prior_std=[5.0, 0.5, 0.5, 0.5])
+    ls = P.estimate_theta(a, b, tau, tol, **prior)
+    assert np.abs(ls.residual_nm[0, 2]) > 1.0
+    mm = P.minimax_theta(a, b, tau, tol, **prior)
+    ratio = np.abs(mm.residual_nm[0]) / tol
+    assert ratio.max() == pytest.approx(1.1 / 1.2 * 1.0, abs=5e-3) and ratio.max() <= 1.0
+    assert mm.theta[0] == pytest.approx(1.1 / 6, abs=2e-3)
+    # the moments, whose residuals are not the largest, are free within their tolerances (there the
+    # minimax fit is not unique): the prior's pull keeps them inside, not on the data
+    assert np.all(np.abs(mm.theta[1:] - tau[0, 3:]) <= tol[3:])
+    np.testing.assert_array_equal(mm.cov, ls.cov)
+    # where no payload lies inside every tolerance, the least largest ratio is still over 1
+    tau[0, 2] = 2.0
+    assert np.max(np.abs(P.minimax_theta(a, b, tau, tol, **prior).residual_nm[0]) / tol) > 1.0
+
+
 def test_d_optimal_choice_by_hand():
     # candidates: rank 3 (a), the fourth direction alone (b), twice (a) (c): one posture -> c (log det
     # of eps I + B^T B largest), two -> c and b (det 4^3 * 1 beats c + a's 6^3 * eps).

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from services.interaction.core import InteractionConfig, InteractionCore, model_problem
-from services.interaction.estimator import confident
+from services.interaction.estimator import confident, plausible
 from shared import models as M
 from shared.payload import PayloadEstimate
 from shared.ur5 import dh
@@ -149,3 +149,70 @@ def test_an_absorbed_payload_counts_its_own_uncertainty_out_of_the_push(decided)
     beyond = tau_hat.copy()
     beyond[0, j] -= c.threshold[0, j] + u[j] + 0.5
     assert _tick(c, Q1, tau=beyond).active[0, j]
+
+
+def test_only_a_payload_the_arm_may_carry_is_plausible():
+    cfg = InteractionConfig(payload_mode="estimated", estimate_max_mass_kg=6.0, estimate_max_cog_m=0.3)
+    assert plausible(TRUE * np.array([1.0, 2.0, 2.0, 2.0]), cfg)            # 2 kg at (0.08, -0.05, 0.1) m
+    assert not plausible([6.5, 0.0, 0.0, 0.3], cfg)                          # heavier than 6 kg
+    assert plausible([-0.4, 0.0, 0.0, 0.0], cfg)                             # a light payload's estimate
+    assert not plausible([-0.6, 0.0, 0.0, 0.0], cfg)
+    assert not plausible([2.0, 0.0, 0.0, 0.62], cfg)                         # CoG 0.31 m from the flange
+    assert not plausible([2.0, 70.0, 0.0, 0.0], cfg)                         # a push "explained" at 35 m
+    # under 0.2 kg the first moment against 0.2 kg x 0.3 m = 0.06 kg m
+    assert plausible([0.05, 0.0, 0.05, 0.0], cfg) and not plausible([0.05, 0.0, 0.07, 0.0], cfg)
+    with pytest.raises(ValueError, match="estimate_max_cog_m"):
+        InteractionConfig(estimate_max_cog_m=0.0)
+
+
+def _ur5_core(quiet_s=0.0):
+    """The admittance law on the ur5 profile (friction), payload mode estimated, 0 kg declared."""
+    cfg = InteractionConfig(payload_mode="estimated", thresholds_nm=(1.5, 1.5, 1.5, 0.15, 0.15, 0.15),
+                            declared_payload_kg=0.0, friction_mode="admittance", quiet_s=quiet_s)
+    c = InteractionCore(cfg, 1)
+    c.reset(Q0)
+    c.set_robot_profile({"name": "ur5"})
+    return c
+
+
+def _moving_torque(q, qd, theta):
+    """What the motor supplies while every joint slips at qd: the static torque of payload theta
+    (mass, CoG) plus the profile's Coulomb and viscous friction."""
+    from shared.ur5.profiles import PROFILES
+    p = PROFILES["ur5"]
+    return (dh.static_torque(q, theta[0], theta[1:])
+            + np.asarray(p.coulomb_nm) * np.sign(qd) + np.asarray(p.viscous_nms_per_rad) * qd)
+
+
+def test_on_a_friction_arm_a_payload_the_rests_hid_is_absorbed_while_guided_and_the_arm_stops():
+    # The person let go of a guided arm that carries 2 kg its rests could not show (within the
+    # band): every joint still slips and the compensated error is the payload's torque.
+    c = _ur5_core(quiet_s=0.5)
+    c.friction.guided_s[:] = c.friction.s.guided_hold_s
+    c.idle_s[:] = 0.0                                  # it has just been guided: no rest decision
+    qd = np.full((1, 6), 0.02)
+    r = c.tick(Q0, qd, _moving_torque(Q0, qd, TRUE), NOM.predict_torque(Q0, c.online.rows_in_use()), 0.002,
+               terms=_terms)
+    assert r.absorbed[0] and c.online.absorbed_moving[0] == 1 and not r.active.any()
+    # within what the compensation leaves of the friction: (1 - 0.8) x 5 Nm on joints 1-3
+    assert c.payload_kg[0] == pytest.approx(TRUE[0], abs=0.3)
+    # a push with a torque on joint 1 (the vertical axis: no payload moves it) is still followed
+    c = _ur5_core(quiet_s=0.5)
+    c.friction.guided_s[:] = c.friction.s.guided_hold_s
+    c.idle_s[:] = 0.0
+    tau = _moving_torque(Q0, qd, TRUE) - np.array([[6.0, 0, 0, 0, 0, 0]])
+    r = c.tick(Q0, qd, tau, NOM.predict_torque(Q0, c.online.rows_in_use()), 0.002, terms=_terms)
+    assert not r.absorbed[0] and c.online.absorbed_moving[0] == 0 and r.active[0, 0] and r.changed
+
+
+def test_on_a_friction_arm_a_push_decided_at_a_rest_starts_the_arm(decided):
+    # 12 Nm on joint 1 at a rest, beyond its rest band (threshold + stiction): no payload explains it
+    # (a payload moves no joint 1). The PID holds the arm, nothing slips: the decision starts it.
+    c = _ur5_core()
+    for _ in range(60):
+        tau = dh.static_torque(Q0, 0.0)
+        c.tick(Q0, np.zeros((1, 6)), tau, NOM.predict_torque(Q0, c.online.rows_in_use()), 0.002, terms=_terms)
+    tau = dh.static_torque(Q0, 0.0) - np.array([[12.0, 0, 0, 0, 0, 0]])
+    n, r = decided(lambda: _tick(c, Q0, tau=tau))
+    assert not r.absorbed[0] and r.changed and np.isinf(c.pending_s[0])
+    assert c.friction.guided[0] and r.target[0, 0] > Q0[0, 0]      # along the push on joint 1
