@@ -159,6 +159,37 @@ def plan(cfg: CollectorConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return q, payload, approach
 
 
+# A settled sample's measured posture lies within the settle tolerance of its assigned one (measured
+# on ur5, two-sided: at most 1e-4 rad); a settled one farther is not the posture that was asked for.
+# An unsettled one is where the arm was when the settle rule gave up (a heavy payload beyond the
+# motor limits sags far): that is its measurement, kept and marked unsettled.
+POSTURE_TOL_RAD = 0.01
+
+
+def band_ok(band, sides: int) -> bool:
+    """A two-sided job's sample carries a finite band >= 0 on every joint, a one-sided one -1."""
+    band = np.asarray(band, float)
+    if sides == 2:
+        return bool(np.all(np.isfinite(band)) and np.all(band >= 0))
+    return bool(np.all(band == -1.0))
+
+
+def sample_matches_plan(pid_f: float, q, payload, approach: float, band, settled: bool, q_plan, payload_plan,
+                        approach_plan, sides: int) -> bool:
+    """A sample is of its planned posture: a whole id within the plan, the id's payload and approach,
+    the job's band kind, finite q, and (settled) q within POSTURE_TOL_RAD of the planned posture."""
+    pid = int(pid_f) if np.isfinite(pid_f) else -1
+    if pid != pid_f or not 0 <= pid < len(q_plan):
+        return False
+    q = np.asarray(q, float)
+    if not np.all(np.isfinite(q)):
+        return False
+    if settled and not np.abs(q - q_plan[pid]).max() <= POSTURE_TOL_RAD:
+        return False
+    return bool(np.array_equal(np.asarray(payload, float)[:4], payload_plan[pid])
+                and approach == approach_plan[pid] and band_ok(band, sides))
+
+
 class WorkQueue:
     """Posture ids to hand out. An id is pending, out (assigned to samplers: at least one), or done.
 

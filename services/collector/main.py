@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from services.collector.core import CollectorConfig, WorkQueue, plan, settle_rule
+from services.collector.core import CollectorConfig, WorkQueue, plan, sample_matches_plan, settle_rule
 from shared import codec, keys
 from shared.codec import CodecError, Kind
 from shared.config import as_dict, explicit_values
@@ -39,9 +39,6 @@ from shared.ur5.description import compatibility
 
 SERVICE = "collector"
 IDLE_WAIT_S = 0.01
-# A sample's measured posture lies within the settle tolerance of its assigned one (measured on ur5,
-# two-sided: at most 1e-4 rad); anything farther is not the posture that was asked for.
-POSTURE_TOL_RAD = 0.01
 
 
 @dataclass
@@ -306,15 +303,14 @@ class Collector(Service):
             if token != self.token:
                 self.rejections.reject(f"samples/{sid}", "a sample of another job")
                 continue
-            pid = int(pid_f)
-            if pid != pid_f or not 0 <= pid < self.total or \
-                    not np.abs(msg["q"][i] - self.q_plan[pid]).max() <= POSTURE_TOL_RAD or \
-                    not np.array_equal(msg["payload"][i, :4], self.payload_plan[pid]) or \
-                    meta[i, codec.META_SAMPLE_APPROACH] != self.approach_plan[pid] or \
-                    not self._band_ok(msg["band"][i]):
+            settled = bool(meta[i, codec.META_SETTLED])
+            if not sample_matches_plan(pid_f, msg["q"][i], msg["payload"][i], meta[i, codec.META_SAMPLE_APPROACH],
+                                       msg["band"][i], settled, self.q_plan, self.payload_plan, self.approach_plan,
+                                       self.cfg.sides):
                 self.counters["refused"] += 1
                 self.rejections.reject(f"samples/{sid}", f"sample {pid_f} does not match the plan")
                 continue
+            pid = int(pid_f)
             verdict = self.work.answer(sid, pid)
             if verdict == "foreign":
                 self.counters["refused"] += 1
@@ -322,7 +318,6 @@ class Collector(Service):
             if verdict == "duplicate":
                 self.counters["duplicates"] += 1
                 continue
-            settled = bool(meta[i, codec.META_SETTLED])
             self.rows.append({"posture_id": pid, "q": msg["q"][i].copy(), "tau": msg["tau"][i].copy(),
                               "tau_static": msg["tau_static"][i].copy(), "payload": self.payload_plan[pid],
                               "band": msg["band"][i].copy() if self.cfg.sides == 2 else np.full(6, np.nan),
@@ -334,12 +329,6 @@ class Collector(Service):
         if len(self.rows) >= self.cfg.shard_rows:
             self.flush()
         self.feed()
-
-    def _band_ok(self, band: np.ndarray) -> bool:
-        """A two-sided job's sample carries a finite band >= 0 on every joint, a one-sided one -1."""
-        if self.cfg.sides == 2:
-            return bool(np.all(np.isfinite(band)) and np.all(band >= 0))
-        return bool(np.all(band == -1.0))
 
     def check_timeouts(self) -> None:
         late = self.work.expire(time.monotonic(), self.cfg.assign_timeout_s)

@@ -4,7 +4,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from services.collector.core import INERTIAL_CONDITIONS, PRESETS, CollectorConfig, WorkQueue, plan, settle_rule
+from services.collector.core import (
+    INERTIAL_CONDITIONS, POSTURE_TOL_RAD, PRESETS, CollectorConfig, WorkQueue, plan, sample_matches_plan, settle_rule,
+)
 from shared.workspace import uniform_postures
 
 
@@ -135,3 +137,22 @@ def test_mass_and_cog_presets():
     ext = np.array([[1.0, r[0], *(r[0] * r[1:])] for r in rows])
     assert np.linalg.matrix_rank(ext) == 5
     np.testing.assert_allclose(rows[2], [5.0, 0.1, 0.0, 0.05])   # cond_5kg_x
+
+
+def test_a_settled_sample_off_its_posture_is_refused_an_unsettled_one_is_kept():
+    q_plan = np.array([[1.0, -1.2, 1.9, -1.5, 0.3, 0.2], [0.5, -1.6, 2.4, -0.8, 0.5, -0.4]])
+    payload_plan = np.array([[7.0, 0.0, 0.0, 0.05], [9.0, 0.0, 0.0, 0.05]])
+    approach_plan = np.array([0.0, 5.0])
+    one = -np.ones(6)
+
+    def ok(pid=1.0, dq=0.0, settled=True, payload=(9.0, 0.0, 0.0, 0.05, 0.0, 0.0), approach=5.0, band=one, sides=1):
+        return sample_matches_plan(pid, q_plan[1] + dq, np.array(payload), approach, band, settled,
+                                   q_plan, payload_plan, approach_plan, sides)
+
+    assert ok() and ok(dq=0.9 * POSTURE_TOL_RAD)
+    assert not ok(dq=2 * POSTURE_TOL_RAD)                       # settled elsewhere: not the posture asked for
+    assert ok(dq=0.2, settled=False)                             # 9 kg sagged 0.2 rad: the arm's measurement
+    assert not ok(dq=np.nan, settled=False)
+    assert not ok(pid=1.5) and not ok(pid=2.0) and not ok(pid=-1.0) and not ok(pid=np.nan)
+    assert not ok(payload=(7.0, 0.0, 0.0, 0.05, 0.0, 0.0)) and not ok(approach=0.0)
+    assert not ok(band=np.zeros(6)) and ok(band=np.zeros(6), sides=2) and not ok(band=one, sides=2)
