@@ -18,8 +18,9 @@ that did not come from the simulator that measured the row).
 Plausibility (rows that were not measured by the manifest's robot): tau_static must be the static
 torque of the manifest's arm at the row's posture and payload (shared.ur5.dh, within
 ``MODEL_TOL_NM``; not checked where the manifest names an attachment, whose forces the simulator
-adds); no two rows of different postures may carry the same torque vector; on a robot whose torque
-sensing has noise, tau - tau_static may not be the same on every row; and on a two-sided dataset
+adds); on a robot whose torque sensing has noise, no two rows of different postures may carry the
+same torque vector (without noise, postures that differ only in joint 1 settle to one torque) and
+tau - tau_static may not be the same on every row; and on a two-sided dataset
 (each row the centre of its friction band) the mean of tau less what the sensing reports of the
 static torque may not exceed ``CENTRE_BIAS_SHARE`` of the joint's friction (measured on ur5:
 |mean| <= 0.004 Nm over 2000 rows): rows offset by a constant (a forged +5 Nm on J2) fail.
@@ -142,9 +143,12 @@ def plausibility_problems(manifest: dict, data: dict, settled: np.ndarray, two_s
             problems.append(f"{int(off.sum())} rows' tau_static is not the static torque of the manifest's robot at "
                             f"their posture and payload (e.g. posture {int(data['posture_id'][r])}: "
                             f"{np.round(static[r], 3).tolist()} against {np.round(expected[r], 3).tolist()} Nm)")
+    # Without sensing noise two postures that differ only where gravity does not act (joint 1, and
+    # joint 6 with the payload on its axis) settle to the very same torque: only a noisy robot's
+    # identical torques say the rows were not measured.
     _, first, counts = np.unique(tau, axis=0, return_index=True, return_counts=True)
     repeated = counts > 1
-    if repeated.any():
+    if repeated.any() and (_noise_std(robot) > 0).any():
         same_q = [np.unique(q[(tau == tau[i]).all(axis=1)], axis=0).shape[0] > 1 for i in first[repeated]]
         n_same = int(sum(c for c, s in zip(counts[repeated], same_q) if s))
         report["identical_torque_rows"] = n_same
@@ -242,9 +246,12 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
     if not two_sided and np.isfinite(band).any():
         problems.append("a one-sided dataset with friction band values")
     q, tau, static = get_q(data), get_tau(data), get_tau_static(data)
+    # an unsettled row is where the arm was when the settle rule gave up (a heavy payload may sag it
+    # out of Table I): only settled ones must lie in it
     outside = ~in_workspace(q, tol_rad=WORKSPACE_TOL_RAD)
-    if outside.any():
-        problems.append(f"{int(outside.sum())} postures outside Table I")
+    settled_rows = data["settled"].astype(bool)
+    if (outside & settled_rows).any():
+        problems.append(f"{int((outside & settled_rows).sum())} settled postures outside Table I")
     if not np.isin(data["split"].astype(str), ["train", "test"]).all():
         problems.append("rows without a train/test split")
     digest = content_hash(data)
@@ -272,6 +279,7 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
         "path": str(path), "rows": int(len(ids)), "total": total, "ok": not problems, "problems": problems,
         "content_hash": digest, "robot_hash": (manifest.get("robot") or {}).get("hash"),
         "settled": int(settled.sum()), "unsettled": int((~settled).sum()),
+        "unsettled_outside_table1": int((outside & ~settled).sum()),
         "split": {s: int((data["split"] == s).sum()) for s in ("train", "test")},
         "settle_s": {p: float(np.percentile(settle, p)) for p in (0, 50, 90, 99, 100)} if len(settle) else {},
         "noise_floor_rms_nm": np.sqrt((err ** 2).mean(axis=0)).round(6).tolist() if len(err) else None,

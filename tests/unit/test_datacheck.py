@@ -180,6 +180,29 @@ def test_identical_torques_and_a_noiseless_residual_are_not_measurements(dataset
     r = check(dataset)
     assert r["identical_torque_rows"] == 60
     assert any("the very same torque vector" in p for p in r["problems"])
+    # without sensing noise two postures that differ only in joint 1 settle to one torque: no problem
+    from lab.fixtures import robot_of
+    m = json.loads((dataset / ds.MANIFEST_NAME).read_text())
+    m["robot"], m["config"]["sides"] = robot_of("ideal"), 1
+    (dataset / ds.MANIFEST_NAME).write_text(json.dumps(m))
+    _rewrite(dataset, lambda t: t.update({c: [-1.0] * len(t[c]) for c in ds.BAND_COLUMNS}))
+    assert not any("the very same torque vector" in p for p in check(dataset)["problems"])
+
+
+def test_only_a_settled_row_must_lie_in_table1(dataset):
+    # an unsettled row is where the settle rule gave up (a heavy payload sagged it out of Table I):
+    # the first row of every shard
+    n = len(ds.shard_paths(dataset))
+
+    def sag(t):
+        t["q2"] = [t["q2"][0] - 3.0] + list(t["q2"][1:])
+        t["settled"] = [False] + list(t["settled"][1:])
+    _rewrite(dataset, sag)
+    r = check(dataset)
+    assert r["unsettled_outside_table1"] == n
+    assert not any("outside Table I" in p for p in r["problems"]), r["problems"]
+    _rewrite(dataset, lambda t: t.update(settled=[True] * len(t["settled"])))
+    assert any(f"{n} settled postures outside Table I" in p for p in check(dataset)["problems"])
 
 
 def test_an_attachment_dataset_is_not_compared_with_the_plain_arm(dataset):
