@@ -629,6 +629,22 @@ def _joints(v, digits=3, js=range(6)) -> str:
     return " / ".join(_fmt(v[j], digits) for j in js)
 
 
+def _two_sided(r) -> bool:
+    """The profile's uniform_0kg dataset rests at each posture from both sides (docs/data.md)."""
+    return ((r.manifests.get("uniform_0kg") or {}).get("config") or {}).get("sides", 1) == 2
+
+
+def _two_sided_bias_text(r, bias) -> str:
+    """Where two-sided rows sit: the bias less what the torque sensing's gain error and offset give of
+    the static torque over the same rows (lab.datacheck.sensed_static): the distance to the band's centre."""
+    from lab.datacheck import sensed_static
+    static = r.sets["uniform_0kg"]["all"][3]
+    sensing = ((sensed_static(r.manifests["uniform_0kg"].get("robot"), static) - static) * np.sign(static)).mean(axis=0)
+    return (f". The rows are two-sided (each the centre of its friction band, docs/data.md): the torque sensing's gain "
+            f"error and offset alone give {_joints(sensing, 3, range(1, 5))} Nm of it over the same rows, so the rows sit "
+            f"{_joints(np.asarray(bias) - sensing, 3, range(1, 5))} Nm from the band's centre (joints 2-5)")
+
+
 def discussion(runs: dict) -> list[str]:
     """The discussion section, from the numbers (so a regeneration keeps it consistent)."""
     out = ["", "## Discussion", ""]
@@ -679,7 +695,8 @@ def discussion(runs: dict) -> list[str]:
             f"{_joints(bias, 3, range(1, 5))} Nm on joints 2-5"
             + (f"; the band centre lies {_joints(b['centre_minus_static_mean_nm'], 3, range(1, 3))} Nm (joints 2/3, "
                "mean) from the static torque" if b else "")
-            + (". Positive: on the gravity-loaded joints the motor holds more than the static torque. Each episode "
+            + (_two_sided_bias_text(r, bias) if _two_sided(r) else
+               ". Positive: on the gravity-loaded joints the motor holds more than the static torque. Each episode "
                "restarts the PID with its integrator at zero, so the arm first sags, then arrives against gravity and "
                "sticks at the gravity end of its band whatever its approach velocity (docs/data.md, gravity_slope)"
                if np.mean(bias[1:3]) > 0 else

@@ -134,3 +134,25 @@ def test_sag_bias_by_hand():
     ts = np.array([[10.0, -10.0], [0.0, 0.0]])
     tau = np.array([[8.0, -7.0], [5.0, 5.0]])
     np.testing.assert_allclose(report.sag_bias(tau, ts), [-1.0, -1.5])     # (-2 + 0) / 2, (-3 + 0) / 2
+
+
+def test_two_sided_rows_at_the_band_centre_are_said_to_sit_there():
+    # Rows exactly at what the ur5 sensing reports of the static torque (the band's centre): the
+    # bias against the static torque is the sensing's gain error and offset, 0 from the centre.
+    from types import SimpleNamespace
+
+    from lab.datacheck import sensed_static
+    from lab.fixtures import robot_of
+    from shared.ur5 import dh
+    q = uniform_postures(200, seed=5)
+    static = dh.static_torque(q, 0.0)
+    robot = robot_of("ur5")
+    tau = sensed_static(robot, static)
+    r = SimpleNamespace(manifests={"uniform_0kg": {"config": {"sides": 2}, "robot": robot}},
+                        sets={"uniform_0kg": {"all": (q, tau, np.zeros(len(q)), static)}})
+    assert report._two_sided(r)
+    bias = report.sag_bias(tau, static)
+    assert bias[1] > 0.1                       # J2: 0.92 % gain error x |tau|
+    text = report._two_sided_bias_text(r, bias)
+    assert "sit 0 / 0 / 0 / 0 Nm from the band's centre" in text, text
+    assert not report._two_sided(SimpleNamespace(manifests={"uniform_0kg": {"config": {"sides": 1}}}))
