@@ -191,7 +191,7 @@ def minimax_theta(a, b, tau, tol_nm, prior_theta, prior_std, iterations: int = 8
     prior_info = np.diag(1.0 / np.broadcast_to(np.asarray(prior_std, dtype=np.float64), (4,)) ** 2)
     prior_rhs = prior_info @ np.asarray(prior_theta, dtype=np.float64).reshape(4)
     u = np.full((p, n_j), 1.0 / (p * n_j))          # Lawson's weights: mass moves to the worst residuals
-    theta, best, best_ratio = ls.theta, ls.theta, np.inf
+    best, best_ratio = ls.theta, np.inf
     for _ in range(iterations):
         w2 = u * p * n_j / tol ** 2
         info = np.einsum("pji,pj,pjk->ik", b, w2, b) + prior_info

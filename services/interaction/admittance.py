@@ -224,7 +224,7 @@ class AdmittanceRule:
             # a push decided at a rest (no payload explains the error): its error over the
             # threshold is the push, band or not (friction bears the rest of it while the PID holds
             # the arm); the arm starts on it and, slipping, goes on as any guided arm
-            start = np.asarray(start, bool) & self.law_joints.any()
+            start = np.asarray(start, bool)
             e_s = np.where(self.law_joints, np.sign(e_c) * np.maximum(np.abs(e_c) - t, 0.0), 0.0)
             e_g[start] = e_s[start]
             weights[start] = np.where(e_s[start] != 0, 1.0 / np.maximum(t[start], 1e-3) ** 2, 0.0)

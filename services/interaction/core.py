@@ -331,6 +331,8 @@ class InteractionCore:
         explains there is carrying a payload its rests could not show (estimator module docstring,
         "In motion"). Returns absorbed (K,); updates tau_hat, error and over in place."""
         law = self.friction
+        if not (law.guided & self.workspace_ok).any():
+            return np.zeros(self.arms, bool)      # at rest: nothing to fit (and no M(q) to compute)
         e_c = law.compensated(q, qd, error)
         slipping = np.abs(qd) > law.s.slip_velocity_radps
         pushed = (np.abs(e_c) > threshold) & law.law_joints

@@ -180,26 +180,32 @@ class PayloadEstimator:
         return rows_from_theta(self.theta_use, self.default_cog_m)
 
     # --- estimation ----------------------------------------------------------------------------
-    def _fit(self, k: int, extra=(), sigma=None, with_rows: bool = True, tol_nm=None) -> PayloadEstimate | None:
-        """The rows held (unless not with_rows) and extra ones, weighted by 1 / sigma (default: the
-        estimator's sigma; "minimax": minimax_theta within tol_nm)."""
+    def _stacked(self, k: int, extra=(), with_rows: bool = True):
+        """(a, B, tau) of the rows held (unless not with_rows) and extra ones, or None without any."""
         rows = (list(self.rows[k]) if with_rows else []) + list(extra)
         if not rows:
             return None
-        a = np.array([r[1] for r in rows])
-        b = np.array([r[2] for r in rows])
-        tau = np.array([r[3] for r in rows])
-        if isinstance(sigma, str):
-            return minimax_theta(a, b, tau, tol_nm, prior_theta=self.theta_use[k], prior_std=PRIOR_STD)
-        return estimate_theta(a, b, tau, self.sigma if sigma is None else sigma, prior_theta=self.theta_use[k],
+        return (np.array([r[1] for r in rows]), np.array([r[2] for r in rows]), np.array([r[3] for r in rows]))
+
+    def _fit(self, k: int, extra=(), sigma=None, with_rows: bool = True) -> PayloadEstimate | None:
+        """The rows held (unless not with_rows) and extra ones, weighted by 1 / sigma (default: the
+        estimator's sigma)."""
+        stacked = self._stacked(k, extra, with_rows)
+        if stacked is None:
+            return None
+        return estimate_theta(*stacked, self.sigma if sigma is None else sigma, prior_theta=self.theta_use[k],
                               prior_std=PRIOR_STD)
 
     def _explaining_fit(self, k: int, extra, tol_nm, with_rows: bool = True) -> PayloadEstimate | None:
         """A fit of a plausible payload whose every residual lies within tol_nm, or None: least
         squares weighted by 1 / sigma, by 1 / tol_nm, else the least largest residual relative to
         tol_nm (minimax_theta)."""
-        for sigma in (None, tol_nm, "minimax"):
-            est = self._fit(k, extra, sigma=sigma, with_rows=with_rows, tol_nm=tol_nm)
+        fits = (lambda: self._fit(k, extra, with_rows=with_rows),
+                lambda: self._fit(k, extra, sigma=tol_nm, with_rows=with_rows),
+                lambda: minimax_theta(*self._stacked(k, extra, with_rows), tol_nm, prior_theta=self.theta_use[k],
+                                      prior_std=PRIOR_STD))
+        for fit in fits:
+            est = fit()
             if bool(np.all(np.abs(est.residual_nm) <= tol_nm)) and plausible(est.theta, self.cfg):
                 return est
         return None
@@ -293,7 +299,6 @@ class PayloadEstimator:
             self._absorb(core, k, est, a[0], b[0], tau_hat, error, over, tau_meas)
             absorbed[k] = True
             self.absorbed_moving[k] += 1
-        core.payload_kg[:] = self.theta_use[:, 0]
         return absorbed
 
     def _absorb(self, core, k, est, a, b, tau_hat, error, over, tau_meas) -> None:
@@ -302,6 +307,7 @@ class PayloadEstimator:
         self.estimate[k], self.confident[k] = est, False
         self.absorbed[k] += 1
         core.pending_s[k] = 0.0
+        core.payload_kg[k] = est.theta[0]
 
     def _use(self, k, theta, a, b, tau_hat, error, over, tau_meas, in_use: bool, cov) -> None:
         self.theta_use[k] = theta
