@@ -250,22 +250,7 @@ class AdmittanceRule:
         guided = self.guided
         new = np.array(target, float, copy=True)
         if guided.any():
-            g = guided
-            jac = flange_jacobian(q[g]) * self.law_joints          # the wrist columns out: held still
-            force = self.flange_force(jac, e_g[g], weights[g])
-            self.force_n[g] = force
-            # A push against the motion is a release (or a person braking): the body stops at once
-            # instead of coasting on the arm's inertia that the compensation does not cancel.
-            braking = np.einsum("kx,kx->k", force, self.v[g]) < 0
-            self.v[np.flatnonzero(g)[braking]] = 0.0
-            accel = (force - self.s.damping_ns_per_m * self.v[g]) / self.s.mass_kg
-            norm = np.linalg.norm(accel, axis=1, keepdims=True)
-            accel *= np.minimum(1.0, self.s.max_accel_mps2 / np.maximum(norm, 1e-12))
-            v = self.v[g] + accel * dt_s
-            speed = np.linalg.norm(v, axis=1, keepdims=True)
-            self.v[g] = v * np.minimum(1.0, self.s.max_speed_mps / np.maximum(speed, 1e-12))
-            qd_star = self.joint_velocity(jac, self.v[g])
-            new[g] = target[g] + qd_star * dt_s
+            new[guided] = self._body_step(q, guided, e_g, weights, target, dt_s)
         ended = was & ~guided                  # came to rest: hold where it is
         self.unload_armed |= ended
         if ended.any():
@@ -274,6 +259,24 @@ class AdmittanceRule:
             self.force_n[ended] = 0.0
         self.unload(q, moving, error, guided, new, dt_s)
         return new, (e_g != 0) & guided[:, None]
+
+    def _body_step(self, q, g, e_g, weights, target, dt_s) -> np.ndarray:
+        """The guided arms' (mask g) virtual body one tick on: the flange force of their push, the
+        mass-damper's velocity within the speed and acceleration limits, the targets it moves to."""
+        jac = flange_jacobian(q[g]) * self.law_joints          # the wrist columns out: held still
+        force = self.flange_force(jac, e_g[g], weights[g])
+        self.force_n[g] = force
+        # A push against the motion is a release (or a person braking): the body stops at once
+        # instead of coasting on the arm's inertia that the compensation does not cancel.
+        braking = np.einsum("kx,kx->k", force, self.v[g]) < 0
+        self.v[np.flatnonzero(g)[braking]] = 0.0
+        accel = (force - self.s.damping_ns_per_m * self.v[g]) / self.s.mass_kg
+        norm = np.linalg.norm(accel, axis=1, keepdims=True)
+        accel *= np.minimum(1.0, self.s.max_accel_mps2 / np.maximum(norm, 1e-12))
+        v = self.v[g] + accel * dt_s
+        speed = np.linalg.norm(v, axis=1, keepdims=True)
+        self.v[g] = v * np.minimum(1.0, self.s.max_speed_mps / np.maximum(speed, 1e-12))
+        return target[g] + self.joint_velocity(jac, self.v[g]) * dt_s
 
     def broke_away(self, moving, qd, dt_s) -> np.ndarray:
         """(K, 6) the joints that broke away from rest: still for breakaway_rest_s, then slipping one

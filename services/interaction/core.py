@@ -325,30 +325,54 @@ class InteractionCore:
         over[hold] = False
         return np.flatnonzero(decide)
 
-    def _absorb_in_motion(self, q, qd, tau_meas, tau_hat, error, over, threshold, terms) -> np.ndarray:
+    def _absorb_in_motion(self, q, qd, tau_meas, tau_hat, error, over, threshold, terms):
         """Estimated mode on an arm with friction: a guided arm whose push is seen only on slipping
         joints (where the compensation leaves little of the friction) and which a plausible payload
         explains there is carrying a payload its rests could not show (estimator module docstring,
-        "In motion"). Returns absorbed (K,); updates tau_hat, error and over in place."""
+        "In motion"). Returns (tau_hat, error, absorbed (K,)); clears over where absorbed."""
         law = self.friction
         if not (law.guided & self.workspace_ok).any():
-            return np.zeros(self.arms, bool)      # at rest: nothing to fit (and no M(q) to compute)
+            return tau_hat, error, np.zeros(self.arms, bool)   # at rest: nothing to fit (and no M(q) to compute)
         e_c = law.compensated(q, qd, error)
         slipping = np.abs(qd) > law.s.slip_velocity_radps
         pushed = (np.abs(e_c) > threshold) & law.law_joints
         candidates = law.guided & self.workspace_ok & pushed.any(axis=1) & ~(pushed & ~slipping).any(axis=1)
         # the band about the new payload: the uncertainty of the one in use is not the new one's
         band = law.unpushed_band_nm(qd, self.threshold)
-        return self.online.absorb_in_motion(self, np.flatnonzero(candidates), q, e_c, band, tau_hat, error, over,
-                                            tau_meas, terms)
+        u = self.online.absorb_in_motion(self.prediction_posture(q), np.flatnonzero(candidates), e_c, band, tau_hat,
+                                         terms)
+        return self._take_update(u, tau_meas, over)
+
+    def _take_update(self, u, tau_meas, over):
+        """What the estimator decided (EstimatorUpdate), into this tick's arrays and the core's
+        payload state. Returns (tau_hat, error, absorbed); clears over where a payload explains."""
+        over &= ~u.explained[:, None]
+        self.pending_s[u.pushes] = np.inf
+        self.pending_s[u.absorbed] = 0.0
+        self.payload_kg[:] = u.payload_kg
+        known = np.isfinite(u.estimate_kg)
+        self.payload_estimate[known] = u.estimate_kg[known]
+        return u.tau_hat, u.tau_hat - tau_meas, u.absorbed
 
     def prediction_posture(self, q) -> np.ndarray:
         """The posture the model is evaluated at this tick (cfg.predict_at)."""
         return np.asarray(q, float) if self.cfg.predict_at == "measured" or self.target is None else self.target
 
+    def use_model(self, error_nm=None, payload_range_kg=None) -> None:
+        """A new torque model is in use: its recorded error (6,) [Nm] or None, its payload range.
+        The estimator's rows and estimates were of the other model's a(q), B(q): forgotten."""
+        self.payload_range_kg = tuple(self.cfg.payload_range_kg or payload_range_kg or (0.0, 0.0))
+        if self.online is not None:
+            self.online.reset()
+            self.online.set_model_error(error_nm)
+
+    def payload_rows(self) -> np.ndarray:
+        """(K, 4) the payload (mass, CoG) each arm's torque is to be predicted at, estimated mode."""
+        return self.online.rows_in_use()
+
     def tick(self, q, qd, tau_meas, tau_hat, dt_s, predict=None, estimate=None, terms=None) -> TickResult:
         """One control tick. tau_hat = model(prediction_posture(q)) at the current payload_kg
-        (estimated mode: at online.rows_in_use()).
+        (estimated mode: at payload_rows()).
 
         Inferred payload mode needs predict(q_p (N,6), p (N,)) -> tau (N,6) and estimate(q_p (6,),
         tau (6,)) -> payload kg (or None to fit in the model space with fit_payload_grid). Estimated
@@ -365,66 +389,93 @@ class InteractionCore:
         absorbed = np.zeros(self.arms, bool)
         decided_before = np.isinf(self.pending_s)
         if self.cfg.payload_mode == "inferred" and predict is not None:
-            fresh = over.any(axis=1) & (self.idle_s >= self.cfg.quiet_s)
-            for k in self.undecided(fresh, over, qd, dt):
-                qp = self.prediction_posture(q)[k]
-                p = estimate(qp, tau_meas[k]) if estimate is not None else None
-                if p is None or not np.isfinite(p):   # no estimate (e.g. NaN where b(q) = 0): search
-                    p = fit_payload_grid(predict, qp, tau_meas[k], *self.payload_range_kg,
-                                         weights=1.0 / np.maximum(self.threshold[k], 1e-6) ** 2)
-                p = float(np.clip(p, *self.payload_range_kg))
-                self.payload_estimate[k] = p
-                tau_p = predict(qp[None], np.array([p]))[0]
-                if np.all(np.abs(tau_p - tau_meas[k]) <= self.rest_tolerance_nm(k, tau_meas[k])):
-                    a = self.cfg.payload_smoothing
-                    self.payload_kg[k] = (1 - a) * self.payload_kg[k] + a * p
-                    tau_hat[k] = tau_p if a == 1.0 else predict(qp[None], self.payload_kg[k:k + 1])[0]
-                    error[k] = tau_hat[k] - tau_meas[k]
-                    over[k] = False   # explained by the payload: not a push
-                    absorbed[k] = True
-                    self.pending_s[k] = 0.0
-                else:
-                    self.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
+            absorbed = self._infer_payloads(q, qd, tau_meas, tau_hat, error, over, dt, predict, estimate)
         threshold = self.threshold
-        if self.online is not None and terms is not None:
-            absorbed |= self.online.step(self, q, qd, tau_meas, tau_hat, error, over, dt, terms)
+        estimating = self.online is not None and terms is not None
+        if estimating:
+            tau_hat, error, absorbed = self._estimate(q, qd, tau_meas, tau_hat, over, dt, terms)
             # error the payload in use may be off by (an absorbed estimate's own uncertainty) is no push
             threshold = self.threshold + self.online.torque_uncertainty(self.prediction_posture(q), terms)
             over &= np.abs(error) > threshold
         over &= self.workspace_ok[:, None]
-        if self.friction is not None:
-            if isinstance(self.friction, AdmittanceRule):
-                if self.online is not None and terms is not None and self.robot is not None and self.robot.has_friction:
-                    absorbed |= self._absorb_in_motion(q, qd, tau_meas, tau_hat, error, over, threshold, terms)
-                # an arm whose error over its threshold the payload decisions above cleared (held:
-                # a sag, or absorbed) or that is outside the workspace is pushed on no joint (a
-                # sagging joint's slip would read as a break-away with the push)
-                cleared = (np.abs(error) > threshold) & ~over
-                held = cleared.any(axis=1) | absorbed
-                quiet = held | ~self.workspace_ok
-                thresholds = np.where(quiet[:, None], np.inf, threshold)
-                # decided a push at a rest, now: the decision starts the arm (while the PID holds
-                # it against the push nothing slips, on a rigid arm or one with friction)
-                pushed = np.isinf(self.pending_s) & ~decided_before
-                proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt, held=held,
-                                                      start=pushed)
-            else:
-                proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)
-            over &= self.workspace_ok[:, None]
-            frozen = ~self.workspace_ok
-            proposed[frozen] = self.target[frozen]
-            step = proposed - self.target
-            if isinstance(self.friction, AdmittanceRule):
-                # scaled as a whole: a per-joint clip would turn the flange off the push
-                ratio = np.abs(step) / np.maximum(self.rate * dt, 1e-300)
-                step = step / np.maximum(ratio.max(axis=1, keepdims=True), 1.0)
-            else:
-                step = np.clip(step, -self.rate * dt, self.rate * dt)
-            moved_arms = np.any(step != 0, axis=1)
+        if isinstance(self.friction, AdmittanceRule):
+            if estimating and self.robot is not None and self.robot.has_friction:
+                tau_hat, error, moving = self._absorb_in_motion(q, qd, tau_meas, tau_hat, error, over, threshold,
+                                                                terms)
+                absorbed |= moving
+            step, over = self._admittance_step(q, qd, error, over, threshold, absorbed, decided_before, dt)
+        elif self.friction is not None:
+            proposed, over = self.friction.update(q, qd, error, over, self.gain, self.target, dt)
+            step = np.clip(self._frozen_step(proposed, over), -self.rate * dt, self.rate * dt)
         else:
-            step = np.where(over, self.gain * error * dt, 0.0)
-            step = np.clip(step, -self.rate * dt, self.rate * dt)
-            moved_arms = over.any(axis=1)
+            step = np.clip(np.where(over, self.gain * error * dt, 0.0), -self.rate * dt, self.rate * dt)
+        moved_arms = over.any(axis=1) if self.friction is None else np.any(step != 0, axis=1)
+        return self._commit(q, step, moved_arms, over, tau_hat, error, absorbed, dt)
+
+    def _infer_payloads(self, q, qd, tau_meas, tau_hat, error, over, dt, predict, estimate) -> np.ndarray:
+        """Inferred payload mode (module docstring): decide the arms whose error waited long enough;
+        updates tau_hat, error and over in place; returns absorbed (K,)."""
+        absorbed = np.zeros(self.arms, bool)
+        fresh = over.any(axis=1) & (self.idle_s >= self.cfg.quiet_s)
+        for k in self.undecided(fresh, over, qd, dt):
+            qp = self.prediction_posture(q)[k]
+            p = estimate(qp, tau_meas[k]) if estimate is not None else None
+            if p is None or not np.isfinite(p):   # no estimate (e.g. NaN where b(q) = 0): search
+                p = fit_payload_grid(predict, qp, tau_meas[k], *self.payload_range_kg,
+                                     weights=1.0 / np.maximum(self.threshold[k], 1e-6) ** 2)
+            p = float(np.clip(p, *self.payload_range_kg))
+            self.payload_estimate[k] = p
+            tau_p = predict(qp[None], np.array([p]))[0]
+            if np.all(np.abs(tau_p - tau_meas[k]) <= self.rest_tolerance_nm(k, tau_meas[k])):
+                a = self.cfg.payload_smoothing
+                self.payload_kg[k] = (1 - a) * self.payload_kg[k] + a * p
+                tau_hat[k] = tau_p if a == 1.0 else predict(qp[None], self.payload_kg[k:k + 1])[0]
+                error[k] = tau_hat[k] - tau_meas[k]
+                over[k] = False   # explained by the payload: not a push
+                absorbed[k] = True
+                self.pending_s[k] = 0.0
+            else:
+                self.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
+        return absorbed
+
+    def _estimate(self, q, qd, tau_meas, tau_hat, over, dt, terms):
+        """Estimated payload mode: the payload decisions and rows of the estimator (estimator.py).
+        Returns (tau_hat, error, absorbed); clears over where a payload explains the error."""
+        quiet = self.idle_s >= self.cfg.quiet_s
+        decide = self.undecided(over.any(axis=1) & quiet & self.workspace_ok, over, qd, dt)
+        tol = np.array([self.rest_tolerance_nm(k, tau_meas[k]) for k in decide]).reshape(-1, N_JOINTS)
+        u = self.online.step(self.prediction_posture(q), q, qd, tau_meas, tau_hat, over, quiet, decide, tol, dt,
+                             terms)
+        return self._take_update(u, tau_meas, over)
+
+    def _admittance_step(self, q, qd, error, over, threshold, absorbed, decided_before, dt):
+        """The admittance law's target step (K, 6), scaled as a whole to the rate limit (a per-joint
+        clip would turn the flange off the push), and the joints it guides (K, 6)."""
+        # an arm whose error over its threshold the payload decisions above cleared (held: a sag, or
+        # absorbed) or that is outside the workspace is pushed on no joint (a sagging joint's slip
+        # would read as a break-away with the push)
+        cleared = (np.abs(error) > threshold) & ~over
+        held = cleared.any(axis=1) | absorbed
+        quiet = held | ~self.workspace_ok
+        thresholds = np.where(quiet[:, None], np.inf, threshold)
+        # decided a push at a rest, now: the decision starts the arm (while the PID holds it against
+        # the push nothing slips, on a rigid arm or one with friction)
+        pushed = np.isinf(self.pending_s) & ~decided_before
+        proposed, over = self.friction.update(q, qd, error, thresholds, self.gain, self.target, dt, held=held,
+                                              start=pushed)
+        step = self._frozen_step(proposed, over)
+        ratio = np.abs(step) / np.maximum(self.rate * dt, 1e-300)
+        return step / np.maximum(ratio.max(axis=1, keepdims=True), 1.0), over
+
+    def _frozen_step(self, proposed, over) -> np.ndarray:
+        """proposed - target, none for arms outside the workspace (over cleared there, in place)."""
+        over &= self.workspace_ok[:, None]
+        frozen = ~self.workspace_ok
+        proposed[frozen] = self.target[frozen]
+        return proposed - self.target
+
+    def _commit(self, q, step, moved_arms, over, tau_hat, error, absorbed, dt) -> TickResult:
+        """The step taken: the new target, clamped (clamp_target) where an arm moved."""
         new = self.target + step
         if moved_arms.any():
             new[moved_arms] = clamp_target(new[moved_arms], q[moved_arms], self.cfg.max_lead_rad)

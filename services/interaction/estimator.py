@@ -65,6 +65,8 @@ that moment beyond its uncertainty is followed as a push would be, until the arm
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from shared.payload import (
@@ -102,6 +104,17 @@ def confident(est: PayloadEstimate, n_rows: int, cfg) -> bool:
         return bool(np.all(c_std <= cfg.estimate_cog_std_m))
     moment_std = np.sqrt(np.clip(np.diag(est.cov)[1:], 0, None))
     return bool(np.all(moment_std <= cfg.estimate_cog_std_m * COG_MIN_MASS_KG))
+
+
+@dataclass
+class EstimatorUpdate:
+    """What one estimator call tells the tick (the estimator writes nothing of the core's)."""
+    tau_hat: np.ndarray       # (K, 6) the prediction at the payload in use after the call [Nm]
+    explained: np.ndarray     # (K,) bool: the error is explained by a payload, no push on this arm now
+    absorbed: np.ndarray      # (K,) bool: a payload change was absorbed
+    pushes: np.ndarray        # (K,) bool: decided at a settled rest: no payload explains it, a push
+    payload_kg: np.ndarray    # (K,) the mass of the payload in use [kg]
+    estimate_kg: np.ndarray   # (K,) the mass of the newest estimate [kg]; NaN: none (or not reported)
 
 
 class _Window:
@@ -224,70 +237,75 @@ class PayloadEstimator:
         self.version += 1
 
     # --- the tick --------------------------------------------------------------------------------
-    def step(self, core, q, qd, tau_meas, tau_hat, error, over, dt, terms) -> np.ndarray:
-        """Absorb payload changes, take rows, switch (module docstring). Updates tau_hat, error and
-        over (K, 6) in place for the arms whose payload in use changes; returns absorbed (K,)."""
-        cfg = self.cfg
-        qp = core.prediction_posture(q)
-        speed = np.abs(qd).max(axis=1)
-        quiet = core.idle_s >= cfg.quiet_s
-        absorbed = np.zeros(self.arms, bool)
-        fresh = over.any(axis=1) & quiet & core.workspace_ok
-        for k in core.undecided(fresh, over, qd, dt):
-            # At a settled rest a torque is explained within the threshold plus the rest band (a
-            # joint held by friction rests anywhere in it).
-            tol = core.rest_tolerance_nm(k, tau_meas[k])
-            a, b = terms(qp[k:k + 1])
-            if np.all(np.abs(a[0] + b[0] @ self.theta_use[k] - tau_meas[k]) <= tol):
-                over[k] = False              # the payload in use explains it: at rest in the band
-                continue
-            # Is there a payload within tol? The fit weighted by 1 / sigma (the estimate's own), else by
-            # 1 / tol (each joint's share of its allowance) - with the rows held, else this rest alone.
-            now = (qp[k].copy(), a[0], b[0], tau_meas[k].copy())
-            est = self._explaining_fit(k, [now], tol)
-            if est is None:                  # not the same payload as the rows': a new one?
-                est = self._explaining_fit(k, [now], tol, with_rows=False)
-                if est is None:
-                    core.pending_s[k] = np.inf   # no payload explains it at a settled rest: a push
-                    continue
-                self.rows[k] = []
-            self._absorb(core, k, est, a[0], b[0], tau_hat, error, over, tau_meas)
-            absorbed[k] = True
-        take = (speed < cfg.estimate_rest_velocity_radps) & quiet & ~over.any(axis=1)
+    def _update(self, tau_hat) -> EstimatorUpdate:
+        k = self.arms
+        return EstimatorUpdate(np.array(tau_hat, float), np.zeros(k, bool), np.zeros(k, bool), np.zeros(k, bool),
+                               self.theta_use[:, 0].copy(), np.full(k, np.nan))
+
+    def step(self, qp, q, qd, tau_meas, tau_hat, over, quiet, decide, tol_nm, dt, terms) -> EstimatorUpdate:
+        """Absorb payload changes, take rows, switch (module docstring). qp: the prediction posture
+        (K, 6); over (K, 6): errors above their thresholds; quiet (K,): no target update for quiet_s;
+        decide: the arms whose error is to be decided now (payload or push; InteractionCore.undecided)
+        and tol_nm (len(decide), 6) how far a payload may leave each joint's torque at that rest.
+        Changes nothing outside the estimator: returns what the tick is to take (EstimatorUpdate)."""
+        u = self._update(tau_hat)
+        over = over.copy()                   # the rows are taken where nothing is over after the decisions
+        for k, tol in zip(decide, tol_nm):
+            self._decide(k, qp, tau_meas, tol, terms, u)
+            over[k] &= ~(u.explained[k] | u.absorbed[k])
+        self._take_rows(qp, q, qd, tau_meas, quiet & ~over.any(axis=1), dt, terms, u)
+        u.payload_kg[:] = self.theta_use[:, 0]
+        for k in range(self.arms):
+            if self.estimate[k] is not None:
+                u.estimate_kg[k] = self.estimate[k].mass_kg
+        return u
+
+    def _decide(self, k, qp, tau_meas, tol, terms, u: EstimatorUpdate) -> None:
+        """A payload or a push, at a settled rest of arm k (module docstring, "Payload change")."""
+        a, b = terms(qp[k:k + 1])
+        if np.all(np.abs(a[0] + b[0] @ self.theta_use[k] - tau_meas[k]) <= tol):
+            u.explained[k] = True            # the payload in use explains it: at rest in the band
+            return
+        # Is there a payload within tol? The fit weighted by 1 / sigma (the estimate's own), else by
+        # 1 / tol (each joint's share of its allowance) - with the rows held, else this rest alone.
+        now = (qp[k].copy(), a[0], b[0], tau_meas[k].copy())
+        est = self._explaining_fit(k, [now], tol)
+        if est is None:                      # not the same payload as the rows': a new one?
+            est = self._explaining_fit(k, [now], tol, with_rows=False)
+            if est is None:
+                u.pushes[k] = True           # no payload explains it at a settled rest: a push
+                return
+            self.rows[k] = []
+        self._absorb(k, est, a[0], b[0], u)
+
+    def _take_rows(self, qp, q, qd, tau_meas, still, dt, terms, u: EstimatorUpdate) -> None:
+        """One row per rest (module docstring, "Rows"), and the switch to a confident estimate."""
+        take = (np.abs(qd).max(axis=1) < self.cfg.estimate_rest_velocity_radps) & still
         for k in range(self.arms):
             w = self._win[k]
-            if not take[k] or (w.n and np.abs(q[k] - w.q).max() > cfg.estimate_distinct_rad / 2):
+            if not take[k] or (w.n and np.abs(q[k] - w.q).max() > self.cfg.estimate_distinct_rad / 2):
                 w.clear()                    # moving, or somewhere else (a teleport): a new rest
                 if not take[k]:
                     continue
             w.add(q[k], tau_meas[k], dt)
-            if w.taken or w.t_s < cfg.estimate_window_s:
+            if w.taken or w.t_s < self.cfg.estimate_window_s:
                 continue
             w.taken = True
             self._take_row(k, w.q, w.tau, terms)
-            if self.confident[k] and plausible(self.estimate[k].theta, cfg):
+            if self.confident[k] and plausible(self.estimate[k].theta, self.cfg):
                 a, b = terms(qp[k:k + 1])
                 tau_new = a[0] + b[0] @ self.estimate[k].theta
                 if np.all(np.abs(tau_new - tau_meas[k]) <= self.threshold[k]):
-                    self._use(k, self.estimate[k].theta, a[0], b[0], tau_hat, error, over, tau_meas, in_use=True,
-                              cov=self.estimate[k].cov)
+                    self._use(k, self.estimate[k].theta, a[0], b[0], u, in_use=True, cov=self.estimate[k].cov)
                     self.switches[k] += 1
-        core.payload_kg[:] = self.theta_use[:, 0]
-        for k in range(self.arms):
-            if self.estimate[k] is not None:
-                core.payload_estimate[k] = self.estimate[k].mass_kg
-        return absorbed
 
-    def absorb_in_motion(self, core, arms, q, e_c, band_nm, tau_hat, error, over, tau_meas, terms) -> np.ndarray:
+    def absorb_in_motion(self, qp, arms, e_c, band_nm, tau_hat, terms) -> EstimatorUpdate:
         """Guided arms whose push a payload explains (module docstring, "In motion"): for each of
         arms (indices), the compensated error e_c (the push the guiding law sees) is fitted as a
         payload change within band_nm (the error a joint holds with no push on it); a plausible
         payload within every joint's band is adopted as at a payload change (rows dropped, not
-        confident). Updates tau_hat, error and over in place; returns absorbed (K,)."""
-        absorbed = np.zeros(self.arms, bool)
-        if len(arms) == 0:
-            return absorbed
-        qp = core.prediction_posture(q)
+        confident). Returns what the tick is to take (no estimate_kg: the one reported stays)."""
+        u = self._update(tau_hat)
         for k in arms:
             a, b = terms(qp[k:k + 1])
             # the static torque the arm would need for the error to vanish: tau_hat - e_c
@@ -296,26 +314,24 @@ class PayloadEstimator:
             if est is None:
                 continue
             self.rows[k] = []
-            self._absorb(core, k, est, a[0], b[0], tau_hat, error, over, tau_meas)
-            absorbed[k] = True
+            self._absorb(k, est, a[0], b[0], u)
             self.absorbed_moving[k] += 1
-        return absorbed
+        u.payload_kg[:] = self.theta_use[:, 0]
+        return u
 
-    def _absorb(self, core, k, est, a, b, tau_hat, error, over, tau_meas) -> None:
+    def _absorb(self, k, est, a, b, u: EstimatorUpdate) -> None:
         """A payload change: est becomes the payload in use, not confident until the rule holds."""
-        self._use(k, est.theta, a, b, tau_hat, error, over, tau_meas, in_use=False, cov=est.cov)
+        self._use(k, est.theta, a, b, u, in_use=False, cov=est.cov)
         self.estimate[k], self.confident[k] = est, False
         self.absorbed[k] += 1
-        core.pending_s[k] = 0.0
-        core.payload_kg[k] = est.theta[0]
+        u.absorbed[k] = True
 
-    def _use(self, k, theta, a, b, tau_hat, error, over, tau_meas, in_use: bool, cov) -> None:
+    def _use(self, k, theta, a, b, u: EstimatorUpdate, in_use: bool, cov) -> None:
         self.theta_use[k] = theta
         self.cov_use[k] = cov
         self.in_use[k] = in_use
-        tau_hat[k] = a + b @ theta
-        error[k] = tau_hat[k] - tau_meas[k]
-        over[k] = False                      # explained by the payload: nothing to follow
+        u.tau_hat[k] = a + b @ theta
+        u.explained[k] = True                # explained by the payload: nothing to follow
         self.version += 1
 
     # --- what the service publishes -------------------------------------------------------------

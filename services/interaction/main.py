@@ -21,10 +21,10 @@ nominal analytic model, or artifact files). A model is used only if it fits the 
 made for the simulator's robot (shared.ur5.description). The robot description is asked of every
 session that answers for this sampler id: two different answers are a conflict and neither is taken
 (a rogue answering beside the simulator is never believed over it), and an answer given before the
-simulator's token changed is not kept after it. Holding (target frozen, said in the log and
-in stats["holding"]/["hold_reason"]): no usable model, model server gone, the robot description
-unknown or different, stale state (no STATE for state_timeout_s), the simulator's brakes, and
-SETTLE_S after start, a teleport or a stale-state recovery (the PID's integrator is still settling).
+simulator's token changed is not kept after it. The service's mode (modes.py: guiding, or a hold
+with its reason, in stats["mode"], ["holding"] and ["hold_reason"]) is decided each state from what
+this module knows (modes.Facts); this module wires the ports to the pure parts and acts on the
+mode's transitions (a hold republishes the target once).
 """
 import json
 import logging
@@ -35,6 +35,7 @@ import numpy as np
 import zenoh
 
 from services.interaction.core import InteractionConfig, InteractionCore, model_problem
+from services.interaction.modes import NO_PREDICTION, Arrival, Facts, Mode, ModeMachine, StateTracker, Transition
 from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource, verified_file
 from shared import codec, keys, models
 from shared.codec import STATUS_EPOCH, Kind, braked
@@ -118,12 +119,8 @@ class InteractionService(Service):
         self.counters.update(states=0, ticks=0, target_updates=0, absorbed=0, model_loads=0, models_refused=0,
                              hold_events=0, teleport_resets=0, stale_events=0, sim_robot_changes=0,
                              sim_robot_conflicts=0)
-        self.holding, self.hold_reason = True, "starting"
-        self._settle_until = None
-        self._braked = False
-        self._last_state_wall = None
-        self._last_sim_time = None
-        self._epochs = None
+        self.modes = ModeMachine(SETTLE_S)
+        self.tracker = StateTracker(cfg.state_timeout_s)
         self._tick_us = []
         self.states = self.inbox(keys.sim_state(sid))
         self.pub_target = self.declare(session.declare_publisher(
@@ -181,7 +178,7 @@ class InteractionService(Service):
                 self._use_sim_robot(None)
             elif answers:
                 self._use_sim_robot(answers[0])
-        refused_for_robot = self.holding and self.hold_reason.startswith("model refused")
+        refused_for_robot = self.modes.mode is Mode.ROBOT_REFUSED
         if (self.sim_robot is None and self._robot_retry.due()) or (refused_for_robot and self._robot_recheck.due()):
             self._robot_wanted = True
         if self._robot_wanted and not self._robot_fetch.running:
@@ -221,36 +218,35 @@ class InteractionService(Service):
         self.model_version += 1
         self.counters["model_loads"] += 1
         if self.core is not None:
-            self.core.payload_range_kg = tuple(self.cfg.payload_range_kg or t.payload_range_kg or (0.0, 0.0))
-            if self.core.online is not None:
-                self.core.online.reset()     # rows and estimates were of the other model's a(q), B(q)
-                self.core.online.set_model_error(recorded_torque_error_nm(t))
+            self.core.use_model(recorded_torque_error_nm(t), t.payload_range_kg)
         self.log.info("model %s (%s) in use, version %d%s", offered.label, t.kind, self.model_version,
                       f", payload predictor {offered.payload.kind}" if offered.payload is not None else "")
         return True
 
     def _robot_problem(self) -> str | None:
-        t = self.models.torque
+        """Why the model in use (or the band model) was not made for the simulator's robot, or None
+        (None too while the robot is not known)."""
         if self.sim_robot is None:
-            return "waiting for the simulator's robot description"
+            return None
+        t = self.models.torque
         problem = compatibility(t.robot, self.sim_robot, t.profile_matters)
         if problem is None and self.band is not None:
             band_problem = compatibility(self.band.robot, self.sim_robot, True)
             if band_problem is not None:
-                return f"model refused: band model {self.cfg.band_model}: {band_problem}"
-        return None if problem is None else f"model refused: {problem}"
+                return f"band model {self.cfg.band_model}: {band_problem}"
+        return problem
 
     def _predict(self, q, payload_kg) -> np.ndarray:
         m = self.models.torque
         if self.estimated and self.core is not None:   # the estimator's payload in use, mass and CoG
-            return m.predict_torque(q, self.core.online.rows_in_use())
+            return m.predict_torque(q, self.core.payload_rows())
         return m.predict_torque(q, None if self.cfg.payload_mode == "fixed" else payload_kg)
 
     def _band_payload_kg(self):
         """The payload mass the band is evaluated at: the estimator's in use, the fixed model's own,
         or the declared / inferred one."""
         if self.estimated:
-            return self.core.online.rows_in_use()[:, 0]
+            return self.core.payload_rows()[:, 0]
         if self.cfg.payload_mode == "fixed":
             return float(getattr(self.models.torque, "payload_kg", 0.0))
         return self.core.payload_kg
@@ -299,124 +295,137 @@ class InteractionService(Service):
         return lambda q, tau: float(pm.predict_payload(q[None], tau[None])[0])
 
     # --- holding -----------------------------------------------------------------------------
-    def _set_hold(self, reason: str | None, msg=None) -> None:
-        if reason is not None and not self.holding:
-            self.holding, self.hold_reason = True, reason
+    @property
+    def holding(self) -> bool:
+        return self.modes.holding
+
+    @property
+    def hold_reason(self) -> str:
+        return self.modes.reason
+
+    def _apply(self, t: Transition | None, msg=None) -> None:
+        """What a mode change does (modes.py): a hold event is counted and logged, and the target
+        in use published once so the PID holds it; guiding again is logged."""
+        if t is None:
+            return
+        if t.hold_event:
             self.counters["hold_events"] += 1
-            self.log.warning("HOLDING the posture: %s", reason)
+            self.log.warning("HOLDING the posture: %s", t.reason)
             if self.core is not None and self.core.target is not None and msg is not None:
                 self.pub_target.put(codec.encode(Kind.TARGET, msg.seq, msg.sim_time_s, self.core.target))
-        elif reason is None and self.holding:
-            self.log.info("hand guiding active (was holding: %s)", self.hold_reason)
-            self.holding, self.hold_reason = False, ""
-        elif reason is not None:
-            self.hold_reason = reason
+        elif t.resumed:
+            self.log.info("hand guiding active (was holding: %s)", t.previous_reason)
 
-    def _hold_reason(self, now: float) -> str | None:
+    def _facts(self, now: float, braked_now: bool) -> Facts:
         if self.models is None:
-            return self.refused or "no model yet (model server unreachable?)"
-        for reason in (self.source.hold_reason(), self._robot_problem()):
-            if reason is not None:
-                return reason
-        if self._braked:
-            return "the simulator's brakes hold the arm"
-        if self._settle_until is not None and now < self._settle_until:
-            return "settling"
-        return None
+            return Facts(has_model=False, refused=self.refused)
+        return Facts(has_model=True, source_problem=self.source.hold_reason(), robot_known=self.sim_robot is not None,
+                     robot_problem=self._robot_problem(), braked=braked_now, settling=self.modes.settling(now))
 
     # --- the tick ----------------------------------------------------------------------------
     def handle_state(self, msg: codec.Message) -> None:
-        t0 = time.perf_counter()
-        now = time.monotonic()
+        t0, now = time.perf_counter(), time.monotonic()
         self.counters["states"] += 1
-        q, qd, tau = msg["q"], msg["qd"], msg["tau"]
-        epochs = msg["status"][:, STATUS_EPOCH]
-        if self.core is None:
-            rng = self.models.torque.payload_range_kg if self.models is not None else None
-            self.core = InteractionCore(self.cfg, msg.arms, self.thresholds, rng)
-            self.core.reset(q)
-            if self.core.online is not None and self.models is not None:
-                self.core.online.set_model_error(recorded_torque_error_nm(self.models.torque))
-            self._epochs = epochs.copy()
-            self._settle_until = now + SETTLE_S
-            if not self.core.workspace_ok.all():
-                self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
-                                 np.flatnonzero(~self.core.workspace_ok).tolist())
-        if self._last_sim_time is not None and msg.sim_time_s < self._last_sim_time:
-            self._use_sim_robot(None)      # a new simulator: ask again what it simulates
-            self._robot_wanted = True
-        if (epochs != self._epochs).any() or (self._last_wall_gap(now) > self.cfg.state_timeout_s):
-            if (epochs != self._epochs).any():
-                self.counters["teleport_resets"] += 1
-                self._robot_wanted = True  # checked again: a teleport may follow a simulator swap
-            self.core.reset(q)          # the PID latched the new posture as its target too
-            self._epochs = epochs.copy()
-            self._settle_until = now + SETTLE_S
-        if self.core.robot is None and self.sim_robot is not None:
-            try:
-                self.core.set_robot_profile(self.sim_robot.get("profile"))
-                if self.core.friction is not None:
-                    self.log.info("%s guiding on the %s profile", self.cfg.friction_mode, self.core.robot.name)
-            except ValueError as e:
-                self.rejections.reject("sim_robot", e)
-        self._braked = bool(braked(msg["status"]).any())
-        if self._braked:
-            # Zero motor torque under the brakes is no measurement; let the PID settle again after.
-            self.core.reset(q)
-            self._settle_until = now + SETTLE_S
-        dt = 0.0 if self._last_sim_time is None else msg.sim_time_s - self._last_sim_time
-        self._last_sim_time, self._last_state_wall = msg.sim_time_s, now
-        self._set_hold(self._hold_reason(now), msg)
-        if self.holding and self.hold_reason == "settling":
-            self.core.reset(q)
-        m = self.models
-        if m is None or (self.holding and self.hold_reason.startswith(("model refused", "waiting for the simulator"))):
-            return
+        q, braked_now = msg["q"], bool(braked(msg["status"]).any())
+        arrival = self._arrive(msg, now, braked_now)
+        self._take_robot_profile()
+        self._apply(self.modes.update(self._facts(now, braked_now)), msg)
         core = self.core
+        if self.modes.mode is Mode.SETTLING:
+            core.reset(q)
+        if self.modes.mode in NO_PREDICTION:
+            return
         try:
-            tau_hat = self._predict(core.prediction_posture(q), core.payload_kg)
-            if self.band is not None:
-                core.set_thresholds(self.band.predict_band(q, self._band_payload_kg()) + self.band_margin)
+            tau_hat = self._predict_now(q)
         except ValueError as e:
-            self._set_hold(f"model cannot predict: {e}", msg)
+            self._apply(self.modes.hold(Mode.PREDICT_FAILED, f"model cannot predict: {e}"), msg)
             return
         if self.holding:
             # Report, never move: error and thresholds still published for the recorder.
-            err = tau_hat - tau
-            active = np.zeros_like(err)
-            result_target = core.target
+            err, active, target = tau_hat - msg["tau"], np.zeros_like(tau_hat), core.target
         else:
-            inferred = self.cfg.payload_mode == "inferred"
-            r = core.tick(q, qd, tau, tau_hat, dt, predict=self._predict if inferred else None,
-                          estimate=self._estimate_fn() if inferred else None,
-                          terms=self._terms if self.estimated else None)
-            if r.changed:
-                self.pub_target.put(codec.encode(Kind.TARGET, msg.seq, msg.sim_time_s, r.target))
-                self.counters["target_updates"] += 1
-            if r.absorbed.any():
-                self.counters["absorbed"] += int(r.absorbed.sum())
-            err, active, result_target, tau_hat = r.error, r.active.astype(float), r.target, r.tau_hat
+            err, active, target, tau_hat = self._guide(msg, tau_hat, arrival.dt_s)
         self.counters["ticks"] += 1
         if self.counters["ticks"] % self.cfg.status_every == 0:
-            info = np.zeros((msg.arms, 6))
-            info[:, codec.INFO_PAYLOAD_KG] = core.payload_kg
-            info[:, codec.INFO_HOLDING] = float(self.holding)
-            info[:, codec.INFO_MODEL_VERSION] = self.model_version
-            info[:, codec.INFO_PAYLOAD_ESTIMATE] = core.payload_estimate
-            info[:, codec.INFO_IDLE_TICKS] = np.minimum(core.idle_ticks, 1e12)
-            self.pub_status.put(codec.encode(Kind.INTERACTION, msg.seq, msg.sim_time_s, tau_hat, err,
-                                             core.threshold, active, result_target, info))
+            self._publish_status(msg, tau_hat, err, active, target)
         if len(self._tick_us) < 100000:
             self._tick_us.append((time.perf_counter() - t0) * 1e6)
 
-    def _last_wall_gap(self, now: float) -> float:
-        return 0.0 if self._last_state_wall is None else now - self._last_state_wall
+    def _arrive(self, msg: codec.Message, now: float, braked_now: bool) -> Arrival:
+        """The stream's news (modes.StateTracker): the core made at the first state; a teleport, a
+        recovery after a stale stream or the brakes reset it (the PID latched the posture) and
+        start a settle; a new simulator is asked again what it simulates."""
+        q, epochs = msg["q"], msg["status"][:, STATUS_EPOCH]
+        a = self.tracker.arrive(now, msg.sim_time_s, epochs)
+        if a.first:
+            self._make_core(msg.arms, q)
+        if a.new_simulator:
+            self._use_sim_robot(None)
+            self._robot_wanted = True
+        if a.teleported:
+            self.counters["teleport_resets"] += 1
+            self._robot_wanted = True      # checked again: a teleport may follow a simulator swap
+        # zero motor torque under the brakes is no measurement: settle again after them
+        if a.first or a.teleported or a.recovered or braked_now:
+            self.core.reset(q)
+            self.modes.settle(now)
+        return a
+
+    def _make_core(self, arms: int, q) -> None:
+        rng = self.models.torque.payload_range_kg if self.models is not None else None
+        self.core = InteractionCore(self.cfg, arms, self.thresholds, rng)
+        if self.models is not None:
+            self.core.use_model(recorded_torque_error_nm(self.models.torque), rng)
+        self.core.reset(q)
+        if not self.core.workspace_ok.all():
+            self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
+                             np.flatnonzero(~self.core.workspace_ok).tolist())
+
+    def _take_robot_profile(self) -> None:
+        if self.core.robot is not None or self.sim_robot is None:
+            return
+        try:
+            self.core.set_robot_profile(self.sim_robot.get("profile"))
+            if self.core.friction is not None:
+                self.log.info("%s guiding on the %s profile", self.cfg.friction_mode, self.core.robot.name)
+        except ValueError as e:
+            self.rejections.reject("sim_robot", e)
+
+    def _predict_now(self, q) -> np.ndarray:
+        """tau_hat at this state (ValueError: the model cannot predict); the band's thresholds."""
+        core = self.core
+        tau_hat = self._predict(core.prediction_posture(q), core.payload_kg)
+        if self.band is not None:
+            core.set_thresholds(self.band.predict_band(q, self._band_payload_kg()) + self.band_margin)
+        return tau_hat
+
+    def _guide(self, msg: codec.Message, tau_hat, dt_s: float):
+        inferred = self.cfg.payload_mode == "inferred"
+        r = self.core.tick(msg["q"], msg["qd"], msg["tau"], tau_hat, dt_s, predict=self._predict if inferred else None,
+                           estimate=self._estimate_fn() if inferred else None,
+                           terms=self._terms if self.estimated else None)
+        if r.changed:
+            self.pub_target.put(codec.encode(Kind.TARGET, msg.seq, msg.sim_time_s, r.target))
+            self.counters["target_updates"] += 1
+        self.counters["absorbed"] += int(r.absorbed.sum())
+        return r.error, r.active.astype(float), r.target, r.tau_hat
+
+    def _publish_status(self, msg: codec.Message, tau_hat, err, active, target) -> None:
+        core = self.core
+        info = np.zeros((msg.arms, 6))
+        info[:, codec.INFO_PAYLOAD_KG] = core.payload_kg
+        info[:, codec.INFO_HOLDING] = float(self.holding)
+        info[:, codec.INFO_MODEL_VERSION] = self.model_version
+        info[:, codec.INFO_PAYLOAD_ESTIMATE] = core.payload_estimate
+        info[:, codec.INFO_IDLE_TICKS] = np.minimum(core.idle_ticks, 1e12)
+        self.pub_status.put(codec.encode(Kind.INTERACTION, msg.seq, msg.sim_time_s, tau_hat, err, core.threshold,
+                                         active, target, info))
 
     def stats(self) -> dict:
         lat = np.asarray(self._tick_us[-5000:]) if self._tick_us else None
         core, m = self.core, self.models
         return dict(**self.base_stats(), sampler_id=self.cfg.sampler_id, holding=self.holding,
-                    hold_reason=self.hold_reason, model=self.cfg.torque_model, model_version=self.model_version,
+                    hold_reason=self.hold_reason, mode=self.modes.mode.value, model=self.cfg.torque_model, model_version=self.model_version,
                     model_kind=None if m is None else m.torque.kind, model_label=None if m is None else m.label,
                     model_refused=self.refused, payload_mode=self.cfg.payload_mode,
                     payload_range_kg=None if core is None else list(core.payload_range_kg),
@@ -442,18 +451,18 @@ class InteractionService(Service):
                               "state", self.cfg.state_timeout_s)
             if got.msg is not None:
                 self.handle_state(got.msg)
-            elif self.core is not None and self._last_wall_gap(time.monotonic()) > self.cfg.state_timeout_s \
-                    and not (self.holding and self.hold_reason == "stale state"):
+            elif self.tracker.stale(time.monotonic()):
                 # No *valid* state for state_timeout_s (malformed traffic does not count as fresh).
-                self.counters["stale_events"] += 1
-                self.holding = False
-                self._set_hold("stale state")
+                t = self.modes.stale()
+                if t is not None:
+                    self.counters["stale_events"] += 1
+                    self._apply(t)
             offered = self.source.poll()
             if offered is not None:
                 self.take_models(offered)
             self.take_sim_robot()
             self.publish_stats_if_due()
-            self.publish_payload_if_due(self._last_sim_time)
+            self.publish_payload_if_due(self.tracker.last_sim_time_s)
 
     def close(self) -> None:
         super().close()
