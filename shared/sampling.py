@@ -27,7 +27,9 @@ class SettleRule:
     pos_tol_rad: float = 1e-3
     settle_timeout_s: float = 3.0
     fixed_wait_s: float = 3.5
-    approach_speed_radps: float = 0.0     # 0: each posture is entered at rest
+    # each posture is entered moving at this speed per joint (0: at rest); with joint friction the
+    # approach decides where in the friction band the arm stops (docs/data.md)
+    approach_speed_radps: float = 0.05
     sides: int = 1                        # 2: each posture is rested at from both sides (its approach, then the opposite)
 
     def __post_init__(self):

@@ -20,6 +20,9 @@ from shared.limits import MAX_COG_OFFSET_M
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import grid_postures, uniform_postures
 
+# The settle rule's defaults are SettleRule's: the collector only names them (settle_rule maps them back).
+_RULE = {f.name: f.default for f in dataclasses.fields(SettleRule)}
+
 GENERATORS = ("grid", "uniform")
 
 # The six datasets of the paper (Sec. IV), each a named preset. Seeds differ so that the random
@@ -77,15 +80,15 @@ class CollectorConfig:
     payload_kg_max: float = field(default=0.0, metadata={"help": "payload upper bound (= min: fixed payload)"})
     payload_cog_m: tuple[float, ...] = field(default=DEFAULT_PAYLOAD_COG_M, metadata={"help": "payload CoG in the flange frame [m] (with payload_cog_max_m: the centre of the CoGs drawn)"})
     payload_cog_max_m: float = field(default=0.0, metadata={"help": "CoG drawn per posture uniformly in the ball of this radius around payload_cog_m [m] (0: every posture at payload_cog_m)"})
-    settle_mode: str = field(default="detect", metadata={"help": "detect (equilibrium detector) | fixed (the paper's wait)"})
-    fixed_wait_s: float = field(default=3.5, metadata={"help": "fixed mode: simulated wait before recording"})
-    settle_timeout_s: float = field(default=3.0, metadata={"help": "detect mode: record flagged unsettled after this much simulated time"})
-    qd_tol_radps: float = field(default=1e-3, metadata={"help": "equilibrium: every |qd| below this"})
-    dtau_tol_nm: float = field(default=2e-4, metadata={"help": "equilibrium: every torque change per tick below this"})
-    window_s: float = field(default=0.01, metadata={"help": "equilibrium: the tolerances held for this long (simulated time)"})
-    pos_tol_rad: float = field(default=1e-3, metadata={"help": "equilibrium: every |q - posture| below this"})
-    approach_speed_radps: float = field(default=0.05, metadata={"help": "each posture is entered moving at this speed per joint, directions drawn from the seed (0: at rest); with joint friction the approach decides where in the friction band the arm stops"})
-    sides: int = field(default=1, metadata={"help": "2: rest at each posture from its approach and from the opposite one, record the mean and the friction band's half-width (twice the sampling time)"})
+    settle_mode: str = field(default=_RULE["mode"], metadata={"help": "detect (equilibrium detector) | fixed (the paper's wait)"})
+    fixed_wait_s: float = field(default=_RULE["fixed_wait_s"], metadata={"help": "fixed mode: simulated wait before recording"})
+    settle_timeout_s: float = field(default=_RULE["settle_timeout_s"], metadata={"help": "detect mode: record flagged unsettled after this much simulated time"})
+    qd_tol_radps: float = field(default=_RULE["qd_tol_radps"], metadata={"help": "equilibrium: every |qd| below this"})
+    dtau_tol_nm: float = field(default=_RULE["dtau_tol_nm"], metadata={"help": "equilibrium: every torque change per tick below this"})
+    window_s: float = field(default=_RULE["window_s"], metadata={"help": "equilibrium: the tolerances held for this long (simulated time)"})
+    pos_tol_rad: float = field(default=_RULE["pos_tol_rad"], metadata={"help": "equilibrium: every |q - posture| below this"})
+    approach_speed_radps: float = field(default=_RULE["approach_speed_radps"], metadata={"help": "each posture is entered moving at this speed per joint, directions drawn from the seed (0: at rest); with joint friction the approach decides where in the friction band the arm stops"})
+    sides: int = field(default=_RULE["sides"], metadata={"help": "2: rest at each posture from its approach and from the opposite one, record the mean and the friction band's half-width (twice the sampling time)"})
     shard_rows: int = field(default=2048, metadata={"help": "rows per shard written"})
     assign_timeout_s: float = field(default=60.0, metadata={"help": "wall time after which an unanswered posture goes back to the queue"})
     min_samplers: int = field(default=1, metadata={"help": "hand out no work before this many samplers have joined"})

@@ -7,6 +7,7 @@ import pytest
 from services.collector.core import (
     INERTIAL_CONDITIONS, POSTURE_TOL_RAD, PRESETS, CollectorConfig, WorkQueue, plan, sample_matches_plan, settle_rule,
 )
+from shared.sampling import SettleRule
 from shared.workspace import uniform_postures
 
 
@@ -62,6 +63,12 @@ def test_settle_rule_and_identity_carry_the_settings():
     assert cfg.identity()["payload_cog_m"] == [0.0, 0.0, 0.05]
     assert cfg.identity() != CollectorConfig(seed=1).identity()
     assert cfg.identity() == CollectorConfig(settle_mode="fixed", window_s=0.02, shard_rows=7).identity()
+
+
+def test_the_collectors_settle_defaults_are_the_settle_rules():
+    # one place for the defaults: the collector's settings name SettleRule's fields
+    assert settle_rule(CollectorConfig()) == SettleRule()
+    assert CollectorConfig().approach_speed_radps == SettleRule().approach_speed_radps == 0.05
 
 
 def test_work_queue_never_loses_or_duplicates():

@@ -96,7 +96,7 @@ def test_two_sided_rests_record_the_centre_and_the_half_width():
 
 def test_two_sides_need_an_approach():
     with pytest.raises(ValueError):
-        SettleRule(sides=2)
+        SettleRule(sides=2, approach_speed_radps=0.0)
     with pytest.raises(ValueError):
         CollectorConfig(sides=2, approach_speed_radps=0.0)
 
