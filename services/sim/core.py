@@ -177,9 +177,17 @@ class Simulator:
         mujoco.mj_forward(self.model, self.data)
         # A single-arm model of the same settings gives the exact static torque of any posture.
         self._static = self.make_static()
-        r = cfg.robot
-        self.robot = r
-        # Friction (per joint, broadcast over arms) and the diagonal of M in the sparse layout.
+        self.robot = cfg.robot
+        self._init_friction(cfg.robot, k)
+        self._init_sensing(cfg.robot, k)
+        # Command latency: a ring of the last latency_ticks commands per arm.
+        self._latency = cfg.robot.latency_ticks
+        self._fifo = np.zeros((max(self._latency, 1), k, N_JOINTS))
+        self._fifo_at = 0
+        self._nominal_static = None     # the plain arm's static torque (entry hold), built on first use
+
+    def _init_friction(self, r: RobotProfile, k: int) -> None:
+        """Friction (per joint, broadcast over arms) and the work arrays of _apply_friction."""
         self._friction = r.has_friction
         self._b = np.asarray(r.viscous_nms_per_rad)
         self._tc, self._ts = np.asarray(r.coulomb_nm), np.asarray(r.stiction_nm)
@@ -188,7 +196,10 @@ class Simulator:
         self._eye = np.broadcast_to(np.eye(N_JOINTS), (k, N_JOINTS, N_JOINTS))
         self._h = r.physics_step_s
         self._sticking = np.zeros((k, N_JOINTS), bool)
-        # Torque sensing: gain, offset, noise, quantisation, low-pass (state per arm, reset per episode).
+
+    def _init_sensing(self, r: RobotProfile, k: int) -> None:
+        """Torque sensing: gain, offset, noise, quantisation, low-pass (state per arm, reset per
+        episode); the encoders' resolution."""
         self._gain = 1.0 + np.asarray(r.torque_gain_error)
         self._offset = np.asarray(r.torque_offset_nm)
         self._noise_std = np.asarray(r.torque_noise_std_nm)
@@ -199,11 +210,6 @@ class Simulator:
         self._ideal_sensing = (not np.any(self._gain != 1.0) and not np.any(self._offset) and not np.any(self._noise_std)
                                and not np.any(self._quantum) and self._alpha == 1.0)
         self._encoder_step = 2 * np.pi / r.encoder_counts_per_rev if r.encoder_counts_per_rev else 0.0
-        # Command latency: a ring of the last latency_ticks commands per arm.
-        self._latency = r.latency_ticks
-        self._fifo = np.zeros((max(self._latency, 1), k, N_JOINTS))
-        self._fifo_at = 0
-        self._nominal_static = None     # the plain arm's static torque (entry hold), built on first use
 
     def _body(self, name):
         i = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, name)

@@ -18,22 +18,23 @@ gets the brakes, as when it is gone.
 
 A lockstep simulator is also a sampler: it takes a collector's job and assignments, runs each
 posture as an episode of ticks with the equilibrium rule evaluated on every tick
-(services/sim/sampling.py) and publishes the finished samples with their exact static torque.
+(services/sim/sampling.py) and publishes the finished samples with their exact static torque
+(its ports: services/sim/sampler_ports.py). Static-torque queries are answered on a thread of their
+own (services/sim/static_query.py).
 TELEPORT, PAYLOAD and WRENCH take effect at a tick boundary: the next one, or the tick their header
 seq names when that is later.
 """
 import json
 import logging
 import queue
-import threading
 import time
 
 import numpy as np
 import zenoh
 
 from services.sim.core import SimConfig, Simulator
-from services.sim.sampling import Assignment, Episodes, start_due
-from shared.sampling import SettleRule
+from services.sim.sampler_ports import SamplerPorts
+from services.sim.static_query import StaticWorker
 from shared import codec, keys
 from shared.codec import CodecError, Kind
 from shared.limits import joint_torque_problem, payload_problem, rows_in_joint_limits, wrench_problem
@@ -43,60 +44,6 @@ SERVICE = "sim"
 LATENCY_WINDOW = 65536  # 131 s at 500 Hz
 COMMAND_HORIZON_TICKS = 500_000   # a command for a later tick may name one at most this far ahead
 MAX_SCHEDULED = 64
-STATIC_CHUNK = 32      # postures of a static-torque query computed between two yields of the GIL
-
-
-class StaticWorker:
-    """Static-torque queries, answered on a thread of their own with a model of their own, so an
-    expensive query never delays a tick. At most cfg.static_query_queue wait (more get an error
-    reply at once); at most cfg.static_query_max_postures postures per query."""
-
-    def __init__(self, static, cfg: SimConfig, rejections, counters, log):
-        self.static, self.cfg, self.rejections, self.counters, self.log = static, cfg, rejections, counters, log
-        self.queue = queue.Queue(cfg.static_query_queue)
-        threading.Thread(target=self._work, daemon=True, name="static-torque").start()
-
-    def submit(self, query: zenoh.Query) -> None:   # Zenoh's thread: enqueue or refuse, no work
-        try:
-            self.queue.put_nowait(query)
-        except queue.Full:
-            self.rejections.reject("static_torque", "too many static-torque queries waiting")
-            query.reply_err(b"busy: too many static-torque queries waiting")
-            query.drop()
-
-    def _static_yielding(self, q, payload) -> np.ndarray:
-        """The static torques in chunks, giving the interpreter lock away between them: a 1024-posture
-        query holds it for ~10 ms otherwise, and the real-time tick waits on it (a brake under a
-        flood of such queries)."""
-        out = np.empty_like(q)
-        for i in range(0, len(q), STATIC_CHUNK):
-            out[i:i + STATIC_CHUNK] = self.static(q[i:i + STATIC_CHUNK], payload[i:i + STATIC_CHUNK])
-            time.sleep(0)
-        return out
-
-    def _work(self) -> None:
-        while True:
-            query = self.queue.get()
-            try:
-                if query.payload is None:
-                    raise CodecError("static_torque query carries no payload")
-                msg = codec.decode(query.payload.to_bytes(), Kind.STATIC_REQUEST)
-                if msg.arms > self.cfg.static_query_max_postures:
-                    raise CodecError(f"{msg.arms} postures: at most {self.cfg.static_query_max_postures} per query")
-                if not rows_in_joint_limits(msg["q"]).all():
-                    raise CodecError("posture outside the joint limits")
-                if (problem := payload_problem(msg["payload"][:, :4])) is not None:
-                    raise CodecError(problem)
-                tau = self._static_yielding(msg["q"], msg["payload"])
-                query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, msg.sim_time_s, tau))
-                self.counters["static_queries"] += 1
-            except CodecError as e:
-                self.rejections.reject("static_torque", e)
-                query.reply_err(str(e).encode())
-            except Exception as e:  # noqa: BLE001 - a closing session: the worker ends with the process
-                self.log.debug("static-torque reply failed: %s", e)
-            finally:
-                query.drop()
 
 
 class SimService(Service):
@@ -121,41 +68,36 @@ class SimService(Service):
         self._last_state = None
         self._scheduled: list[tuple[int, str, codec.Message]] = []   # commands for a later tick
         self.commands = queue.SimpleQueue()  # (port, payload bytes | Query)
+        self.torques = queue.SimpleQueue()   # (arrival monotonic s, bytes)
+        self._declare_ports(session, sid)
+        # Sampling: lockstep only (there a posture's row is a function of the configuration alone).
+        self.sampler = None
+        if cfg.clock_mode == "lockstep":
+            self.sampler = SamplerPorts(session, self.declare, self.commands, self.sim, cfg,
+                                        json.loads(self.robot_json)["hash"], self.counters, self.rejections, log)
+        self.seq = 0
+        self._published_at = time.monotonic()
+
+    def _declare_ports(self, session: zenoh.Session, sid: str) -> None:
+        """The simulator's own ports (the sampler's: services/sim/sampler_ports.py)."""
         self.pub_state = self.declare(session.declare_publisher(
             keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK,
             priority=zenoh.Priority.REAL_TIME, express=True))
         # Callbacks only enqueue: decoding and acting happen on the loop's thread.
         # Torques come in on a receive thread of their own (no Python callback on Zenoh's thread),
-        # stamped on arrival: (arrival monotonic s, bytes).
-        self.torques = queue.SimpleQueue()
+        # stamped on arrival.
         self.receive(keys.pid_torque(sid), self._on_torques)
         for port, key in (("teleport", keys.sim_teleport(sid)), ("payload", keys.sim_payload(sid)),
                           ("wrench", keys.sim_wrench(sid))):
             self.declare(session.declare_subscriber(key, lambda s, p=port: self.commands.put((p, s.payload.to_bytes()))))
-        self.static = StaticWorker(self.sim.make_static(), cfg, self.rejections, self.counters, log)
+        self.static = StaticWorker(self.sim.make_static(), self.cfg, self.rejections, self.counters, self.log)
         self.declare(session.declare_queryable(keys.sim_static_torque(sid), self.static.submit))
         self.declare(session.declare_queryable(keys.sim_robot(sid), self._on_robot))
-        # Sampling: lockstep only (there a posture's row is a function of the configuration alone).
-        self.episodes = None
-        if cfg.clock_mode == "lockstep":
-            self.episodes = Episodes(cfg.arms, cfg.control_period_s, cfg.sampling_queue_depth,
-                                     friction=cfg.robot.has_friction)
-            self.declare(session.declare_queryable(keys.sampler_job(sid), lambda q: self.commands.put(("job", q))))
-            self.declare(session.declare_subscriber(keys.sampler_assign(sid),
-                                                    lambda s: self.commands.put(("assign", s.payload.to_bytes()))))
-            self.pub_samples = self.declare(session.declare_publisher(
-                keys.sampler_samples(sid), congestion_control=zenoh.CongestionControl.BLOCK))
-            self.declare(session.liveliness().declare_subscriber(
-                keys.collector_alive(), lambda s: self.commands.put(("collector", s.kind == zenoh.SampleKind.PUT))))
-        self.seq = 0
-        self._samples_seq = 0
-        self._samples_key: bytes | None = None   # the job's key: SAMPLES carry its HMAC (shared.codec)
-        self._published_at = time.monotonic()
 
     def announce(self) -> None:
         super().announce()
-        if self.episodes is not None:
-            self.declare(self.session.liveliness().declare_token(keys.sampler_alive(self.cfg.sampler_id)))
+        if self.sampler is not None:
+            self.sampler.announce()
 
     def _on_robot(self, query: zenoh.Query) -> None:
         # A constant answer: replied from Zenoh's thread.
@@ -188,9 +130,9 @@ class SimService(Service):
 
     def _busy_rows(self, rows: np.ndarray, port: str) -> np.ndarray:
         """Rows for arms in a sampling episode are not applied: that arm's sample must not change."""
-        if self.episodes is None:
+        if self.sampler is None:
             return rows
-        hit = self.episodes.busy & np.isfinite(rows).all(axis=1)
+        hit = self.sampler.busy & np.isfinite(rows).all(axis=1)
         if hit.any():
             self.rejections.reject(port, f"arms {np.flatnonzero(hit).tolist()} are sampling a posture")
             rows = rows.copy()
@@ -205,9 +147,9 @@ class SimService(Service):
             self.counters["payload_changes"] += 1
         elif port == "wrench":
             w = msg["wrench"]
-            if self.episodes is not None and (self.episodes.busy & (w != 0).any(axis=1)).any():
+            if self.sampler is not None and (self.sampler.busy & (w != 0).any(axis=1)).any():
                 self.rejections.reject(port, "a wrench on arms that are sampling a posture")
-                w = np.where(self.episodes.busy[:, None], 0.0, w)
+                w = np.where(self.sampler.busy[:, None], 0.0, w)
             self.sim.set_wrench(w)
             self.counters["wrench_changes"] += 1
 
@@ -222,16 +164,11 @@ class SimService(Service):
                 break
             try:
                 if port == "job":
-                    self._answer_job(item)
+                    self.sampler.answer_job(item, self.seq)
                 elif port == "assign":
-                    self._take_assignments(item)
+                    self.sampler.take_assignments(item)
                 elif port == "collector":
-                    if not item and self.episodes is not None:
-                        n = self.episodes.abort()
-                        self.episodes.token = 0
-                        self._samples_key = None
-                        self.counters["aborted"] += n
-                        self.log.info("the collector is gone at tick %d: %d assigned postures dropped", self.seq, n)
+                    self.sampler.collector_changed(item, self.seq)
                 else:
                     kind, problem = {"teleport": (Kind.TELEPORT, None), "payload": (Kind.PAYLOAD, payload_problem),
                                      "wrench": (Kind.WRENCH, wrench_problem)}[port]
@@ -255,80 +192,6 @@ class SimService(Service):
             self._scheduled = [c for c in self._scheduled if c[0] > self.seq]
             for _, port, msg in sorted(due, key=lambda c: c[0]):
                 self._apply(port, msg)
-
-    # --- sampling ---------------------------------------------------------------------------
-    def _answer_job(self, query: zenoh.Query) -> None:
-        """A collector's job: {"token": int > 0, "settle_rule": {...}} -> acknowledgement JSON."""
-        try:
-            job = json.loads(query.payload.to_bytes()) if query.payload is not None else None
-            if not isinstance(job, dict):
-                raise ValueError("the job is not a JSON object")
-            token = job.get("token")
-            if not isinstance(token, int) or isinstance(token, bool) or not 0 < token < 2 ** 52:
-                raise ValueError(f"token must be an integer in 1..2^52, got {token!r}")
-            rule = SettleRule.from_json(job.get("settle_rule", {}))
-            key = job.get("samples_key")
-            if key is not None and not (isinstance(key, str) and len(key) == 2 * codec.SAMPLES_KEY_BYTES
-                                        and all(c in "0123456789abcdef" for c in key)):
-                raise ValueError(f"samples_key must be {2 * codec.SAMPLES_KEY_BYTES} lowercase hex digits")
-            self._samples_key = None if key is None else bytes.fromhex(key)
-            if self.episodes.set_job(token, rule):
-                self.counters["jobs"] += 1
-                self.log.info("sampling job %d at tick %d: %s", token, self.seq, rule)
-            ack = {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
-                   "control_period_s": self.cfg.control_period_s, "robot_hash": json.loads(self.robot_json)["hash"],
-                   "attachment": self.cfg.scenario}
-            query.reply(query.key_expr, json.dumps(ack).encode())
-        except (ValueError, TypeError) as e:
-            self.rejections.reject("job", e)
-            query.reply_err(str(e).encode())
-        finally:
-            query.drop()
-
-    def _take_assignments(self, raw: bytes) -> None:
-        msg = codec.decode(raw, Kind.ASSIGN)
-        meta = msg["meta"]
-        pid, token, appr = meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN], meta[:, codec.META_ASSIGN_APPROACH]
-        if not (np.all(pid == np.round(pid)) and np.all(pid >= 0) and np.all(pid < 2 ** 52)):
-            raise CodecError("posture ids must be integers in 0..2^52")
-        if not (np.all(appr == np.round(appr)) and np.all(appr >= -1) and np.all(appr <= 63)):
-            raise CodecError("approach masks must be integers in -1..63")
-        if not rows_in_joint_limits(msg["q"]).all() or np.isnan(msg["q"]).any():
-            raise CodecError("assigned posture outside the joint limits")
-        if (problem := payload_problem(msg["payload"][:, :4])) is not None:
-            raise CodecError(problem)
-        taken = 0
-        for i in range(msg.arms):
-            taken += self.episodes.add(Assignment(int(pid[i]), msg["q"][i].copy(), msg["payload"][i, :4].copy(),
-                                                  int(token[i]), int(appr[i])))
-        self.counters["assigned"] += taken
-        if taken < msg.arms:
-            raise CodecError(f"{msg.arms - taken} of {msg.arms} assignments not taken (another job's token, "
-                             f"or more than the stack's capacity {self.episodes.capacity})")
-
-    def start_due(self) -> None:
-        """At a tick boundary, before its state is published: start the assignments due on idle arms."""
-        start_due(self.sim, self.episodes)
-
-    def observe(self, tau_meas: np.ndarray) -> None:
-        """After the boundary's state is published (the PID is computing): observe it, and publish
-        the samples that end with it."""
-        ep = self.episodes
-        fin = ep.observe(self._q_meas, self.sim.qd, tau_meas, self.sim.applied_tau)
-        if len(fin):
-            static = self.sim.static_torque(fin.q, fin.payload)
-            pay = np.zeros((len(fin), 6))
-            pay[:, :4] = fin.payload
-            meta = np.zeros((len(fin), 6))
-            meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = fin.posture_id, fin.token
-            meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
-            meta[:, codec.META_SAMPLE_APPROACH] = fin.approach
-            self._samples_seq += 1
-            raw = codec.encode(Kind.SAMPLES, self._samples_seq, self.sim.sim_time_s, fin.q, fin.tau, static, pay,
-                               meta, fin.band)
-            key = self._samples_key
-            self.pub_samples.put(raw, attachment=None if key is None else codec.samples_mac(key, raw))
-            self.counters["samples"] += len(fin)
 
     def _on_torques(self, batch: list[bytes]) -> None:
         now = time.monotonic()
@@ -385,11 +248,11 @@ class SimService(Service):
                 self.guard()
                 self.seq += 1
                 tau_meas = self.sim.measured_tau()
-                self.start_due()
+                self.sampler.start_due()
                 self.apply_commands()
                 self.publish_state(tau_meas)
                 self.sim.prepare()  # overlaps the physics with the round trip to the PID
-                self.observe(tau_meas)
+                self.sampler.observe(self._q_meas, tau_meas)
             self.publish_stats_if_due()
 
     def run_realtime(self, stop) -> None:
