@@ -26,6 +26,8 @@ import zenoh
 
 from shared import codec, keys
 from shared.codec import HEADER, HEADER_SIZE, MAX_ARMS, Kind
+from shared.ur5 import dh
+from shared.workspace import uniform_postures
 
 CATEGORIES = ("random", "truncated", "extended", "magic", "version", "kind", "arms", "nan", "inf",
               "bad_time", "huge", "oversized")
@@ -331,11 +333,10 @@ class RogueSampleReplier(_Closing):
     read), so the collector refuses every one (counted ``forged``)."""
 
     def __init__(self, session, sampler_id: str, tau_static_nm: float | None = 1234.5, tau_offset_nm=(0.0,) * 6):
-        from shared.ur5 import dh
         self.answered = 0
         self._pub = session.declare_publisher(keys.sampler_samples(sampler_id), congestion_control=zenoh.CongestionControl.BLOCK)
         self._queue, self._stop = [], threading.Event()
-        self._dh, self._value, self._offset = dh, tau_static_nm, np.asarray(tau_offset_nm, float)
+        self._value, self._offset = tau_static_nm, np.asarray(tau_offset_nm, float)
         self._sub = session.declare_subscriber(keys.sampler_assign(sampler_id), lambda s: self._queue.append(s.payload.to_bytes()))
         self._thread = threading.Thread(target=self._work, daemon=True)   # no Zenoh calls in a callback
         self._thread.start()
@@ -352,7 +353,7 @@ class RogueSampleReplier(_Closing):
                 msg = codec.decode(self._queue.pop(0), Kind.ASSIGN)
                 n = msg.arms
                 pay = msg["payload"]
-                tau = np.stack([self._dh.static_torque(msg["q"][i], pay[i, 0], pay[i, 1:4]) for i in range(n)])
+                tau = np.stack([dh.static_torque(msg["q"][i], pay[i, 0], pay[i, 1:4]) for i in range(n)])
                 meta = np.zeros((n, 6))
                 meta[:, codec.META_POSTURE_ID] = msg["meta"][:, codec.META_POSTURE_ID]
                 meta[:, codec.META_TOKEN] = msg["meta"][:, codec.META_TOKEN]
@@ -415,7 +416,6 @@ def query_flood(session, key: str, payloads, window: int = 64, timeout_s: float 
 
 def static_requests(n: int, postures: int, seed: int) -> list[bytes]:
     """n well-formed STATIC_REQUESTs of `postures` postures each (uniform in Table I, 1 kg)."""
-    from shared.workspace import uniform_postures
     rng = np.random.default_rng(seed)
     out = []
     for i in range(n):

@@ -33,12 +33,16 @@ import argparse
 import json
 import shutil
 import sys
+import dataclasses
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 
+from lab import add_other_config_args
 from shared import dataset as ds
+from shared.config import config_from_args, require
 from shared.dataset import (
     BAND_COLUMNS,
     COLUMNS,
@@ -50,6 +54,7 @@ from shared.dataset import (
     read_manifest,
     shard_paths,
 )
+from shared.ur5 import description, dh
 from shared.workspace import in_workspace
 
 # Measured postures sit within the settle tolerance of the commanded ones (inside Table I).
@@ -60,6 +65,23 @@ NOISE_SIGMAS = 6.0
 MODEL_TOL_NM = 1e-4        # MuJoCo's static torque against the DH model: 1e-13 Nm measured
 CENTRE_BIAS_SHARE = 0.1    # two-sided: |mean(tau - sensed static)| <= this x the joint's friction + tolerance
 MIN_ROWS_FOR_STATISTICS = 20
+
+
+@dataclass(frozen=True)
+class CheckConfig:
+    """`ahl-data check`."""
+    datasets: tuple[str, ...] = field(default=(), metadata={"help": "dataset directories"})
+    json: bool = field(default=False, metadata={"help": "print the reports as JSON"})
+    tau_static_tol_nm: float = field(default=TAU_STATIC_TOL_NM, metadata={
+        "help": "settled rows: largest |tau - tau_static| per joint [Nm] on the ideal robot, to which the robot "
+                "profile's allowance is added (0.05: twice the 0.022 Nm measured)"})
+    repair: bool = field(default=False, metadata={
+        "help": f"move unreadable shards to <dataset>/{QUARANTINE_DIR}/ (the collector's resume re-collects "
+                "their rows)"})
+
+    def __post_init__(self):
+        object.__setattr__(self, "datasets", tuple(self.datasets))    # nargs="+" gives a list
+        require(self.tau_static_tol_nm >= 0, "--tau-static-tol-nm must be >= 0")
 
 
 def _per_joint(v, signed: bool = False) -> np.ndarray:
@@ -110,7 +132,6 @@ def _noise_std(robot: dict | None) -> np.ndarray:
 def model_static(robot: dict | None, q: np.ndarray, payload_kg: np.ndarray, cog_m: np.ndarray) -> np.ndarray | None:
     """(N, 6) the static torque of the manifest's arm at the rows' postures and payloads, or None
     when the manifest's arm is not the UR5 this project models (nothing to compare with)."""
-    from shared.ur5 import description, dh
     if not isinstance(robot, dict) or robot.get("arm_hash") != description.describe(None)["arm_hash"]:
         return None
     out = np.empty_like(q)
@@ -226,58 +247,32 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
     total = int(manifest.get("total") or manifest["config"].get("total") or (manifest.get("counts") or {}).get("rows")
                 or len(data["posture_id"]))
     ids = data["posture_id"]
-    unique, counts = np.unique(ids, return_counts=True)
-    if (counts > 1).any():
-        problems.append(f"{int((counts > 1).sum())} duplicate posture ids, e.g. {unique[counts > 1][:5].tolist()}")
-    missing = np.setdiff1d(np.arange(total), unique)
-    if missing.size:
-        problems.append(f"{missing.size} of {total} posture ids missing, e.g. {missing[:5].tolist()}")
-    extra = np.setdiff1d(unique, np.arange(total))
-    if extra.size:
-        problems.append(f"{extra.size} ids outside 0..{total - 1}")
+    problems += _id_problems(ids, total)
     two_sided = (manifest.get("config") or {}).get("sides", 1) == 2
-    numeric = [c for c in COLUMNS if data[c].dtype.kind == "f" and (two_sided or c not in BAND_COLUMNS)]
-    nan_cols = [c for c in numeric if np.isnan(data[c]).any()]
-    if nan_cols:
-        problems.append(f"NaN in {nan_cols}")
     band = get_band(data)
-    if two_sided and (band < 0).any():
-        problems.append(f"{int((band < 0).any(axis=1).sum())} rows with a negative friction band")
-    if not two_sided and np.isfinite(band).any():
-        problems.append("a one-sided dataset with friction band values")
+    problems += _column_problems(data, band, two_sided)
     q, tau, static = get_q(data), get_tau(data), get_tau_static(data)
     # an unsettled row is where the arm was when the settle rule gave up (a heavy payload may sag it
     # out of Table I): only settled ones must lie in it
     outside = ~in_workspace(q, tol_rad=WORKSPACE_TOL_RAD)
-    settled_rows = data["settled"].astype(bool)
-    if (outside & settled_rows).any():
-        problems.append(f"{int((outside & settled_rows).sum())} settled postures outside Table I")
+    settled = data["settled"].astype(bool)
+    if (outside & settled).any():
+        problems.append(f"{int((outside & settled).sum())} settled postures outside Table I")
     if not np.isin(data["split"].astype(str), ["train", "test"]).all():
         problems.append("rows without a train/test split")
     digest = content_hash(data)
     if manifest.get("content_hash") and manifest["content_hash"] != digest:
         problems.append(f"the rows' content hash {digest[:12]} is not the manifest's {manifest['content_hash'][:12]}")
-    settled = data["settled"].astype(bool)
     err = (tau - static)[settled]
-    tol = tau_static_tol_nm + profile_allowance(manifest.get("robot"), static[settled])
-    # A synthetic dataset (lab.fixtures) records its added noise in the config, not in a robot profile.
-    tol = tol + NOISE_SIGMAS * _per_joint(manifest.get("config", {}).get("noise_std_nm", 0.0))
-    with np.errstate(invalid="ignore"):
-        off = ~(np.abs(err) <= tol)          # NaN counts as off
-    if off.any():
-        rows = np.flatnonzero(off.any(axis=1))
-        r, j = np.unravel_index(np.nanargmax(np.where(off, np.abs(err) - tol, -np.inf)), err.shape)
-        problems.append(f"{rows.size} settled rows have tau_static off their measured tau by more than the tolerance "
-                        f"({tau_static_tol_nm:g} Nm + the robot profile's allowance), e.g. posture "
-                        f"{int(ids[settled][r])} joint {j + 1}: tau {tau[settled][r, j]:.4f}, tau_static "
-                        f"{static[settled][r, j]:.4f} Nm: these static torques were not computed where the rows "
-                        f"were measured")
+    off, off_problems = _tau_static_off(manifest, ids, tau, static, settled, tau_static_tol_nm)
+    problems += off_problems
     implausible, plausibility = plausibility_problems(manifest, data, settled, two_sided)
     problems += implausible
     settle = data["settle_s"]
-    report = {
+    robot = manifest.get("robot")
+    return {
         "path": str(path), "rows": int(len(ids)), "total": total, "ok": not problems, "problems": problems,
-        "content_hash": digest, "robot_hash": (manifest.get("robot") or {}).get("hash"),
+        "content_hash": digest, "robot_hash": (robot or {}).get("hash"),
         "settled": int(settled.sum()), "unsettled": int((~settled).sum()),
         "unsettled_outside_table1": int((outside & ~settled).sum()),
         "split": {s: int((data["split"] == s).sum()) for s in ("train", "test")},
@@ -289,14 +284,61 @@ def check(path, tau_static_tol_nm: float = TAU_STATIC_TOL_NM, repair: bool = Fal
         # and the same against what the sensing reports of the static torque (the band's centre)
         "gravity_side_bias_nm": (((tau - static) * np.sign(static))[settled]).mean(axis=0).round(4).tolist()
         if settled.any() else None,
-        "friction_side_bias_nm": (((tau - sensed_static(manifest.get("robot"), static)) * np.sign(static))[settled])
+        "friction_side_bias_nm": (((tau - sensed_static(robot, static)) * np.sign(static))[settled])
         .mean(axis=0).round(4).tolist() if settled.any() else None,
         "band_half_width_median_nm": np.median(band, axis=0).round(4).tolist() if two_sided and len(band) else None,
         "tau_min_nm": tau.min(axis=0).round(3).tolist(), "tau_max_nm": tau.max(axis=0).round(3).tolist(),
         "payload_kg": [float(data["payload_kg"].min()), float(data["payload_kg"].max())],
         "unreadable_shards": [str(p) for p, _ in bad_shards], "quarantined": moved, **plausibility,
     }
-    return report
+
+
+def _id_problems(ids, total: int) -> list[str]:
+    """Posture ids: unique and every one of 0..total-1."""
+    problems = []
+    unique, counts = np.unique(ids, return_counts=True)
+    if (counts > 1).any():
+        problems.append(f"{int((counts > 1).sum())} duplicate posture ids, e.g. {unique[counts > 1][:5].tolist()}")
+    missing = np.setdiff1d(np.arange(total), unique)
+    if missing.size:
+        problems.append(f"{missing.size} of {total} posture ids missing, e.g. {missing[:5].tolist()}")
+    extra = np.setdiff1d(unique, np.arange(total))
+    if extra.size:
+        problems.append(f"{extra.size} ids outside 0..{total - 1}")
+    return problems
+
+
+def _column_problems(data: dict, band: np.ndarray, two_sided: bool) -> list[str]:
+    """No NaN in the numeric columns (the band's only on a two-sided dataset); the band where it belongs."""
+    problems = []
+    numeric = [c for c in COLUMNS if data[c].dtype.kind == "f" and (two_sided or c not in BAND_COLUMNS)]
+    nan_cols = [c for c in numeric if np.isnan(data[c]).any()]
+    if nan_cols:
+        problems.append(f"NaN in {nan_cols}")
+    if two_sided and (band < 0).any():
+        problems.append(f"{int((band < 0).any(axis=1).sum())} rows with a negative friction band")
+    if not two_sided and np.isfinite(band).any():
+        problems.append("a one-sided dataset with friction band values")
+    return problems
+
+
+def _tau_static_off(manifest: dict, ids, tau, static, settled, tau_static_tol_nm: float) -> tuple[np.ndarray, list[str]]:
+    """(settled rows x joints whose |tau - tau_static| exceeds the tolerance, the problem they make)."""
+    err = (tau - static)[settled]
+    tol = tau_static_tol_nm + profile_allowance(manifest.get("robot"), static[settled])
+    # A synthetic dataset (lab.fixtures) records its added noise in the config, not in a robot profile.
+    tol = tol + NOISE_SIGMAS * _per_joint(manifest.get("config", {}).get("noise_std_nm", 0.0))
+    with np.errstate(invalid="ignore"):
+        off = ~(np.abs(err) <= tol)          # NaN counts as off
+    if not off.any():
+        return off, []
+    rows = np.flatnonzero(off.any(axis=1))
+    r, j = np.unravel_index(np.nanargmax(np.where(off, np.abs(err) - tol, -np.inf)), err.shape)
+    return off, [f"{rows.size} settled rows have tau_static off their measured tau by more than the tolerance "
+                 f"({tau_static_tol_nm:g} Nm + the robot profile's allowance), e.g. posture "
+                 f"{int(ids[settled][r])} joint {j + 1}: tau {tau[settled][r, j]:.4f}, tau_static "
+                 f"{static[settled][r, j]:.4f} Nm: these static torques were not computed where the rows "
+                 f"were measured"]
 
 
 def print_report(r: dict) -> None:
@@ -332,22 +374,24 @@ def main(argv=None) -> None:
     p = argparse.ArgumentParser(prog="ahl-data check", description=__doc__.splitlines()[0],
                                 epilog="Exit code 0 when every dataset is OK, 1 otherwise.")
     p.add_argument("datasets", nargs="+")
-    p.add_argument("--json", action="store_true", help="print the reports as JSON")
-    p.add_argument("--tau-static-tol-nm", type=float, default=TAU_STATIC_TOL_NM,
-                   help="settled rows: largest |tau - tau_static| per joint [Nm] on the ideal robot, to which the "
-                        f"robot profile's allowance is added (default {TAU_STATIC_TOL_NM}: twice the 0.022 Nm measured)")
-    p.add_argument("--repair", action="store_true",
-                   help=f"move unreadable shards to <dataset>/{QUARANTINE_DIR}/ (the collector's resume re-collects their rows)")
-    args = p.parse_args(argv)
-    if not args.tau_static_tol_nm >= 0:
-        p.error("--tau-static-tol-nm must be >= 0")
-    reports = [check(d, args.tau_static_tol_nm, args.repair) for d in args.datasets]
-    if args.json:
+    p.add_argument("--json", action="store_true", default=CheckConfig.json, help=_help("json"))
+    p.add_argument("--repair", action="store_true", default=CheckConfig.repair, help=_help("repair"))
+    add_other_config_args(p, CheckConfig)
+    try:
+        cfg = config_from_args(CheckConfig, p.parse_args(argv))
+    except ValueError as e:
+        p.error(str(e))
+    reports = [check(d, cfg.tau_static_tol_nm, cfg.repair) for d in cfg.datasets]
+    if cfg.json:
         print(json.dumps(reports, indent=2))
     else:
         for r in reports:
             print_report(r)
     sys.exit(0 if all(r["ok"] for r in reports) else 1)
+
+
+def _help(name: str) -> str:
+    return next(f.metadata["help"] for f in dataclasses.fields(CheckConfig) if f.name == name)
 
 
 if __name__ == "__main__":

@@ -16,10 +16,12 @@ from pathlib import Path
 import numpy as np
 
 from lab.trainer.solver import fit_readout, ridge_readout
+from services.sim.core import SimConfig
 from shared import dataset as ds
 from shared import elm, models, trust
 from shared.ur5 import dh
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
+from shared.ur5.profiles import profile as robot_profile
 from shared.workspace import uniform_postures
 
 
@@ -30,7 +32,6 @@ def ideal_robot() -> dict:
 
 def robot_of(profile: str) -> dict:
     """The robot description of the simulator on a robot profile (what an artifact made for it records)."""
-    from services.sim.core import SimConfig
     return SimConfig(profile=profile).robot_description()
 
 
@@ -153,14 +154,12 @@ def constant_band_model(profile: str = "ur5", margin_nm=0.0) -> models.FrictionB
     """A friction band model that says the band is the profile's break-away torque (stiction) on
     every joint at every posture (+ margin_nm): where a joint at rest can sit at most, made for that
     profile's robot. No data: a stand-in for one learned from a two-sided dataset."""
-    from shared.elm import ELM
-    from shared.ur5.profiles import profile as robot_profile
-    elm = ELM.create(7, 4, 0)
-    elm.set_readout(np.zeros((6, 4)))
+    net = elm.ELM.create(7, 4, 0)
+    net.set_readout(np.zeros((6, 4)))
     band = np.asarray(robot_profile(profile).stiction_nm, float) + margin_nm
     meta = {"synthetic": True, "provenance": models.provenance([], robot_of(profile), {
         "source": "lab.fixtures.constant_band_model (the profile's stiction)"})}
-    return models.FrictionBandModel(elm, band, np.zeros(6, bool), meta)
+    return models.FrictionBandModel(net, band, np.zeros(6, bool), meta)
 
 
 def rogue_artifact(model_dir, name="fixed_0kg", readout_scale=1.5, hidden=200, n=1500, key_file=None) -> Path:
@@ -180,8 +179,7 @@ def hold_band_rad(name: str) -> np.ndarray:
     """(6,) how far from its target the PID leaves a joint at rest: 1 mrad on a rigid arm; with
     friction its integral deadband plus the hop of a break-away, 2 (tau_s - tau_c) / Kp (a wrist of
     ur5: 1 + 1.1 mrad; J1-J3 0.2 + 0.15 mrad)."""
-    from shared.ur5.profiles import profile
-    prof = profile(name)
+    prof = robot_profile(name)
     if not prof.has_friction:
         return np.full(6, 1e-3)
     kp = np.asarray(prof.pid_gains()[0])

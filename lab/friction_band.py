@@ -25,19 +25,44 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from lab.sampling_reference import sample_assignments
+from lab import add_other_config_args
+from lab.sampling_reference import sample_assignments, sample_in_process
 from services.collector.core import CollectorConfig, settle_rule
 from services.sim.core import SimConfig
+from shared.config import config_from_args, require
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.ur5.profiles import PROFILE_NAMES
+from shared.ur5.profiles import profile as robot_profile
 from shared.workspace import uniform_postures
 
 
-def band(profile: str, postures: int = 256, repeats: int = 8, seed: int = 41, arms: int = 256,
+@dataclass(frozen=True)
+class BandConfig:
+    """`python -m lab.friction_band`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    postures: int = field(default=256, metadata={"help": "uniform Table I postures"})
+    repeats: int = field(default=8, metadata={"help": "approaches per posture (>= 3)"})
+    seed: int = field(default=41, metadata={"help": "seed of the postures and the approach masks"})
+    payload_kg: float = field(default=0.0, metadata={"help": "payload at the default CoG"})
+    out: Path | None = field(default=None, metadata={
+        "help": "JSON file (default runs/experiments/friction_band_PROFILE.json)"})
+    where: tuple[str, ...] = field(default=(), metadata={"help": "presets: where in the band their rows sit"})
+
+    def __post_init__(self):
+        object.__setattr__(self, "where", tuple(self.where))    # nargs="+" gives a list
+        require(self.profile in PROFILE_NAMES, f"profile must be one of {PROFILE_NAMES}, got {self.profile!r}")
+        # --where samples whole presets: postures and repeats do not apply
+        require(bool(self.where) or (self.repeats >= 3 and self.postures >= 1),
+                "need --repeats >= 3 and --postures >= 1")
+
+
+def band(profile: str, postures: int = BandConfig.postures, repeats: int = BandConfig.repeats,
+         seed: int = BandConfig.seed, arms: int = 256,
          approach_speed_radps: float | None = None, payload_kg: float = 0.0) -> dict:
     """The band (and its noise-only part) of `postures` uniform postures, per joint."""
     rule_cfg = CollectorConfig() if approach_speed_radps is None else CollectorConfig(approach_speed_radps=approach_speed_radps)
@@ -77,8 +102,6 @@ def where_rows_sit(profile: str, preset: str, sides: int, arms: int = 256) -> di
     posture, the unsettled share and, per joint over the settled rows, the gravity-side bias (mean of
     (tau - tau_static) sign(tau_static)) and the friction-side bias (the same against what the
     profile's sensing reports of the static torque, (1 + gain) tau_static + offset: the band's centre)."""
-    from lab.sampling_reference import sample_in_process
-    from shared.ur5.profiles import profile as robot_profile
     prof = robot_profile(profile)
     cfg = CollectorConfig.with_preset({"preset": preset, "sides": sides})
     rows, wall = sample_in_process(cfg, SimConfig(profile=profile), arms=arms)
@@ -95,42 +118,45 @@ def where_rows_sit(profile: str, preset: str, sides: int, arms: int = 256) -> di
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.friction_band", description=__doc__.splitlines()[0])
-    p.add_argument("--profile", choices=PROFILE_NAMES, default="ur5")
-    p.add_argument("--postures", type=int, default=256)
-    p.add_argument("--repeats", type=int, default=8)
-    p.add_argument("--seed", type=int, default=41)
-    p.add_argument("--payload-kg", type=float, default=0.0)
-    p.add_argument("--out", type=Path, default=None, help="JSON file (default runs/experiments/friction_band_PROFILE.json)")
-    p.add_argument("--where", nargs="+", metavar="PRESET", default=None,
+    p.add_argument("--profile", choices=PROFILE_NAMES, default=BandConfig.profile)
+    p.add_argument("--where", nargs="+", metavar="PRESET", default=BandConfig.where,
                    help="instead: where in the band the rows of these whole presets sit, one- and two-sided "
                         "(a markdown table row each; JSON lines with --out)")
-    a = p.parse_args(argv)
-    if a.where:
-        print("| preset | sides | simulated s / posture | unsettled | gravity-side bias J2..J5 [Nm] | friction side J2..J5 [Nm] |")
-        print("| --- | --- | --- | --- | --- | --- |")
-        lines = []
-        for preset in a.where:
-            for sides in (1, 2):
-                w = where_rows_sit(a.profile, preset, sides)
-                lines.append(json.dumps(w))
-                f = lambda v: ", ".join(f"{x:.2f}" for x in v[1:5])  # noqa: E731
-                print(f"| {preset} | {sides} | {w['simulated_s_per_posture']:.3f} | {100 * w['unsettled_fraction']:.2f} % | "
-                      f"{f(w['gravity_side_bias_nm'])} | {f(w['friction_side_bias_nm'])} |", flush=True)
-        if a.out:
-            a.out.parent.mkdir(parents=True, exist_ok=True)
-            a.out.write_text("\n".join(lines) + "\n")
-        return 0
-    if a.repeats < 3 or a.postures < 1:
-        p.error("need --repeats >= 3 and --postures >= 1")
-    out = a.out or Path("runs/experiments") / f"friction_band_{a.profile}.json"
-    res = band(a.profile, a.postures, a.repeats, a.seed, payload_kg=a.payload_kg)
+    add_other_config_args(p, BandConfig)
+    try:
+        cfg = config_from_args(BandConfig, p.parse_args(argv))
+    except ValueError as e:
+        p.error(str(e))
+    if cfg.where:
+        return print_where(cfg)
+    out = cfg.out or Path("runs/experiments") / f"friction_band_{cfg.profile}.json"
+    res = band(cfg.profile, cfg.postures, cfg.repeats, cfg.seed, payload_kg=cfg.payload_kg)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1) + "\n")
-    print(f"{a.profile}: {a.postures} postures x {a.repeats} approaches ({res['settled_fraction']:.1%} settled, {res['wall_s']:.0f} s)")
+    print(f"{cfg.profile}: {cfg.postures} postures x {cfg.repeats} approaches ({res['settled_fraction']:.1%} settled, "
+          f"{res['wall_s']:.0f} s)")
     for key in ("band_width_median_nm", "band_width_p90_nm", "band_std_rms_nm", "noise_width_median_nm",
                 "centre_minus_static_mean_nm", "gravity_slope"):
         print(f"  {key:30s} {res[key]}")
     print(f"-> {out}")
+    return 0
+
+
+def print_where(cfg: BandConfig) -> int:
+    """--where: a markdown table row per preset and side count (JSON lines into --out)."""
+    print("| preset | sides | simulated s / posture | unsettled | gravity-side bias J2..J5 [Nm] | friction side J2..J5 [Nm] |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    lines = []
+    for preset in cfg.where:
+        for sides in (1, 2):
+            w = where_rows_sit(cfg.profile, preset, sides)
+            lines.append(json.dumps(w))
+            f = lambda v: ", ".join(f"{x:.2f}" for x in v[1:5])  # noqa: E731
+            print(f"| {preset} | {sides} | {w['simulated_s_per_posture']:.3f} | {100 * w['unsettled_fraction']:.2f} % | "
+                  f"{f(w['gravity_side_bias_nm'])} | {f(w['friction_side_bias_nm'])} |", flush=True)
+    if cfg.out:
+        cfg.out.parent.mkdir(parents=True, exist_ok=True)
+        cfg.out.write_text("\n".join(lines) + "\n")
     return 0
 
 

@@ -9,8 +9,21 @@ import argparse
 import signal
 import sys
 import time
+from dataclasses import dataclass, field
 
+from lab import add_other_config_args
 from shared import children
+from shared.config import config_from_args, require
+
+
+@dataclass(frozen=True)
+class HogConfig:
+    """`python -m lab.hog`."""
+    workers: int = field(default=2, metadata={"help": "busy processes"})
+    seconds: float = field(default=0.0, metadata={"help": "how long (0: until SIGTERM)"})
+
+    def __post_init__(self):
+        require(self.workers >= 0, f"workers must be >= 0, got {self.workers}")
 
 
 def spin(seconds: float) -> None:
@@ -23,15 +36,18 @@ def spin(seconds: float) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.hog", description=__doc__.splitlines()[0])
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--seconds", type=float, default=0.0)
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    add_other_config_args(p, HogConfig)
     a = p.parse_args(argv)
+    try:
+        cfg = config_from_args(HogConfig, a)
+    except ValueError as e:
+        p.error(str(e))
     if a.worker:
-        spin(a.seconds)
+        spin(cfg.seconds)
         return 0
-    procs = [children.spawn([sys.executable, "-m", "lab.hog", "--worker", "--seconds", str(a.seconds)])
-             for _ in range(a.workers)]
+    procs = [children.spawn([sys.executable, "-m", "lab.hog", "--worker", "--seconds", str(cfg.seconds)])
+             for _ in range(cfg.workers)]
     stopping = []
     signal.signal(signal.SIGTERM, lambda *_: stopping.append(1))
     try:

@@ -126,19 +126,11 @@ def measure_at_rest(client: StackClient, q_target, cfg: EstimateConfig, approach
     at rest (module docstring). The client must keep states (StackClient(keep_states=True))."""
     first = client.wait_state(timeout_s=cfg.posture_timeout_s)
     k = first.arms
-    if cfg.arm >= k:
-        raise ValueError(f"arm {cfg.arm}: the stack has {k} arms")
+    require(cfg.arm < k, f"arm {cfg.arm}: the stack has {k} arms")
     epoch = first["status"][cfg.arm, STATUS_EPOCH]
     q_target = np.asarray(q_target, float)
     q_from = q_target if approach is None else q_target - np.asarray(approach, float)
-    rows = np.full((k, 6), np.nan)
-    rows[cfg.arm] = q_from
-    while True:                          # what came before the teleport is of no use
-        try:
-            client.kept.get_nowait()
-        except queue.Empty:
-            break
-    client.teleport(rows)
+    _teleport_afresh(client, k, cfg.arm, q_from)
     deadline = time.monotonic() + cfg.posture_timeout_s
     t_teleport = rest_since = None
     hunting_since = None                 # set once settle_max_s passed without rest
@@ -155,13 +147,8 @@ def measure_at_rest(client: StackClient, q_target, cfg: EstimateConfig, approach
             continue                     # still the state before the teleport
         t = msg.sim_time_s
         if ramp_end_seq is None:
-            if approach is None:
-                ramp_end_seq = msg.seq
-            elif seen is None or msg.seq <= seen[0]:
-                seen = (msg.seq, t)
-                continue
-            else:                        # two states give the tick length; the PID has reset by now
-                ramp_end_seq = _send_ramp(client, k, cfg, q_from, q_target, msg.seq, (t - seen[1]) / (msg.seq - seen[0]))
+            ramp_end_seq, seen = _ramp_start(client, k, cfg, q_from, q_target, approach, msg, seen)
+            if approach is not None:
                 continue
         if msg.seq < ramp_end_seq:
             continue
@@ -173,9 +160,7 @@ def measure_at_rest(client: StackClient, q_target, cfg: EstimateConfig, approach
             qs.append(msg["q"][cfg.arm].copy())
             taus.append(msg["tau"][cfg.arm].copy())
             if t - hunting_since >= cfg.average_s:
-                tau = np.array(taus)
-                return RestMeasurement(np.mean(qs, axis=0), tau.mean(axis=0), tau.std(axis=0), len(taus),
-                                       hunting_since - t_teleport, at_rest=False)
+                return _averaged(qs, taus, hunting_since - t_teleport, at_rest=False)
             continue
         if np.abs(msg["qd"][cfg.arm]).max() >= cfg.rest_qd_radps:
             rest_since, qs, taus = None, [], []
@@ -187,10 +172,37 @@ def measure_at_rest(client: StackClient, q_target, cfg: EstimateConfig, approach
         qs.append(msg["q"][cfg.arm].copy())
         taus.append(msg["tau"][cfg.arm].copy())
         if t - rest_since >= cfg.rest_s + cfg.average_s:
-            tau = np.array(taus)
-            return RestMeasurement(np.mean(qs, axis=0), tau.mean(axis=0), tau.std(axis=0), len(taus),
-                                   rest_since + cfg.rest_s - t_teleport)
+            return _averaged(qs, taus, rest_since + cfg.rest_s - t_teleport)
     raise TimeoutError(f"arm {cfg.arm} not at rest at {np.round(q_target, 3).tolist()} within {cfg.posture_timeout_s} s")
+
+
+def _teleport_afresh(client: StackClient, k: int, arm: int, q) -> None:
+    """Forget the states kept so far (what came before the teleport is of no use), teleport arm to q."""
+    rows = np.full((k, 6), np.nan)
+    rows[arm] = q
+    while True:
+        try:
+            client.kept.get_nowait()
+        except queue.Empty:
+            break
+    client.teleport(rows)
+
+
+def _ramp_start(client: StackClient, k: int, cfg: EstimateConfig, q_from, q_target, approach, msg, seen):
+    """(the tick from which states count, None while unknown; the first state after the teleport as
+    (seq, sim time)): without approach this state's tick; with one, at the second state (two states
+    give the tick length; the PID has reset by now) the approach ramp is sent, counting from its end."""
+    if approach is None:
+        return msg.seq, seen
+    if seen is None or msg.seq <= seen[0]:
+        return None, (msg.seq, msg.sim_time_s)
+    tick_s = (msg.sim_time_s - seen[1]) / (msg.seq - seen[0])
+    return _send_ramp(client, k, cfg, q_from, q_target, msg.seq, tick_s), seen
+
+
+def _averaged(qs, taus, settle_s: float, at_rest: bool = True) -> RestMeasurement:
+    tau = np.array(taus)
+    return RestMeasurement(np.mean(qs, axis=0), tau.mean(axis=0), tau.std(axis=0), len(taus), settle_s, at_rest=at_rest)
 
 
 def _send_ramp(client: StackClient, k: int, cfg: EstimateConfig, q_from, q_to, seq: int, tick_s: float) -> int:

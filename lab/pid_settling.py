@@ -14,17 +14,34 @@ import argparse
 import itertools
 import json
 import sys
+from dataclasses import dataclass, field
 
 import numpy as np
 
+from lab import add_other_config_args
 from lab.sampling_reference import sample_in_process
 from services.collector.core import CollectorConfig
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
 from shared.codec import STATUS_PAYLOAD
+from shared.config import config_from_args, require
 from shared.ur5.profiles import PROFILE_NAMES, profile
 from shared.workspace import Q_BOUNDS_RAD, q3_bounds
+
+
+@dataclass(frozen=True)
+class SettlingConfig:
+    """`python -m lab.pid_settling`."""
+    profiles: tuple[str, ...] = field(default=PROFILE_NAMES, metadata={"help": "robot profiles, one table row each"})
+    postures: int = field(default=512, metadata={"help": "uniform postures sampled under the collector's protocol"})
+    json: str = field(default="", metadata={"help": "also write the figures to this JSON file"})
+
+    def __post_init__(self):
+        object.__setattr__(self, "profiles", tuple(self.profiles))    # nargs="+" gives a list
+        require(all(p in PROFILE_NAMES for p in self.profiles),
+                f"profiles must be of {PROFILE_NAMES}, got {self.profiles}")
+        require(self.postures >= 1, f"postures must be >= 1, got {self.postures}")
 
 
 def table_one_corners() -> np.ndarray:
@@ -61,7 +78,7 @@ def corners(name: str, seconds: float = 3.0, seed: int = 0) -> dict:
                 final_error_max_mrad=float(1e3 * np.abs(sim.q - q).max()))
 
 
-def uniform(name: str, postures: int = 512, seed: int = 5) -> dict:
+def uniform(name: str, postures: int = SettlingConfig.postures, seed: int = 5) -> dict:
     rows, _ = sample_in_process(CollectorConfig(generator="uniform", count=postures, seed=seed), SimConfig(profile=name),
                                 arms=min(postures, 256))
     period = profile(name).control_period_s
@@ -74,21 +91,23 @@ def uniform(name: str, postures: int = 512, seed: int = 5) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.pid_settling", description=__doc__.splitlines()[0])
-    p.add_argument("--profiles", nargs="+", default=list(PROFILE_NAMES), choices=PROFILE_NAMES)
-    p.add_argument("--postures", type=int, default=512)
-    p.add_argument("--json", default="")
-    a = p.parse_args(argv)
+    p.add_argument("--profiles", nargs="+", default=list(SettlingConfig.profiles), choices=PROFILE_NAMES)
+    add_other_config_args(p, SettlingConfig)
+    try:
+        cfg = config_from_args(SettlingConfig, p.parse_args(argv))
+    except ValueError as e:
+        p.error(str(e))
     out = {}
     print("| profile | Table I corners: reach 1 mrad (p50 / max) | max overshoot | uniform postures settled | settle p50 / p90 / max |")
     print("| --- | --- | --- | --- | --- |")
-    for name in a.profiles:
-        c, u = corners(name), uniform(name, a.postures)
+    for name in cfg.profiles:
+        c, u = corners(name), uniform(name, cfg.postures)
         out[name] = dict(corners=c, uniform=u)
         print(f"| `{name}` | {c['reached_p50_s']:.3f} / {c['reached_max_s']:.3f} s (all {c['corners']}, finite: {c['finite']}) | "
               f"{c['max_overshoot_mrad']:.1f} mrad | {100 * u['settled_fraction']:.1f} % of {u['postures']} | "
               f"{u['settle_p50_s']:.2f} / {u['settle_p90_s']:.2f} / {u['settle_max_s']:.2f} s |", flush=True)
-    if a.json:
-        with open(a.json, "w") as f:
+    if cfg.json:
+        with open(cfg.json, "w") as f:
             json.dump(out, f, indent=1)
     return 0 if all(v["corners"]["finite"] and np.isfinite(v["corners"]["reached_max_s"]) for v in out.values()) else 1
 

@@ -10,6 +10,7 @@ PID service does (PidCore.on_state).
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -36,7 +37,6 @@ def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig 
                        pid_cfg: PidConfig | None = None, ids=None) -> tuple[dict, float]:
     """As sample_in_process, for explicit rows: posture id i is (q_rows[i], payload_rows[i],
     approach[i]) under the settle rule (shared.sampling.SettleRule); its id is also its noise key."""
-    from dataclasses import replace
     sim_cfg = replace(sim_cfg, arms=arms, clock_mode="lockstep")
     pid_cfg = pid_cfg or PidConfig(profile=sim_cfg.profile)
     q_plan, pay_plan = np.asarray(q_rows, float), np.asarray(payload_rows, float)

@@ -9,18 +9,26 @@ changing much) or the timeout passes. Needs Debian's `chromium` (apt-get install
 import argparse
 import asyncio
 import base64
+import functools
+import http.server
 import io
 import json
 import shutil
 import subprocess
 import tempfile
+import threading
 import time
 import urllib.request
+from dataclasses import dataclass, field
+from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
+from lab import add_other_config_args
 from services.recorder.rerun_log import rerun_cli
 from shared import children
+from shared.config import config_from_args, require
 from shared.net import free_port, wait_port
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -38,7 +46,7 @@ def find_chromium() -> str | None:
 
 def image_stats(png: bytes) -> tuple[float, np.ndarray]:
     """(pixel standard deviation over all channels, small grey thumbnail) of a PNG."""
-    from PIL import Image
+    from PIL import Image   # pillow: matplotlib's dependency, not one of ours
 
     img = Image.open(io.BytesIO(png)).convert("RGB")
     arr = np.asarray(img, dtype=float)
@@ -47,7 +55,7 @@ def image_stats(png: bytes) -> tuple[float, np.ndarray]:
 
 
 async def _cdp_screenshots(ws_url: str, url: str, timeout_s: float, min_std: float, log, out_png=None):
-    import websockets
+    import websockets   # optional (the dev extra)
 
     async with websockets.connect(ws_url, max_size=64 * 2 ** 20) as ws:
         ids = iter(range(1, 1 << 30))
@@ -123,11 +131,6 @@ class ServedFile:
     CORS-enabled HTTP server (127.0.0.1) serves the file, which the viewer loads by URL; .url opens it."""
 
     def __init__(self, rrd: str):
-        import functools
-        import http.server
-        import threading
-        from pathlib import Path
-
         rrd = Path(rrd).resolve()
 
         class Handler(http.server.SimpleHTTPRequestHandler):
@@ -150,7 +153,6 @@ class ServedFile:
         except BaseException:
             self.close()
             raise
-        from urllib.parse import quote
         self.url = f"http://localhost:{self.web_port}/?url=" + quote(f"http://localhost:{file_port}/{rrd.name}", safe="")
 
     def close(self) -> None:
@@ -164,16 +166,32 @@ class ServedFile:
         self.close()
 
 
+@dataclass(frozen=True)
+class ScreenshotConfig:
+    """`ahl-screenshot`."""
+    timeout_s: float = field(default=90.0, metadata={"help": "give up on a viewer that shows nothing after this"})
+    width_px: int = field(default=1600, metadata={"help": "window width"})
+    height_px: int = field(default=1000, metadata={"help": "window height"})
+
+    def __post_init__(self):
+        require(self.timeout_s > 0, f"timeout_s must be > 0, got {self.timeout_s}")
+        require(self.width_px > 0 and self.height_px > 0, "width and height must be > 0")
+
+
 def main(argv=None) -> None:
     parser = argparse.ArgumentParser(prog="ahl-screenshot", description=__doc__.splitlines()[0])
     parser.add_argument("recording")
     parser.add_argument("out_png")
-    parser.add_argument("--timeout-s", type=float, default=90.0)
-    parser.add_argument("--width", type=int, default=1600)
-    parser.add_argument("--height", type=int, default=1000)
+    parser.add_argument("--width", dest="width_px", metavar="WIDTH", type=int, default=ScreenshotConfig.width_px)
+    parser.add_argument("--height", dest="height_px", metavar="HEIGHT", type=int, default=ScreenshotConfig.height_px)
+    add_other_config_args(parser, ScreenshotConfig)
     args = parser.parse_args(argv)
+    try:
+        cfg = config_from_args(ScreenshotConfig, args)
+    except ValueError as e:
+        parser.error(str(e))
     with ServedFile(args.recording) as served:
-        std = screenshot_url(served.url, args.out_png, args.timeout_s, args.width, args.height)
+        std = screenshot_url(served.url, args.out_png, cfg.timeout_s, cfg.width_px, cfg.height_px)
     print(f"wrote {args.out_png} (pixel std {std:.1f})")
 
 

@@ -51,98 +51,107 @@ and it writes per-profile outputs (lab/handling/common.py lists the places).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import signal
 import sys
-from pathlib import Path
 
+from lab import add_other_config_args
 from lab.handling import thresholds
-from lab.handling.attachments import cmd_attachments, cmd_report, cmd_stability
-from lab.handling.common import add_profile_arg, cmd_models
-from lab.handling.friction import cmd_friction
-from lab.handling.payloads import cmd_payloads
-from lab.handling.measure import cmd_drift
-from lab.handling.results import cmd_results
-from lab.handling.sensitivity import cmd_fig5
-from shared.config import REPO_ROOT
+from lab.handling.attachments import (AttachmentsConfig, ReportConfig, StabilityConfig, cmd_attachments, cmd_report,
+                                      cmd_stability)
+from lab.handling.common import ModelsConfig, add_profile_arg, cmd_models
+from lab.handling.friction import FrictionConfig, cmd_friction
+from lab.handling.measure import DriftConfig, cmd_drift
+from lab.handling.payloads import PayloadsConfig, cmd_payloads
+from lab.handling.results import ResultsConfig, cmd_results
+from lab.handling.sensitivity import Fig5Config, cmd_fig5
+from services.collector.core import GENERATORS
+from services.interaction.core import FRICTION_MODES
+from shared.config import config_from_args
 
 
 def floats(text: str) -> tuple:
     return tuple(float(x) for x in text.split(",") if x.strip())
 
 
+def _help(cls, name: str) -> str:
+    return next(f.metadata.get("help") for f in dataclasses.fields(cls) if f.name == name)
+
+
+# The flags that keep a name, choices or action of their own (dest: the config's field, default: its
+# default); add_other_config_args adds the rest.
+def _ramp_flags(sp, cls) -> None:
+    sp.add_argument("--rate", dest="rate_n_per_s", metavar="RATE", type=float, default=cls.rate_n_per_s,
+                    help=_help(cls, "rate_n_per_s"))
+    sp.add_argument("--max-force", dest="max_force_n", metavar="MAX_FORCE", type=float, default=cls.max_force_n,
+                    help=_help(cls, "max_force_n"))
+
+
+def _attachments_flags(sp, cls) -> None:
+    sp.add_argument("--collect", action="store_true", default=cls.collect, help=_help(cls, "collect"))
+    sp.add_argument("--generator", choices=GENERATORS, default=cls.generator)
+    sp.add_argument("--resume", action="store_true", default=cls.resume, help=_help(cls, "resume"))
+    _ramp_flags(sp, cls)
+
+
+def _fig5_flags(sp, cls) -> None:
+    sp.add_argument("--vmax", dest="vmax_n", metavar="VMAX", type=float, default=cls.vmax_n, help=_help(cls, "vmax_n"))
+    _ramp_flags(sp, cls)
+
+
+def _models_flags(sp, cls) -> None:
+    sp.add_argument("--collect", action="store_true", default=cls.collect)
+
+
+def _drift_flags(sp, cls) -> None:
+    sp.add_argument("--friction-mode", choices=FRICTION_MODES, default=cls.friction_mode,
+                    help=_help(cls, "friction_mode"))
+    sp.add_argument("--thresholds", dest="thresholds_nm", metavar="THRESHOLDS", type=floats, default=cls.thresholds_nm,
+                    help=_help(cls, "thresholds_nm"))
+
+
+def _friction_flags(sp, cls) -> None:
+    sp.add_argument("--thresholds", dest="thresholds_nm", metavar="THRESHOLDS", type=floats, default=cls.thresholds_nm,
+                    help=_help(cls, "thresholds_nm"))
+    sp.add_argument("--gain", dest="gain_rad_per_nm_s", metavar="GAIN", type=floats, default=cls.gain_rad_per_nm_s,
+                    help=_help(cls, "gain_rad_per_nm_s"))
+
+
+def _no_flags(sp, cls) -> None:
+    pass
+
+
+# command: (its config, what runs it, its own flags, its one-line help); thresholds parses its own flags
+COMMANDS = {
+    "attachments": (AttachmentsConfig, cmd_attachments, _attachments_flags,
+                    "hose / shield / cable: learned vs nominal model"),
+    "fig5": (Fig5Config, cmd_fig5, _fig5_flags, "sensitivity map and directional forces"),
+    "models": (ModelsConfig, cmd_models, _models_flags, "uniform 0 kg / 1 kg datasets and models for drift and fig5"),
+    "drift": (DriftConfig, cmd_drift, _drift_flags, "posture change at rest without force"),
+    "payloads": (PayloadsConfig, cmd_payloads, _no_flags,
+                 "unannounced payloads in payload mode estimated: absorbed without motion?"),
+    "stability": (StabilityConfig, cmd_stability, _no_flags,
+                  "in-process PID check of every scenario at random postures"),
+    "friction": (FrictionConfig, cmd_friction, _friction_flags,
+                 "drift and start force on an arm with joint friction: paper's rule vs friction-aware"),
+    "report": (ReportConfig, cmd_report, _no_flags,
+               "docs/attachments_results.md from runs/experiments/attachments_*.json (no simulation)"),
+    "results": (ResultsConfig, cmd_results, _no_flags,
+                "docs/handling_results.md from the JSONs in runs/experiments (no simulation)"),
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The commands and their flags (thresholds parses its own: lab/handling/thresholds.py)."""
     p = argparse.ArgumentParser(prog="python -m lab.handling", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="cmd", required=True)
-    at = sub.add_parser("attachments", help="hose / shield / cable: learned vs nominal model")
-    at.add_argument("--scenarios", default="hose,shield,cable")
-    at.add_argument("--collect", action="store_true", help="collect anew even when data/attach_NAME exists")
-    at.add_argument("--generator", choices=("uniform", "grid"), default="uniform")
-    at.add_argument("--count", type=int, default=8000, help="uniform postures")
-    at.add_argument("--values-per-joint", type=int, default=4, help="grid: values per joint")
-    at.add_argument("--hidden", type=int, default=1500)
-    at.add_argument("--postures", type=int, default=4, help="arms / postures of the behaviour test (<= 4)")
-    at.add_argument("--seconds", type=float, default=15.0, help="drift observation")
-    at.add_argument("--rate", type=float, default=5.0, help="ramp rate [N/s]")
-    at.add_argument("--max-force", type=float, default=60.0)
-    at.add_argument("--resume", action="store_true", help="skip scenarios already in --out")
-    at.add_argument("--out", type=Path, default=None, help="default runs/experiments/attachments_<profile>.json")
-    f5 = sub.add_parser("fig5", help="sensitivity map and directional forces")
-    f5.add_argument("--model", default=None, help="default models/experiments/<profile>/uniform_1kg")
-    f5.add_argument("--table4-thresholds", default=None, help="default models/table4/<profile>/thresholds_1kg.json")
-    f5.add_argument("--grid", type=int, default=45)
-    f5.add_argument("--vmax", type=float, default=0.0, help="colour scale top [N] (0: 99th percentile)")
-    f5.add_argument("--seed", type=int, default=0)
-    f5.add_argument("--verify", type=int, default=0, help="postures checked on the real-time stack")
-    f5.add_argument("--rate", type=float, default=5.0)
-    f5.add_argument("--max-force", type=float, default=60.0)
-    f5.add_argument("--out", type=Path, default=None, help="default runs/experiments/fig5_<profile>.json")
-    mo = sub.add_parser("models", help="uniform 0 kg / 1 kg datasets and models for drift and fig5")
-    mo.add_argument("--collect", action="store_true")
-    mo.add_argument("--count", type=int, default=4096, help="collect when fewer rows than this are there")
-    mo.add_argument("--hidden", type=int, default=1500)
-    dr = sub.add_parser("drift", help="posture change at rest without force")
-    dr.add_argument("--postures", type=int, default=20)
-    dr.add_argument("--seconds", type=float, default=60.0)
-    dr.add_argument("--seed", type=int, default=21)
-    dr.add_argument("--model-dir", default=None, help="default models/experiments/<profile>")
-    dr.add_argument("--model", default="uniform_0kg")
-    dr.add_argument("--scenario", default="")
-    dr.add_argument("--arms-per-stack", type=int, default=0,
-                    help="arms per real-time simulator, batches one after another (0: all at once)")
-    dr.add_argument("--friction-mode", choices=("off", "aware", "admittance"), default=None,
-                    help="default: the profile's settings")
-    dr.add_argument("--thresholds", type=floats, default=None, help="[Nm], 6 comma-separated (default: the settings')")
-    dr.add_argument("--thresholds-file", default="", help="a thresholds JSON (e.g. models/table4/ur5/thresholds_0kg.json)")
-    dr.add_argument("--out", type=Path, default=None, help="default runs/experiments/drift_<rule>_<profile>.json")
-    pl = sub.add_parser("payloads", help="unannounced payloads in payload mode estimated: absorbed without motion?")
-    pl.add_argument("--arms", type=int, default=48)
-    pl.add_argument("--seed", type=int, default=3)
-    pl.add_argument("--out", type=Path, default=None)
-    st = sub.add_parser("stability", help="in-process PID check of every scenario at random postures")
-    st.add_argument("--postures", type=int, default=100)
-    st.add_argument("--seed", type=int, default=11)
-    fr = sub.add_parser("friction", help="drift and start force on an arm with joint friction: paper's rule vs friction-aware")
-    fr.add_argument("--model", default=None, help="default models/experiments/<profile>/uniform_0kg")
-    fr.add_argument("--thresholds", type=floats, default=None,
-                    help="the low thresholds (friction-aware and paper_low) [Nm], 6 comma-separated (default: the settings')")
-    fr.add_argument("--gain", type=floats, default=None,
-                    help="beta of every rule [rad/(Nm s)], 6 comma-separated (default: the settings')")
-    fr.add_argument("--postures", type=int, default=20)
-    fr.add_argument("--seconds", type=float, default=60.0)
-    fr.add_argument("--map-n", type=int, default=10, help="Fig. 5 map grid: n values of q2 x 2n of q3")
-    fr.add_argument("--seed", type=int, default=3)
-    fr.add_argument("--out", type=Path, default=None)
-    rp = sub.add_parser("report", help="docs/attachments_results.md from runs/experiments/attachments_*.json (no simulation)")
-    rp.add_argument("--profiles", default="ideal,ur5", help="comma-separated, side by side in this order")
-    rp.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "attachments_results.md")
-    rs = sub.add_parser("results", help="docs/handling_results.md from the JSONs in runs/experiments (no simulation)")
-    rs.add_argument("--profiles", default="ideal,ur5", help="comma-separated, side by side in this order")
-    rs.add_argument("--out", type=Path, default=REPO_ROOT / "docs" / "handling_results.md")
-    rs.add_argument("--run-dir", type=Path, default=None, help="default runs/experiments")
+    for name, (cls, _, own_flags, text) in COMMANDS.items():
+        sp = sub.add_parser(name, help=text)
+        if "profile" in {f.name for f in dataclasses.fields(cls)}:
+            add_profile_arg(sp, cls)
+        own_flags(sp, cls)
+        add_other_config_args(sp, cls)
     sub.add_parser("thresholds", help="Table IV thresholds on a running stack (see thresholds --help)", add_help=False)
-    for name, sp in sub.choices.items():
-        if name not in ("report", "results", "thresholds"):
-            add_profile_arg(sp)
     return p
 
 
@@ -150,11 +159,15 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["thresholds"]:
         return thresholds.main(argv[1:])
-    a = build_parser().parse_args(argv)
-    import signal
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    cls, run, _, _ = COMMANDS[a.cmd]
+    try:
+        cfg = config_from_args(cls, a)
+    except ValueError as e:
+        parser.error(str(e))
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # run the finally blocks: stop the stacks
-    return {"attachments": cmd_attachments, "fig5": cmd_fig5, "drift": cmd_drift, "models": cmd_models, "report": cmd_report,
-            "stability": cmd_stability, "friction": cmd_friction, "results": cmd_results, "payloads": cmd_payloads}[a.cmd](a)
+    return run(cfg)
 
 
 if __name__ == "__main__":

@@ -10,17 +10,28 @@ first target update, with the learned model and with the nominal one (--model-so
 from __future__ import annotations
 
 import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from lab.handling.common import (IMG_DIR, _rows, attach_models, collect, data_dir, img_path, interaction_extra,
-                                 load_avg, log, profile_thresholds, run_path, train_fixed)
+                                 load_avg, log, profile_thresholds, require_profile, run_path, train_fixed)
+from lab.handling.geometry import passive_floor
 from lab.handling.measure import measure_drift, measure_start_force
 from lab.handling.sensitivity import start_force
 from lab.harness import Stack
+from services.collector.core import GENERATORS
+from services.pid.core import PidConfig, PidCore
+from services.sim.attachments import SCENARIOS
+from services.sim.core import SimConfig, Simulator
+from shared import dataset as ds
 from shared import models
+from shared.config import REPO_ROOT, require
 from shared.ur5 import dh
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
+from shared.ur5.profiles import profile as robot_profile
 from shared.workspace import uniform_postures
 
 
@@ -30,8 +41,49 @@ ATTACH_POSTURES = np.array([[1.0, -1.2, 1.9, -1.5, 0.3, 0.2],
                             [2.0, -2.0, 2.6, -2.5, 0.0, 2.0]])
 
 
+@dataclass(frozen=True)
+class AttachmentsConfig:
+    """`python -m lab.handling attachments`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    scenarios: str = field(default="hose,shield,cable", metadata={"help": "comma-separated simulator scenarios"})
+    collect: bool = field(default=False, metadata={"help": "collect anew even when data/attach_NAME exists"})
+    generator: str = field(default="uniform", metadata={"help": "postures of the datasets"})
+    count: int = field(default=8000, metadata={"help": "uniform postures"})
+    values_per_joint: int = field(default=4, metadata={"help": "grid: values per joint"})
+    hidden: int = field(default=1500, metadata={"help": "hidden units of the fixed ELMs"})
+    postures: int = field(default=4, metadata={"help": "arms / postures of the behaviour test (<= 4)"})
+    seconds: float = field(default=15.0, metadata={"help": "drift observation"})
+    rate_n_per_s: float = field(default=5.0, metadata={"help": "ramp rate [N/s]"})
+    max_force_n: float = field(default=60.0, metadata={"help": "ramp top [N]"})
+    resume: bool = field(default=False, metadata={"help": "skip scenarios already in --out"})
+    out: Path | None = field(default=None, metadata={"help": "default runs/experiments/attachments_<profile>.json"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.generator in GENERATORS, f"generator must be one of {GENERATORS}, got {self.generator!r}")
+        require(self.postures >= 1, f"postures must be >= 1, got {self.postures}")
+
+
+@dataclass(frozen=True)
+class StabilityConfig:
+    """`python -m lab.handling stability`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    postures: int = field(default=100, metadata={"help": "random Table I postures"})
+    seed: int = field(default=11, metadata={"help": "seed of the postures"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.postures >= 1, f"postures must be >= 1, got {self.postures}")
+
+
+@dataclass(frozen=True)
+class ReportConfig:
+    """`python -m lab.handling report`."""
+    profiles: str = field(default="ideal,ur5", metadata={"help": "comma-separated, side by side in this order"})
+    out: Path = field(default=REPO_ROOT / "docs" / "attachments_results.md", metadata={"help": "the page"})
+
+
 def torque_errors(model_path, data, thresholds) -> dict:
-    from shared import dataset as ds
     d = ds.read_dataset(data)
     test = ds.select(d, d["split"] == "test")
     q, tau = ds.get_q(test), ds.get_tau(test)
@@ -49,7 +101,6 @@ DIRECTIONS = ((1, 0, 0), (-1, 0, 0))
 def predicted_start_forces(scenario: str, model, postures, thresholds, directions=DIRECTIONS, profile="ideal"):
     """The offline rule with the model's residual against the simulator's exact static torque
     (attachment included): force per direction and posture that starts an update (0: drifts)."""
-    from services.sim.core import SimConfig, Simulator
     sim = Simulator(SimConfig(profile=profile, scenario="" if scenario == "none" else scenario))
     q = np.asarray(postures, float)
     r = model.predict_torque(q) - sim.static_torque(q, np.tile([0.0, *DEFAULT_PAYLOAD_COG_M], (len(q), 1)))
@@ -59,53 +110,51 @@ def predicted_start_forces(scenario: str, model, postures, thresholds, direction
 
 def friction_floors(postures, profile, directions=DIRECTIONS):
     """The passive friction floor per direction and posture (0 on a frictionless profile)."""
-    from lab.handling.friction import passive_floor
-    from shared.ur5.profiles import profile as robot_profile
     stiction = np.asarray(robot_profile(profile).stiction_nm, float)
     if stiction.max() == 0:
         return [[0.0] * len(postures) for _ in directions]
     return [passive_floor(postures, d, stiction).tolist() for d in directions]
 
 
-def cmd_attachments(a) -> int:
-    scenarios = [s for s in a.scenarios.split(",") if s]
-    out_path = a.out or run_path("attachments", a.profile)
+def cmd_attachments(cfg: AttachmentsConfig) -> int:
+    scenarios = [s for s in cfg.scenarios.split(",") if s]
+    out_path = cfg.out or run_path("attachments", cfg.profile)
     results = json.loads(out_path.read_text()) if out_path.exists() else {}   # merged: one scenario at a time is fine
     results["load_avg_start"] = load_avg()
-    results["profile"] = a.profile
-    thresholds = profile_thresholds(a.profile)
+    results["profile"] = cfg.profile
+    thresholds = profile_thresholds(cfg.profile)
     results["thresholds_nm"] = thresholds.tolist()
-    model_dir = attach_models(a.profile)
+    model_dir = attach_models(cfg.profile)
     model_dir.mkdir(parents=True, exist_ok=True)
-    postures = ATTACH_POSTURES[:a.postures]
-    results["floor_n"] = friction_floors(postures, a.profile)
+    postures = ATTACH_POSTURES[:cfg.postures]
+    results["floor_n"] = friction_floors(postures, cfg.profile)
     for sc in scenarios:
-        if sc in results and a.resume:
+        if sc in results and cfg.resume:
             continue
-        data = data_dir(a.profile, f"attach_{sc}" if a.generator == "grid" else f"attach_{sc}_uniform")
-        want = a.count if a.generator == "uniform" else a.values_per_joint ** 6
-        if a.collect or _rows(data) < want:   # the collector resumes a partial dataset
-            log(f"{a.profile}/{sc}: collect ({a.generator})")
-            collect(data, "" if sc == "none" else sc, "fixed_0kg", a.generator, a.count, a.values_per_joint,
-                    profile=a.profile)
-        log(f"{a.profile}/{sc}: train")
-        train_fixed(data, model_dir / sc, a.hidden)
+        data = data_dir(cfg.profile, f"attach_{sc}" if cfg.generator == "grid" else f"attach_{sc}_uniform")
+        want = cfg.count if cfg.generator == "uniform" else cfg.values_per_joint ** 6
+        if cfg.collect or _rows(data) < want:   # the collector resumes a partial dataset
+            log(f"{cfg.profile}/{sc}: collect ({cfg.generator})")
+            collect(data, "" if sc == "none" else sc, "fixed_0kg", cfg.generator, cfg.count, cfg.values_per_joint,
+                    profile=cfg.profile)
+        log(f"{cfg.profile}/{sc}: train")
+        train_fixed(data, model_dir / sc, cfg.hidden)
         res = {"torque": torque_errors(model_dir / sc, data, thresholds), "data": str(data), "model": str(model_dir / sc)}
         res["offline_start_force_n"] = {
-            "learned": predicted_start_forces(sc, models.load_artifact(model_dir / sc), postures, thresholds, profile=a.profile),
-            "nominal": predicted_start_forces(sc, models.NominalModel(), postures, thresholds, profile=a.profile)}
-        log(f"{a.profile}/{sc}: torque errors {json.dumps(res['torque'])}")
+            "learned": predicted_start_forces(sc, models.load_artifact(model_dir / sc), postures, thresholds, profile=cfg.profile),
+            "nominal": predicted_start_forces(sc, models.NominalModel(), postures, thresholds, profile=cfg.profile)}
+        log(f"{cfg.profile}/{sc}: torque errors {json.dumps(res['torque'])}")
         stack = Stack(arms=len(postures), scenario="" if sc == "none" else sc, model_dir=model_dir, sid=f"a{sc}",
-                      profile=a.profile)
+                      profile=cfg.profile)
         try:
             for label, kw in (("learned", dict(model=sc)), ("nominal", dict(nominal=True))):
-                stack.start_interaction(thresholds, extra=interaction_extra(a.profile), **kw)
-                r = {"drift": measure_drift(stack, postures, a.seconds)}
+                stack.start_interaction(thresholds, extra=interaction_extra(cfg.profile), **kw)
+                r = {"drift": measure_drift(stack, postures, cfg.seconds)}
                 r["drift"]["realtime_factor"] = r["drift"]["sim_s"] / r["drift"]["wall_s"]
-                log(f"{a.profile}/{sc}/{label}: drift mrad {np.round(1e3 * np.array(r['drift']['drift_rad']), 3).tolist()} "
+                log(f"{cfg.profile}/{sc}/{label}: drift mrad {np.round(1e3 * np.array(r['drift']['drift_rad']), 3).tolist()} "
                     f"(real-time factor {r['drift']['realtime_factor']:.2f})")
-                r["push"] = [measure_start_force(stack, postures, d, a.rate, a.max_force) for d in DIRECTIONS]
-                log(f"{a.profile}/{sc}/{label}: start force {[p['force_n'] for p in r['push']]}")
+                r["push"] = [measure_start_force(stack, postures, d, cfg.rate_n_per_s, cfg.max_force_n) for d in DIRECTIONS]
+                log(f"{cfg.profile}/{sc}/{label}: start force {[p['force_n'] for p in r['push']]}")
                 res[label] = r
         finally:
             stack.close()
@@ -115,12 +164,12 @@ def cmd_attachments(a) -> int:
         out_path.write_text(json.dumps(results, indent=1))
     results["postures"] = postures.tolist()
     out_path.write_text(json.dumps(results, indent=1))
-    plot_attachments(results, [s for s in ("none", "hose", "shield", "cable") if s in results], a.profile)
+    plot_attachments(results, [s for s in ("none", "hose", "shield", "cable") if s in results], cfg.profile)
     return 0
 
 
 def plot_attachments(results, scenarios, profile):
-    import matplotlib
+    import matplotlib   # only where a figure is drawn
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     IMG_DIR.mkdir(parents=True, exist_ok=True)
@@ -171,26 +220,22 @@ def stability_bounds(profile: str) -> dict:
     stick-slip cycle inside the PID's integral deadband: bounded is what counts, the posture within
     1 mrad of the teleported one (the drift goal) and the torque within the band (+ 0.05 Nm); the
     arms still moving in the last second are counted, not failed."""
-    from shared.ur5.profiles import profile as robot_profile
     stiction = np.asarray(robot_profile(profile).stiction_nm, float)
     if stiction.max() == 0:
         return dict(qd_radps=1e-6, dq_rad=1e-6, tau_nm=np.full(6, 0.05))
     return dict(qd_radps=np.inf, dq_rad=1e-3, tau_nm=stiction + 0.05)
 
 
-def cmd_stability(a) -> int:
+def cmd_stability(cfg: StabilityConfig) -> int:
     """In-process (sim core + PID core on the profile): every scenario at N random Table I postures
     at once, 3 s from a teleport; the posture error, the speed over the last second and |PID torque -
     exact static torque| at the end, against stability_bounds."""
-    from services.pid.core import PidConfig, PidCore
-    from services.sim.core import SimConfig, Simulator
-    from services.sim.attachments import SCENARIOS
-    q = uniform_postures(a.postures, seed=a.seed)
-    bounds = stability_bounds(a.profile)
+    q = uniform_postures(cfg.postures, seed=cfg.seed)
+    bounds = stability_bounds(cfg.profile)
     ok = True
     for name in SCENARIOS:
-        sim = Simulator(SimConfig(profile=a.profile, arms=len(q), scenario=name))
-        pid = PidCore(PidConfig(profile=a.profile), len(q))
+        sim = Simulator(SimConfig(profile=cfg.profile, arms=len(q), scenario=name))
+        pid = PidCore(PidConfig(profile=cfg.profile), len(q))
         sim.teleport(q)
         late = np.zeros(len(q))
         for n in range(1500):
@@ -201,7 +246,7 @@ def cmd_stability(a) -> int:
         dq = float(np.abs(sim.q - q).max())
         good = late.max() < bounds["qd_radps"] and dq < bounds["dq_rad"] and bool((dev <= bounds["tau_nm"]).all())
         ok &= good
-        print(f"{a.profile}/{name}: {len(q)} postures, max |q - q0| {dq:.1e} rad, max |qd| in the last 1 s "
+        print(f"{cfg.profile}/{name}: {len(q)} postures, max |q - q0| {dq:.1e} rad, max |qd| in the last 1 s "
               f"{late.max():.1e} rad/s ({int((late > 1e-6).sum())} arms moving), max |tau - static| "
               f"{np.round(dev.max(axis=0), 3).tolist()} Nm, peak |tau| {np.abs(sim.applied_tau).max(axis=0).round(1).tolist()} Nm: "
               f"{'stable' if good else 'NOT SETTLED'}")
@@ -311,10 +356,27 @@ SCENARIO_TABLE = """| name | what | physics (services/sim/attachments.py) |
 
 def report_document(res: dict, profiles, img: str = "img") -> str:
     """The attachments page (docs/attachments_results.md) from {profile: attachments JSON}."""
-    def fmt(x, digits=1):
-        return "-" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+    lines = _report_procedure(profiles)
+    missing = [p for p in profiles if p not in res]
+    if res:
+        lines += _report_results(res, img)
+    for p in missing:
+        lines.append(f"*`runs/experiments/attachments_{p}.json` is not there; "
+                     f"`python -m lab.handling attachments --profile {p}` writes it.*")
+    lines += ["", "## Files", "",
+              "* scenarios: services/sim/attachments.py; tests: tests/unit/test_attachments.py",
+              "* the experiment: lab/handling/attachments.py (`attachments`, `report`)",
+              "* results: runs/experiments/attachments_<profile>.json; data data/<profile>/attach_<name>_uniform; "
+              "models models/attach/<profile>/<name>"]
+    text = "\n".join(lines).rstrip() + "\n"
+    while "\n\n\n" in text:
+        text = text.replace("\n\n\n", "\n\n")
+    return text
 
-    lines = ["# Unmodelled attachments: learned model against nominal gravity compensation", "",
+
+def _report_procedure(profiles) -> list:
+    """The page's head: the scenarios and the procedure."""
+    return ["# Unmodelled attachments: learned model against nominal gravity compensation", "",
              "Three attachments the nominal analytic model (`shared/ur5/dh.static_torque`: the DH table and the "
              "published masses) knows nothing of, as simulator scenarios (`--scenario NAME`), on the robot profiles "
              + ", ".join(f"`{p}`" for p in profiles) + " side by side. No contacts; the forces are bounded "
@@ -341,52 +403,44 @@ def report_document(res: dict, profiles, img: str = "img") -> str:
              "at rest it does not move the target whatever the model error, so drift at rest does not show the "
              "model error there; it shows in the push forces. The measured torque at rest lies anywhere in the "
              "stiction band (6 Nm on J1-J3, 1.8 Nm on the wrists), and the torque errors on `ur5` include it.", ""]
-    missing = [p for p in profiles if p not in res]
-    if res:
-        first = next(iter(res.values()))
-        post = first.get("postures") or ATTACH_POSTURES.tolist()
-        lines += ["Postures: " + ", ".join(f"P{i} = {tuple(np.round(q, 2).tolist())}" for i, q in enumerate(post)) + ".", ""]
-        lines += ["## Summary", "",
-                  "| profile | scenario | model | postures drifting > 1 mrad | max drift [mrad] | median force at the first "
-                  "update, postures at rest [N] | test postures with an error above T | load average |",
-                  "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-        for r in summary_rows(res):
-            lines.append(f"| `{r['profile']}` | {r['scenario']} | {r['model']} | {r['drifting']} of {r['postures']} | "
-                         f"{fmt(r['max_drift_mrad'], 3)} | {fmt(r['median_force_n'])} | {100 * r['over_threshold_frac']:.1f} % | "
-                         f"{r['load_avg'] if r['load_avg'] is not None else 'not recorded'} |")
-        lines += ["", "## Torque error and behaviour", "", report_tables(res)]
-        for prof, r in res.items():
-            lines += [f"### `{prof}`", "",
-                      f"Command: `python -m lab.handling attachments --profile {prof}`; models "
-                      + ", ".join(f"`{rel_path(r[sc]['model'])}`" for sc in ("none", "hose", "shield", "cable") if sc in r)
-                      + f"; thresholds {r.get('thresholds_nm')} Nm; load average at the start {r.get('load_avg_start', '?')}.", "",
-                      f"![torque error, {prof}]({img}/attach_torque_error_{prof}.png)", "",
-                      f"![behaviour, {prof}]({img}/attach_behaviour_{prof}.png)", ""]
-    for p in missing:
-        lines.append(f"*`runs/experiments/attachments_{p}.json` is not there; "
-                     f"`python -m lab.handling attachments --profile {p}` writes it.*")
-    lines += ["", "## Files", "",
-              "* scenarios: services/sim/attachments.py; tests: tests/unit/test_attachments.py",
-              "* the experiment: lab/handling/attachments.py (`attachments`, `report`)",
-              "* results: runs/experiments/attachments_<profile>.json; data data/<profile>/attach_<name>_uniform; "
-              "models models/attach/<profile>/<name>"]
-    text = "\n".join(lines).rstrip() + "\n"
-    while "\n\n\n" in text:
-        text = text.replace("\n\n\n", "\n\n")
-    return text
+
+
+def _report_results(res: dict, img: str) -> list:
+    """The page's results: the postures, the summary, the tables and per profile its figures."""
+    def fmt(x, digits=1):
+        return "-" if x is None or not np.isfinite(x) else f"{x:.{digits}f}"
+
+    first = next(iter(res.values()))
+    post = first.get("postures") or ATTACH_POSTURES.tolist()
+    lines = ["Postures: " + ", ".join(f"P{i} = {tuple(np.round(q, 2).tolist())}" for i, q in enumerate(post)) + ".", ""]
+    lines += ["## Summary", "",
+              "| profile | scenario | model | postures drifting > 1 mrad | max drift [mrad] | median force at the first "
+              "update, postures at rest [N] | test postures with an error above T | load average |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in summary_rows(res):
+        lines.append(f"| `{r['profile']}` | {r['scenario']} | {r['model']} | {r['drifting']} of {r['postures']} | "
+                     f"{fmt(r['max_drift_mrad'], 3)} | {fmt(r['median_force_n'])} | {100 * r['over_threshold_frac']:.1f} % | "
+                     f"{r['load_avg'] if r['load_avg'] is not None else 'not recorded'} |")
+    lines += ["", "## Torque error and behaviour", "", report_tables(res)]
+    for prof, r in res.items():
+        lines += [f"### `{prof}`", "",
+                  f"Command: `python -m lab.handling attachments --profile {prof}`; models "
+                  + ", ".join(f"`{rel_path(r[sc]['model'])}`" for sc in ("none", "hose", "shield", "cable") if sc in r)
+                  + f"; thresholds {r.get('thresholds_nm')} Nm; load average at the start {r.get('load_avg_start', '?')}.", "",
+                  f"![torque error, {prof}]({img}/attach_torque_error_{prof}.png)", "",
+                  f"![behaviour, {prof}]({img}/attach_behaviour_{prof}.png)", ""]
+    return lines
 
 
 def rel_path(path) -> str:
-    from shared.config import REPO_ROOT
     p, root = str(path), str(REPO_ROOT).rstrip("/") + "/"
     return p[len(root):] if p.startswith(root) else p
 
 
-def cmd_report(a) -> int:
+def cmd_report(cfg: ReportConfig) -> int:
     """docs/attachments_results.md (or --out) from the profiles' JSONs, no simulation."""
-    import os
-    profiles = [p for p in a.profiles.split(",") if p]
-    out = a.out
+    profiles = [p for p in cfg.profiles.split(",") if p]
+    out = cfg.out
     img = os.path.relpath(IMG_DIR, out.resolve().parent)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(report_document(load_results(profiles), profiles, img=img))

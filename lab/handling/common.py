@@ -23,13 +23,14 @@ import subprocess
 import sys
 import time
 import tomllib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from lab.harness import Stack
 from services.interaction.core import DEFAULT_THRESHOLDS_NM
-from shared.config import REPO_ROOT
+from shared.config import REPO_ROOT, require
 
 PROFILES = ("ideal", "ur5")
 RUN_DIR = REPO_ROOT / "runs" / "experiments"
@@ -48,9 +49,14 @@ def load_avg() -> str:
         return "?"
 
 
-def add_profile_arg(parser) -> None:
-    parser.add_argument("--profile", choices=PROFILES, default="ur5",
+def add_profile_arg(parser, cls) -> None:
+    """--profile, its default the profile field's of the command's config cls."""
+    parser.add_argument("--profile", choices=PROFILES, default=cls.profile,
                         help="robot profile of the stacks (shared/ur5/profiles.py) and of the outputs")
+
+
+def require_profile(profile: str) -> None:
+    require(profile in PROFILES, f"profile must be one of {PROFILES}, got {profile!r}")
 
 
 # --- per-profile places ---------------------------------------------------------------------------
@@ -91,8 +97,7 @@ def handling_settings(profile: str) -> dict:
     s = dict(data.get("interaction", {}))
     s.setdefault("friction_mode", "off")
     sim = data.get("sim", {}).get("profile", profile)
-    if sim != profile:
-        raise ValueError(f"{settings_file(profile)}: [sim] profile {sim!r}, expected {profile!r}")
+    require(sim == profile, f"{settings_file(profile)}: [sim] profile {sim!r}, expected {profile!r}")
     return s
 
 
@@ -162,19 +167,32 @@ def train_band(datas, out: Path, hidden=300, ridge_lambda=1e-4):
         "--hidden", hidden, "--ridge-lambda", ridge_lambda, "--sign-key", key)
 
 
-def cmd_models(a) -> int:
+@dataclass(frozen=True)
+class ModelsConfig:
+    """`python -m lab.handling models`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    collect: bool = field(default=False, metadata={"help": "collect anew even when the datasets are there"})
+    count: int = field(default=4096, metadata={"help": "collect when fewer rows than this are there"})
+    hidden: int = field(default=1500, metadata={"help": "hidden units of the fixed ELMs"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.count >= 1 and self.hidden >= 1, "count and hidden must be >= 1")
+
+
+def cmd_models(cfg: ModelsConfig) -> int:
     """Uniform-posture datasets (the collector presets, shared with the learning report; collected
     when missing or smaller than --count, two-sided on friction profiles) and fixed models for drift,
     fig5, friction and thresholds; on two-sided data also the friction band model of both."""
-    out_dir = experiment_models(a.profile)
+    out_dir = experiment_models(cfg.profile)
     out_dir.mkdir(parents=True, exist_ok=True)
     datas = []
     for name in ("uniform_0kg", "uniform_1kg"):
-        data = data_dir(a.profile, name)
-        if a.collect or _rows(data) < a.count or (a.profile != "ideal" and not two_sided(data)):
-            log(f"{a.profile}: collect {name} (preset: uniform postures)")
-            collect(data, "", name, "uniform", a.count, profile=a.profile)
-        train_fixed(data, out_dir / name, a.hidden)
+        data = data_dir(cfg.profile, name)
+        if cfg.collect or _rows(data) < cfg.count or (cfg.profile != "ideal" and not two_sided(data)):
+            log(f"{cfg.profile}: collect {name} (preset: uniform postures)")
+            collect(data, "", name, "uniform", cfg.count, profile=cfg.profile)
+        train_fixed(data, out_dir / name, cfg.hidden)
         datas.append(data)
     if all(two_sided(d) for d in datas):
         train_band(datas, out_dir / "friction_band")

@@ -24,28 +24,26 @@ Medians and percentiles over postures count an arm that never started as an infi
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
+from lab.handling.common import experiment_models, handling_settings, load_avg, require_profile, run_path
+from lab.handling.geometry import map_grid, passive_floor
 from services.interaction.core import InteractionConfig, InteractionCore
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
+from shared import models
 from shared.codec import STATUS_PAYLOAD
+from shared.config import require
 from shared.models import inertial_terms
 from shared.ur5 import dh
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
-
-
-def passive_floor(q, direction, stiction_nm) -> np.ndarray:
-    """F_floor [N] per posture (N,): the push along `direction` at which the first joint breaks away
-    with the motors holding the static torque (inf where no joint feels the push)."""
-    q = np.atleast_2d(np.asarray(q, float))
-    a = np.abs(np.einsum("nki,k->ni", dh.flange_jacobian(q), np.asarray(direction, float)))
-    s = np.broadcast_to(np.asarray(stiction_nm, float), a.shape)
-    # a joint the push does not load (J6 for a force at the flange origin) never breaks away
-    return np.where(a > 0, s / np.where(a > 0, a, 1.0), np.inf).min(axis=1)
+from shared.ur5.profiles import profile as robot_profile
+from shared.workspace import Q_BOUNDS_RAD, in_workspace, q3_bounds, uniform_postures
 
 
 @dataclass
@@ -235,8 +233,6 @@ def fig5_map_postures(n: int = 8, margin_rad: float = 0.15) -> np.ndarray:
     """The postures of the Fig. 5 map grid (q2 x q3, the wrist at FIG5_WRIST) at least margin_rad
     inside the Table I workspace on q2 and q3 (at a bound a push out of the workspace is clamped:
     the target does not follow it)."""
-    from lab.handling.sensitivity import map_grid
-    from shared.workspace import Q_BOUNDS_RAD, in_workspace, q3_bounds
     q = map_grid(n)[2].reshape(-1, 6)
     lo3, hi3 = q3_bounds(q[:, 1])
     inside = (in_workspace(q) & (q[:, 1] > Q_BOUNDS_RAD[1, 0] + margin_rad) & (q[:, 1] < Q_BOUNDS_RAD[1, 1] - margin_rad)
@@ -257,9 +253,7 @@ def run_experiment(profile_name: str, model, low_nm, gain, seed: int = 3, drift_
     passive floor, the demo push. "paper": the paper's rule with the smallest thresholds that hold
     every rest posture here (1.1 x the largest |tau_hat - tau_meas| at rest, the Table IV idea);
     "paper_low": the paper's rule with the friction-aware rule's thresholds."""
-    from shared.ur5.profiles import profile
-    from shared.workspace import uniform_postures
-    prof = profile(profile_name)
+    prof = robot_profile(profile_name)
     q_drift = uniform_postures(drift_postures, seed=seed)
     q_map = fig5_map_postures(map_n)
     probe = GuidedArms(profile_name, model, np.vstack([q_drift, q_map]), rule_config("paper_low", low_nm, low_nm, gain), seed=seed)
@@ -343,24 +337,40 @@ def markdown(res: dict) -> str:
 def default_settings(profile: str) -> tuple[tuple, tuple]:
     """(thresholds, beta) of the experiment on a profile: the profile's hand-guiding settings
     (deploy/config/handling*.toml; for ur5 the values of UR5_AWARE_THRESHOLDS_NM / UR5_GAIN_RAD_PER_NM_S)."""
-    from lab.handling.common import handling_settings
     s = handling_settings(profile)
     return tuple(s["thresholds_nm"]), tuple(s["gain_rad_per_nm_s"])
 
 
-def cmd_friction(a) -> int:
-    import json
-    from lab.handling.common import experiment_models, load_avg, run_path
-    from shared import models
-    model_path = a.model or str(experiment_models(a.profile) / "uniform_0kg")
+@dataclass(frozen=True)
+class FrictionConfig:
+    """`python -m lab.handling friction`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    model: str | None = field(default=None, metadata={"help": "default models/experiments/<profile>/uniform_0kg"})
+    thresholds_nm: tuple[float, ...] | None = field(default=None, metadata={
+        "help": "the low thresholds (friction-aware and paper_low) [Nm], 6 comma-separated (default: the settings')"})
+    gain_rad_per_nm_s: tuple[float, ...] | None = field(default=None, metadata={
+        "help": "beta of every rule [rad/(Nm s)], 6 comma-separated (default: the settings')"})
+    postures: int = field(default=20, metadata={"help": "drift postures"})
+    seconds: float = field(default=60.0, metadata={"help": "drift observation"})
+    map_n: int = field(default=10, metadata={"help": "Fig. 5 map grid: n values of q2 x 2n of q3"})
+    seed: int = field(default=3, metadata={"help": "seed of the postures and the approaches"})
+    out: Path | None = field(default=None, metadata={"help": "default runs/experiments/friction_<profile>.json"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.postures >= 1 and self.map_n >= 1, "postures and map_n must be >= 1")
+
+
+def cmd_friction(cfg: FrictionConfig) -> int:
+    model_path = cfg.model or str(experiment_models(cfg.profile) / "uniform_0kg")
     model = models.load_artifact(model_path)
-    thr, gain = default_settings(a.profile)
+    thr, gain = default_settings(cfg.profile)
     load0 = load_avg()
-    res = run_experiment(a.profile, model, a.thresholds or thr, a.gain or gain, seed=a.seed, drift_postures=a.postures,
-                         drift_s=a.seconds, map_n=a.map_n)
+    res = run_experiment(cfg.profile, model, cfg.thresholds_nm or thr, cfg.gain_rad_per_nm_s or gain, seed=cfg.seed,
+                         drift_postures=cfg.postures, drift_s=cfg.seconds, map_n=cfg.map_n)
     res["model"] = str(model_path)
     res["load_avg"] = [load0, load_avg()]     # in process, lockstep: the load changes the run time only
-    out = a.out or run_path("friction", a.profile)
+    out = cfg.out or run_path("friction", cfg.profile)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=1) + "\n")
     print(markdown(res))

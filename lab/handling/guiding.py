@@ -10,9 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.handling.common import handling_settings
-from lab.handling.friction import GuidedArms, keep_moving_forces, passive_floor, quantiles, start_forces
+from lab.handling.common import handling_settings, interaction_extra, profile_thresholds
+from lab.handling.friction import GuidedArms, drift, keep_moving_forces, passive_floor, quantiles, start_forces
+from lab.harness import Stack
 from services.interaction.core import InteractionConfig
+from services.virtual_human.core import PushConfig
+from services.virtual_human.main import push
 from shared.models import NominalModel
 from shared.ur5 import dh
 from shared.ur5.profiles import profile as robot_profile
@@ -98,7 +101,6 @@ def ramps(profile: str, rule: str, postures, seed: int) -> dict:
 
 
 def drift_at_rest(profile: str, rule: str, n: int, seconds: float, seed: int) -> np.ndarray:
-    from lab.handling.friction import drift
     arms = _arms(profile, rule, uniform_postures(n, seed=seed + 500), seed + 1)
     return drift(arms, seconds)
 
@@ -108,10 +110,6 @@ def realtime_check(profile: str, rule: str, postures, lockstep: dict) -> dict:
     interaction service with the rule's settings file and the nominal model), pushed by the
     virtual human's push (services.virtual_human.main.push); beside the lockstep figures of the
     same pushes (lockstep: step_pushes' result)."""
-    from lab.handling.common import interaction_extra, profile_thresholds
-    from lab.harness import Stack
-    from services.virtual_human.core import PushConfig
-    from services.virtual_human.main import push
     mode = FRICTION_MODE.get(rule)
     stack = Stack(arms=1, realtime=True, sid=f"bg-{profile}", profile=profile)
     reports = []
@@ -194,7 +192,7 @@ def _cell(v, name):
 def plot(results: dict, path: Path) -> None:
     """Force and flange travel along the push over time (median and p10-p90 over the pushes), one
     panel per profile, one curve per rule."""
-    import matplotlib
+    import matplotlib   # only where a figure is drawn
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     profiles = sorted({r["profile"] for r in results["runs"].values()}, key=["ideal", "ur5", "ur5_cb3"].index)

@@ -3,15 +3,19 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from lab.handling.common import (experiment_models, handling_settings, interaction_extra, load_avg, log,
-                                 profile_thresholds, run_path, settings_file)
+                                 profile_thresholds, require_profile, run_path, settings_file)
 from lab.harness import Stack, StatsWatch, Tap
+from services.interaction.core import FRICTION_MODES
+from services.virtual_human.core import PushConfig, wrench
 from shared import keys
 from shared.codec import STATUS_WRENCH_N, Kind
+from shared.config import require
 from shared.ur5 import dh
 from shared.workspace import uniform_postures
 
@@ -37,7 +41,6 @@ def measure_start_force(stack: Stack, postures, direction, rate_n_per_s=5.0, max
     """Ramp push on every arm at once (services.virtual_human's ramp profile), force at each arm's first
     target update: |F| (from the simulator's STATE status) of the STATE the first active tick answered.
     An arm already updating in the pre_s before the push drifts on its own: reported as 0 N, drifting."""
-    from services.virtual_human.core import PushConfig, wrench
     stack.teleport_and_wait_active(postures)
     k = stack.arms
     status, states = Tap(stack.session, keys.interaction_status(stack.sid)), Tap(stack.session, keys.sim_state(stack.sid))
@@ -104,54 +107,92 @@ def realtime_ok(factor: float, min_factor: float = 0.9) -> bool:
     return bool(np.isfinite(factor) and factor >= min_factor)
 
 
-def cmd_drift(a) -> int:
-    settings = handling_settings(a.profile)
-    mode = a.friction_mode or settings["friction_mode"]
-    if a.thresholds_file:
-        thr = np.asarray(json.loads(Path(a.thresholds_file).read_text())["thresholds_nm"], float)
-    elif a.thresholds:
-        thr = np.asarray(a.thresholds, float)
-    else:
-        thr = profile_thresholds(a.profile)
-    label = rule_label(mode, a.thresholds_file)
-    postures = uniform_postures(a.postures, seed=a.seed)
-    model_dir = Path(a.model_dir) if a.model_dir else experiment_models(a.profile)
-    load0 = load_avg()
-    log(f"drift {a.profile} {label}: {len(postures)} postures, {a.seconds:g} s, thresholds {thr.tolist()} Nm, "
-        f"model {model_dir / a.model}, load {load0}")
-    per = max(1, min(a.arms_per_stack or len(postures), len(postures)))
+@dataclass(frozen=True)
+class DriftConfig:
+    """`python -m lab.handling drift`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    postures: int = field(default=20, metadata={"help": "random Table I postures, one arm each"})
+    seconds: float = field(default=60.0, metadata={"help": "observation at rest"})
+    seed: int = field(default=21, metadata={"help": "seed of the postures"})
+    model_dir: str | None = field(default=None, metadata={"help": "default models/experiments/<profile>"})
+    model: str = field(default="uniform_0kg", metadata={"help": "model in model_dir"})
+    scenario: str = field(default="", metadata={"help": "simulator scenario (an attachment)"})
+    arms_per_stack: int = field(default=0, metadata={
+        "help": "arms per real-time simulator, batches one after another (0: all at once)"})
+    friction_mode: str | None = field(default=None, metadata={"help": "default: the profile's settings"})
+    thresholds_nm: tuple[float, ...] | None = field(default=None, metadata={
+        "help": "[Nm], 6 comma-separated (default: the settings')"})
+    thresholds_file: str = field(default="", metadata={
+        "help": "a thresholds JSON (e.g. models/table4/ur5/thresholds_0kg.json)"})
+    out: Path | None = field(default=None, metadata={"help": "default runs/experiments/drift_<rule>_<profile>.json"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.postures >= 1, f"postures must be >= 1, got {self.postures}")
+        require(self.arms_per_stack >= 0, f"arms_per_stack must be >= 0, got {self.arms_per_stack}")
+        require(self.friction_mode is None or self.friction_mode in FRICTION_MODES,
+                f"friction_mode must be one of {FRICTION_MODES}, got {self.friction_mode!r}")
+
+
+def drift_thresholds(cfg: DriftConfig) -> np.ndarray:
+    """The thresholds of a drift run: the file's, the flag's or the profile's settings'."""
+    if cfg.thresholds_file:
+        return np.asarray(json.loads(Path(cfg.thresholds_file).read_text())["thresholds_nm"], float)
+    if cfg.thresholds_nm:
+        return np.asarray(cfg.thresholds_nm, float)
+    return profile_thresholds(cfg.profile)
+
+
+def drift_batches(cfg: DriftConfig, postures, per: int, thr, mode: str, model_dir: Path) -> tuple[list, list, dict]:
+    """measure_drift in batches of `per` arms, one real-time stack after another: (the batches'
+    results, the interaction stats after each, the simulator's events summed)."""
     parts, stats_all, events = [], [], {k: 0 for k in SIM_EVENTS}
-    for lo in range(0, len(postures), per):        # one stack per batch of arms, one after another
+    for lo in range(0, len(postures), per):
         batch = postures[lo:lo + per]
-        stack = Stack(arms=len(batch), scenario=a.scenario, model_dir=model_dir, sid="d0", profile=a.profile)
+        stack = Stack(arms=len(batch), scenario=cfg.scenario, model_dir=model_dir, sid="d0", profile=cfg.profile)
         try:
-            stack.start_interaction(thr, model=a.model, extra=interaction_extra(a.profile, mode))
+            stack.start_interaction(thr, model=cfg.model, extra=interaction_extra(cfg.profile, mode))
             sim0 = interaction_stats(stack, key=keys.sim_stats(stack.sid))
-            parts.append(measure_drift(stack, batch, a.seconds))
+            parts.append(measure_drift(stack, batch, cfg.seconds))
             stats_all.append(interaction_stats(stack))
             ev = sim_events(sim0, interaction_stats(stack, key=keys.sim_stats(stack.sid)))
             events = {k: events[k] + ev[k] for k in SIM_EVENTS}
         finally:
             stack.close()
+    return parts, stats_all, events
+
+
+def cmd_drift(cfg: DriftConfig) -> int:
+    settings = handling_settings(cfg.profile)
+    mode = cfg.friction_mode or settings["friction_mode"]
+    thr = drift_thresholds(cfg)
+    label = rule_label(mode, cfg.thresholds_file)
+    postures = uniform_postures(cfg.postures, seed=cfg.seed)
+    model_dir = Path(cfg.model_dir) if cfg.model_dir else experiment_models(cfg.profile)
+    load0 = load_avg()
+    log(f"drift {cfg.profile} {label}: {len(postures)} postures, {cfg.seconds:g} s, thresholds {thr.tolist()} Nm, "
+        f"model {model_dir / cfg.model}, load {load0}")
+    per = max(1, min(cfg.arms_per_stack or len(postures), len(postures)))
+    parts, stats_all, events = drift_batches(cfg, postures, per, thr, mode, model_dir)
     r = {k: sum((p[k] for p in parts), []) for k in ("drift_rad", "flange_mm", "q0", "q_end")}
     r["sim_s"], r["wall_s"] = min(p["sim_s"] for p in parts), max(p["wall_s"] for p in parts)
     stats = stats_all[-1]
     d = np.asarray(r["drift_rad"])
     factor = min(p["sim_s"] / p["wall_s"] for p in parts)
-    out = dict(profile=a.profile, rule=label, friction_mode=mode, thresholds_nm=thr.tolist(),
-               settings=str(settings_file(a.profile)), postures=postures.tolist(), seconds=a.seconds,
-               model=str(model_dir / a.model), load_avg=[load0, load_avg()], **r,
+    out = dict(profile=cfg.profile, rule=label, friction_mode=mode, thresholds_nm=thr.tolist(),
+               settings=str(settings_file(cfg.profile)), postures=postures.tolist(), seconds=cfg.seconds,
+               model=str(model_dir / cfg.model), load_avg=[load0, load_avg()], **r,
                max_mrad=float(1e3 * d.max()), median_mrad=float(1e3 * np.median(d)),
                postures_over_1mrad=int((d >= 1e-3).sum()), all_below_1mrad=bool((d < 1e-3).all()),
                realtime_factor=factor, realtime_valid=realtime_ok(factor) and events["brake_events"] == 0, sim_events=events,
                arms_per_stack=per, target_updates=int(sum(x.get("target_updates", 0) for x in stats_all)),
                stale_events=int(sum(x.get("stale_events", 0) for x in stats_all)), interaction_stats=stats)
-    path = a.out or run_path(f"drift_{label}", a.profile)
+    path = cfg.out or run_path(f"drift_{label}", cfg.profile)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
     for i, (q, dd) in enumerate(zip(postures, d)):
         print(f"posture {i:2d} {np.round(q, 2).tolist()}: max |dq| {1e3 * dd:.4f} mrad, flange {r['flange_mm'][i]:.4f} mm")
-    print(f"{a.profile} {label}: max {1e3 * d.max():.4f} mrad over {len(d)} postures, {r['sim_s']:.1f} s sim / "
+    print(f"{cfg.profile} {label}: max {1e3 * d.max():.4f} mrad over {len(d)} postures, {r['sim_s']:.1f} s sim / "
           f"{r['wall_s']:.1f} s wall (real-time factor {factor:.2f}, sim {events}{'' if out['realtime_valid'] else ': INVALID, rerun'}); "
           f"goal < 1 mrad: {'PASS' if out['all_below_1mrad'] else 'FAIL'}; load {load0} -> {load_avg()} -> {path}")
     return 0 if out["all_below_1mrad"] else 1

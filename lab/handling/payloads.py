@@ -16,19 +16,35 @@ flange travel over the last 3 s (an arm that keeps moving after the release).
 from __future__ import annotations
 
 import json
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from lab.fixtures import hold_band_rad, random_payloads
+from lab.handling.common import require_profile, run_path
 from lab.handling.friction import GuidedArms
 from lab.handling.guiding import rule_config
+from shared.config import require
 from shared.models import NominalModel
 from shared.ur5 import dh
 from shared.workspace import uniform_postures
 
 PUSH_N = 30.0
 LATE_S = 3.0
+
+
+@dataclass(frozen=True)
+class PayloadsConfig:
+    """`python -m lab.handling payloads`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    arms: int = field(default=48, metadata={"help": "arms at random Table I postures"})
+    seed: int = field(default=3, metadata={"help": "seed of the postures and the payloads"})
+    out: Path | None = field(default=None, metadata={"help": "default runs/experiments/payloads_<profile>.json"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.arms >= 1, f"arms must be >= 1, got {self.arms}")
 
 
 def payload_experiment(profile: str, arms: int = 48, seed: int = 3, payload_s: float = 4.0,
@@ -74,10 +90,9 @@ def markdown(r: dict) -> str:
             f"(largest {1000 * r['late_travel_max_m']:.0f} mm)")
 
 
-def cmd_payloads(a) -> int:
-    from lab.handling.common import run_path
-    r = payload_experiment(a.profile, a.arms, a.seed)
-    out = a.out or run_path("payloads", a.profile)
+def cmd_payloads(cfg: PayloadsConfig) -> int:
+    r = payload_experiment(cfg.profile, cfg.arms, cfg.seed)
+    out = cfg.out or run_path("payloads", cfg.profile)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(r, indent=1) + "\n")
     print(markdown(r))

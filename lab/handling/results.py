@@ -15,11 +15,14 @@ from __future__ import annotations
 import json
 import math
 import os
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from lab.handling.attachments import summary_rows
 from lab.handling.common import IMG_DIR, RUN_DIR
+from lab.handling.friction import markdown as friction_markdown
 from shared.config import REPO_ROOT
 
 # Paper Table IV [Nm], per payload [kg]: joints 1..6.
@@ -34,6 +37,14 @@ EXPECTED_DRIFT = {"ideal": ("paper",), "ur5": ("paper", "paper-table4", "aware")
 MAP_NAMES = {"settings": "rule, the settings' thresholds", "table4": "rule, Table IV 1 kg thresholds",
              "floor": "passive friction floor"}
 DEMO_POSTURE = (1.0, -1.2, 1.9, -1.5, 0.3, 0.2)
+
+
+@dataclass(frozen=True)
+class ResultsConfig:
+    """`python -m lab.handling results`."""
+    profiles: str = field(default="ideal,ur5", metadata={"help": "comma-separated, side by side in this order"})
+    out: Path = field(default=REPO_ROOT / "docs" / "handling_results.md", metadata={"help": "the page"})
+    run_dir: Path | None = field(default=None, metadata={"help": "default runs/experiments"})
 
 
 # --- small helpers --------------------------------------------------------------------------------
@@ -402,7 +413,6 @@ def _relativized(res: dict) -> dict:
 
 
 def section_friction(runs: dict, profiles) -> list:
-    from lab.handling.friction import markdown
     out = ["## Friction: the paper's rule against the friction-aware rule", "",
            "In process (lab/handling/friction.py): the simulator, PID and interaction cores of the services in one "
            "lockstep loop, the same postures for every rule: drift at rest at 20 random postures, the start force "
@@ -411,7 +421,7 @@ def section_friction(runs: dict, profiles) -> list:
            "rule with 1.1 x the largest rest error over these postures (the Table IV idea); \"paper, low "
            "thresholds\": the paper's rule with the friction-aware rule's thresholds.", ""]
     for p, r in profile_sections(out, runs, profiles, "friction", cmd_friction):
-        out += [markdown(_relativized(r)),
+        out += [friction_markdown(_relativized(r)),
                 f"Command: `{cmd_friction(p, r)}`; load average {load_text(r.get('load_avg'))} (in process, lockstep: the "
                 f"load changes the run time only).", ""]
     return out
@@ -451,7 +461,6 @@ def section_attachments(runs: dict, profiles) -> list:
            "`python -m lab.handling attachments --profile P`). Summary, four postures per scenario on the real-time "
            "stack; learned = models/attach/<profile>/<scenario> (fixed ELM on data/<profile>/attach_<scenario>_uniform), "
            "nominal = the analytic model without the attachment:", ""]
-    from lab.handling.attachments import summary_rows
     res = {p: runs[f"attachments_{p}"] for p in profiles if runs.get(f"attachments_{p}")}
     missed = [missing(f"attachments_{p}", cmd_attachments(p)).strip() for p in profiles if p not in res]
     rows = [[f"`{r['profile']}`", r["scenario"], r["model"], f"{r['drifting']} of {r['postures']}", fmt(r["max_drift_mrad"], 3),
@@ -523,11 +532,11 @@ def render(runs: dict, profiles=("ideal", "ur5"), img: str = "img") -> str:
     return text
 
 
-def cmd_results(a) -> int:
-    profiles = [p for p in a.profiles.split(",") if p]
-    out = Path(a.out)
+def cmd_results(cfg: ResultsConfig) -> int:
+    profiles = [p for p in cfg.profiles.split(",") if p]
+    out = Path(cfg.out)
     img = os.path.relpath(IMG_DIR, out.resolve().parent)
-    text = render(load_runs(Path(a.run_dir) if getattr(a, "run_dir", None) else RUN_DIR), profiles, img=img)
+    text = render(load_runs(Path(cfg.run_dir) if cfg.run_dir else RUN_DIR), profiles, img=img)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(text)
     print(f"-> {out}")

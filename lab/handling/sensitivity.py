@@ -16,16 +16,20 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from lab.handling.common import (IMG_DIR, experiment_models, interaction_extra, img_path, load_avg, log,
-                                 profile_thresholds, run_path, table4_dir)
+                                 profile_thresholds, require_profile, run_path, table4_dir)
+from lab.handling.geometry import FIG5_WRIST, map_grid, passive_floor
 from lab.handling.measure import measure_start_force, realtime_ok
 from lab.harness import Stack
 from shared import models
+from shared.config import require
 from shared.ur5 import dh
+from shared.ur5.profiles import profile as robot_profile
 from shared.workspace import Q_BOUNDS_RAD, in_workspace, q3_bounds, uniform_postures
 
 
@@ -106,20 +110,25 @@ def redundant_pair(seed=0, candidates=120, min_reach_m=0.45):
 
 
 # --- Fig. 5 ---------------------------------------------------------------------------------------
-FIG5_WRIST = (1.0, -1.5, 0.3, 0.2)   # q1, q4, q5, q6 of the map (q1 does not matter for a vertical force)
+@dataclass(frozen=True)
+class Fig5Config:
+    """`python -m lab.handling fig5`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile"})
+    model: str | None = field(default=None, metadata={"help": "default models/experiments/<profile>/uniform_1kg"})
+    table4_thresholds: str | None = field(default=None, metadata={
+        "help": "default models/table4/<profile>/thresholds_1kg.json"})
+    grid: int = field(default=45, metadata={"help": "map grid: n values of q2 x 2n of q3"})
+    vmax_n: float = field(default=0.0, metadata={"help": "colour scale top [N] (0: 99th percentile)"})
+    seed: int = field(default=0, metadata={"help": "seed of the redundant pair and of the verified postures"})
+    verify: int = field(default=0, metadata={"help": "postures checked on the real-time stack"})
+    rate_n_per_s: float = field(default=5.0, metadata={"help": "verify: ramp rate [N/s]"})
+    max_force_n: float = field(default=60.0, metadata={"help": "verify: ramp top [N]"})
+    out: Path | None = field(default=None, metadata={"help": "default runs/experiments/fig5_<profile>.json"})
 
-
-def map_grid(n):
-    """The Fig. 5 map: q2 (n values over Table I), q3 (2n over its widest range) and the postures
-    (n, 2n, 6) with the wrist at FIG5_WRIST."""
-    q2 = np.linspace(Q_BOUNDS_RAD[1, 0], Q_BOUNDS_RAD[1, 1], n)
-    lo, hi = q3_bounds(q2)
-    q3 = np.linspace(lo.min(), hi.max(), 2 * n)
-    g2, g3 = np.meshgrid(q2, q3, indexing="ij")
-    q = np.zeros(g2.shape + (6,))
-    q[..., 0], q[..., 3], q[..., 4], q[..., 5] = FIG5_WRIST
-    q[..., 1], q[..., 2] = g2, g3
-    return q2, q3, q
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.grid >= 2, f"grid must be >= 2, got {self.grid}")
+        require(self.verify >= 0, f"verify must be >= 0, got {self.verify}")
 
 
 def sensitivity_grid(model, n, thresholds, payload_kg):
@@ -131,7 +140,6 @@ def sensitivity_grid(model, n, thresholds, payload_kg):
 
 def floor_grid(n, stiction_nm):
     """The passive friction floor (downward push) over the map grid of sensitivity_grid."""
-    from lab.handling.friction import passive_floor
     q2, q3, q = map_grid(n)
     f = passive_floor(q.reshape(-1, 6), (0, 0, -1), stiction_nm).reshape(q.shape[:2])
     return q2, q3, np.where(in_workspace(q), f, np.nan)
@@ -148,67 +156,100 @@ def _map_stats(q3, f):
     return stats
 
 
-def cmd_fig5(a) -> int:
+def _pyplot():
+    # matplotlib only where a figure is drawn
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from shared.ur5.profiles import profile as robot_profile
-    model_path = a.model or str(experiment_models(a.profile) / "uniform_1kg")
-    table4 = a.table4_thresholds if a.table4_thresholds is not None else str(table4_dir(a.profile) / "thresholds_1kg.json")
+    return plt
+
+
+def cmd_fig5(cfg: Fig5Config) -> int:
+    model_path = cfg.model or str(experiment_models(cfg.profile) / "uniform_1kg")
     model = models.load_artifact(model_path)
     payload = float(model.metadata.get("model", {}).get("payload_kg", 1.0))
-    stiction = np.asarray(robot_profile(a.profile).stiction_nm, float)
-    settings_t = profile_thresholds(a.profile)
+    stiction = np.asarray(robot_profile(cfg.profile).stiction_nm, float)
+    settings_t = profile_thresholds(cfg.profile)
     # With friction the measured torque at rest is not g(q) (it sits in the stiction band), so the
     # offline rule does not apply: the map is the passive floor, beside the start force measured in
     # process (python -m lab.handling friction, runs/experiments/friction_<profile>.json).
     friction = stiction.max() > 0
-    rows = {}
-    if not friction:
-        rows["settings"] = ("rule", settings_t)
-        if table4 and Path(table4).exists():
-            rows["table4"] = ("rule", np.asarray(json.loads(Path(table4).read_text())["thresholds_nm"]))
-    else:
-        rows["friction floor"] = ("floor", stiction)
-    measured = run_path("friction", a.profile)
+    measured = run_path("friction", cfg.profile)
     measured = json.loads(measured.read_text()) if friction and measured.exists() else None
-    out = {"profile": a.profile, "model": str(model_path), "payload_kg": payload, "wrist": FIG5_WRIST,
+    out = {"profile": cfg.profile, "model": str(model_path), "payload_kg": payload, "wrist": FIG5_WRIST,
            "settings_thresholds_nm": settings_t.tolist(), "stiction_nm": stiction.tolist(), "load_avg": load_avg()}
     IMG_DIR.mkdir(parents=True, exist_ok=True)
-    fig, axes = plt.subplots(len(rows) + (measured is not None), 2, figsize=(11, 4.2 * (len(rows) + (measured is not None))),
-                             squeeze=False)
+    plot_maps(out, model, model_path, payload, cfg, map_rows(cfg, friction, settings_t, stiction), measured)
+    plot_pair(out, model, payload, cfg, friction, settings_t, stiction)
+    if cfg.verify:
+        out["verify"] = verify_fig5(model, model_path, cfg, payload, settings_t, stiction)
+    path = cfg.out or run_path("fig5", cfg.profile)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1))
+    log(json.dumps({k: v for k, v in out.items() if not k.startswith("grid")}, indent=1))
+    return 0
+
+
+def map_rows(cfg: Fig5Config, friction: bool, settings_t, stiction) -> dict:
+    """The rows of Fig. 5a/b, {name: (kind, thresholds)}: the rule with the settings' and the Table IV
+    thresholds (when that file is there), or on a profile with friction the passive floor."""
+    if friction:
+        return {"friction floor": ("floor", stiction)}
+    table4 = (cfg.table4_thresholds if cfg.table4_thresholds is not None
+              else str(table4_dir(cfg.profile) / "thresholds_1kg.json"))
+    rows = {"settings": ("rule", settings_t)}
+    if table4 and Path(table4).exists():
+        rows["table4"] = ("rule", np.asarray(json.loads(Path(table4).read_text())["thresholds_nm"]))
+    return rows
+
+
+def plot_maps(out: dict, model, model_path, payload: float, cfg: Fig5Config, rows: dict, measured) -> None:
+    """Fig. 5a/b (and e/f: the measured start force) into docs/img; their figures into out."""
+    plt = _pyplot()
+    n_rows = len(rows) + (measured is not None)
+    fig, axes = plt.subplots(n_rows, 2, figsize=(11, 4.2 * n_rows), squeeze=False)
     for row, (tname, (kind, thr)) in enumerate(rows.items()):
         if kind == "rule":
-            q2, q3, f = sensitivity_grid(model, a.grid, thr, payload)
+            q2, q3, f = sensitivity_grid(model, cfg.grid, thr, payload)
             what = f"rule, thresholds {tname}"
         else:
-            q2, q3, f = floor_grid(a.grid, thr)
+            q2, q3, f = floor_grid(cfg.grid, thr)
             what = "passive friction floor"
-        vmax = float(np.nanpercentile(f, 99)) if a.vmax <= 0 else a.vmax
-        for col, (sign, title) in enumerate(((1, "sin q3 > 0 (q3 in (0, pi))"), (-1, "sin q3 < 0 (q3 in (pi, 4.36], i.e. q3 - 2pi < 0)"))):
-            ax = axes[row, col]
-            mask = (np.sign(np.sin(q3))[None, :] == sign)
-            fm = np.where(mask, f, np.nan)
-            q3_plot = q3 if sign > 0 else q3 - 2 * np.pi
-            im = ax.pcolormesh(q2, q3_plot, np.clip(fm, 0, vmax).T, shading="nearest", cmap="viridis", vmin=0, vmax=vmax)
-            cols = mask[0]
-            ax.set_ylim(q3_plot[cols].min() - 0.05, q3_plot[cols].max() + 0.05)
-            ax.set_xlabel("q2 [rad]")
-            ax.set_ylabel("q3 [rad]")
-            ax.set_title(f"({'ab'[col]}) {what}: {title}", fontsize=8)
-            fig.colorbar(im, ax=ax, label="downward flange force [N]")
+        vmax = float(np.nanpercentile(f, 99)) if cfg.vmax_n <= 0 else cfg.vmax_n
+        _plot_map_row(fig, axes[row], q2, q3, f, vmax, what)
         key = "floor" if kind == "floor" else tname
         out[f"map_{key}"] = dict(thresholds_nm=np.asarray(thr).tolist(), **_map_stats(q3, f))
         out[f"grid_{key}"] = dict(q2=q2.tolist(), q3=q3.tolist(), force_n=np.where(np.isfinite(f), f, -1).tolist())
     if measured is not None:
         out["measured"] = plot_measured(fig, axes[len(rows)], measured, vmax)
-    fig.suptitle(f"Fig. 5a/b, profile {a.profile}: downward force at the flange that starts a posture update "
+    fig.suptitle(f"Fig. 5a/b, profile {cfg.profile}: downward force at the flange that starts a posture update "
                  f"({Path(model_path).name}, {payload:g} kg payload; q1,q4,q5,q6 = {FIG5_WRIST})", fontsize=9)
     fig.tight_layout()
-    fig.savefig(img_path("handling_fig5ab", a.profile), dpi=110)
+    fig.savefig(img_path("handling_fig5ab", cfg.profile), dpi=110)
     plt.close(fig)
-    # (c, d): directional forces at a redundant pair, horizontal plane and vertical plane through base.
-    qa, qb = redundant_pair(a.seed)
+
+
+def _plot_map_row(fig, axes, q2, q3, f, vmax: float, what: str) -> None:
+    """One row of Fig. 5a/b: the map over q2 x q3, sin q3 > 0 left and < 0 right."""
+    for col, (sign, title) in enumerate(((1, "sin q3 > 0 (q3 in (0, pi))"), (-1, "sin q3 < 0 (q3 in (pi, 4.36], i.e. q3 - 2pi < 0)"))):
+        ax = axes[col]
+        mask = (np.sign(np.sin(q3))[None, :] == sign)
+        fm = np.where(mask, f, np.nan)
+        q3_plot = q3 if sign > 0 else q3 - 2 * np.pi
+        im = ax.pcolormesh(q2, q3_plot, np.clip(fm, 0, vmax).T, shading="nearest", cmap="viridis", vmin=0, vmax=vmax)
+        cols = mask[0]
+        ax.set_ylim(q3_plot[cols].min() - 0.05, q3_plot[cols].max() + 0.05)
+        ax.set_xlabel("q2 [rad]")
+        ax.set_ylabel("q3 [rad]")
+        ax.set_title(f"({'ab'[col]}) {what}: {title}", fontsize=8)
+        fig.colorbar(im, ax=ax, label="downward flange force [N]")
+
+
+def plot_pair(out: dict, model, payload: float, cfg: Fig5Config, friction: bool, settings_t, stiction) -> None:
+    """Fig. 5c/d: directional forces at a redundant pair, in the horizontal plane and in the vertical
+    plane through the base, into docs/img; their figures into out["pair"]."""
+    plt = _pyplot()
+    qa, qb = redundant_pair(cfg.seed)
     angles = np.linspace(0, 2 * np.pi, 145)
     p = dh.flange_position(qa)
     radial = np.r_[p[:2] / np.linalg.norm(p[:2]), 0.0]
@@ -217,39 +258,29 @@ def cmd_fig5(a) -> int:
     fig, axes = plt.subplots(1, 2, subplot_kw={"projection": "polar"}, figsize=(11, 5))
     out["pair"] = dict(q_a=qa.tolist(), q_b=qb.tolist(), flange_m=p.tolist(),
                        flange_b_m=dh.flange_position(qb).tolist())
-    from lab.handling.friction import passive_floor
     for ax, (pname, dirs) in zip(axes, planes.items()):
         rmax = 0.0
         for q, lab in ((qa, "posture A"), (qb, "posture B")):
-            stats = {}
             if not friction:
                 f = np.array([sensitivity(model, q, d, settings_t, payload)[0] for d in dirs])
-                rmax = max(rmax, float(np.max(f[np.isfinite(f)])))
                 ax.plot(angles, np.clip(f, 0, 1e3), label=f"{lab}: rule")
                 stats = dict(min_n=float(f.min()), median_n=float(np.median(f)), max_n=float(np.max(f[np.isfinite(f)])))
             else:
-                fl = np.array([passive_floor(q, d, stiction)[0] for d in dirs])
-                rmax = max(rmax, float(np.max(fl[np.isfinite(fl)])))
-                ax.plot(angles, np.clip(fl, 0, 1e3), label=f"{lab}: passive friction floor")
-                stats.update(floor_min_n=float(fl.min()), floor_median_n=float(np.median(fl)),
-                             floor_max_n=float(np.max(fl[np.isfinite(fl)])))
+                f = np.array([passive_floor(q, d, stiction)[0] for d in dirs])
+                ax.plot(angles, np.clip(f, 0, 1e3), label=f"{lab}: passive friction floor")
+                stats = dict(floor_min_n=float(f.min()), floor_median_n=float(np.median(f)),
+                             floor_max_n=float(np.max(f[np.isfinite(f)])))
+            rmax = max(rmax, float(np.max(f[np.isfinite(f)])))
             out["pair"][f"{pname}:{lab}"] = stats
         ax.set_rmax(1.1 * rmax)
         ax.set_title(f"({'cd'[list(planes).index(pname)]}) {pname}: force to start [N]", fontsize=9)
         ax.legend(fontsize=7, loc="lower left")
     what = "passive friction floor" if friction else f"rule, thresholds {settings_t.tolist()} Nm"
-    fig.suptitle(f"Fig. 5c/d, profile {a.profile} ({what}): same flange position "
+    fig.suptitle(f"Fig. 5c/d, profile {cfg.profile} ({what}): same flange position "
                  f"{np.round(p, 3).tolist()} m; A = {np.round(qa, 2).tolist()}, B = {np.round(qb, 2).tolist()}", fontsize=8)
     fig.tight_layout()
-    fig.savefig(img_path("handling_fig5cd", a.profile), dpi=110)
+    fig.savefig(img_path("handling_fig5cd", cfg.profile), dpi=110)
     plt.close(fig)
-    if a.verify:
-        out["verify"] = verify_fig5(model, model_path, a, payload, settings_t, stiction)
-    path = a.out or run_path("fig5", a.profile)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(out, indent=1))
-    log(json.dumps({k: v for k, v in out.items() if not k.startswith("grid")}, indent=1))
-    return 0
 
 
 def plot_measured(fig, axes, res: dict, vmax: float) -> dict:
@@ -272,41 +303,40 @@ def plot_measured(fig, axes, res: dict, vmax: float) -> dict:
                 ratio_p10=r["ratio_p10"], ratio_p90=r["ratio_p90"], n=int(len(q)))
 
 
-def verify_fig5(model, model_path, a, payload, thresholds, stiction):
+def verify_fig5(model, model_path, cfg: Fig5Config, payload, thresholds, stiction):
     """A few map postures on the real-time stack of the profile, the interaction service on the
     profile's settings: downward ramp, force at the first target update; beside the offline rule
     and the passive friction floor."""
-    from lab.handling.friction import passive_floor
-    rng = np.random.default_rng(a.seed)
+    rng = np.random.default_rng(cfg.seed)
     cand = []
-    for q in uniform_postures(400, seed=a.seed + 1):
+    for q in uniform_postures(400, seed=cfg.seed + 1):
         q[[0, 3, 4, 5]] = FIG5_WRIST
         if in_workspace(q):
             cand.append(q)
     cand = np.array(cand)
     if stiction.max() > 0:     # the start force lies between 0.5 and 2.5 x the floor (in process)
         pred = passive_floor(cand, (0, 0, -1), stiction)
-        ok = np.flatnonzero((pred > 3) & (pred < a.max_force / 2.5))
+        ok = np.flatnonzero((pred > 3) & (pred < cfg.max_force_n / 2.5))
     else:
         pred = sensitivity(model, cand, (0, 0, -1), thresholds, payload)
-        ok = np.flatnonzero((pred > 1.5) & (pred < 0.7 * a.max_force))
+        ok = np.flatnonzero((pred > 1.5) & (pred < 0.7 * cfg.max_force_n))
     if ok.size == 0:
         raise RuntimeError("no map posture to verify in the force range")
-    pick = cand[rng.choice(ok, size=min(a.verify, ok.size), replace=False)]
+    pick = cand[rng.choice(ok, size=min(cfg.verify, ok.size), replace=False)]
     load0 = load_avg()
-    stack = Stack(arms=len(pick), payload_kg=payload, model_dir=Path(model_path).parent, sid="f5", profile=a.profile)
+    stack = Stack(arms=len(pick), payload_kg=payload, model_dir=Path(model_path).parent, sid="f5", profile=cfg.profile)
     try:
-        stack.start_interaction(thresholds, model=Path(model_path).name, extra=interaction_extra(a.profile))
+        stack.start_interaction(thresholds, model=Path(model_path).name, extra=interaction_extra(cfg.profile))
         t0, s0 = time.monotonic(), stack.client.newest().sim_time_s
-        r = measure_start_force(stack, pick, (0, 0, -1), a.rate, a.max_force)
+        r = measure_start_force(stack, pick, (0, 0, -1), cfg.rate_n_per_s, cfg.max_force_n)
         factor = (stack.client.newest().sim_time_s - s0) / (time.monotonic() - t0)
     finally:
         stack.close()
     predicted = sensitivity(model, pick, (0, 0, -1), thresholds, payload) if stiction.max() == 0 else np.full(len(pick), np.nan)
     floor = passive_floor(pick, (0, 0, -1), stiction)
-    log(f"verify {a.profile}: rule {np.round(predicted, 2).tolist()} N, floor {np.round(floor, 2).tolist()} N, "
+    log(f"verify {cfg.profile}: rule {np.round(predicted, 2).tolist()} N, floor {np.round(floor, 2).tolist()} N, "
         f"measured {np.round(r['force_n'], 2).tolist()} N (real-time factor {factor:.2f})")
     return dict(postures=pick.tolist(), predicted_n=np.where(np.isfinite(predicted), predicted, -1).tolist(),
                 floor_n=floor.tolist(), measured_n=r["force_n"],
-                drifting=r["drifting"], rate_n_per_s=a.rate, realtime_factor=factor, realtime_valid=realtime_ok(factor),
+                drifting=r["drifting"], rate_n_per_s=cfg.rate_n_per_s, realtime_factor=factor, realtime_valid=realtime_ok(factor),
                 load_avg=[load0, load_avg()])

@@ -25,20 +25,49 @@ On a running stack:
 """
 import argparse
 import json
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import zenoh
 
-from lab.handling.common import PROFILES, experiment_models, load_avg, log, run_path, table4_dir
+from lab import add_other_config_args
+from lab.handling.common import PROFILES, experiment_models, load_avg, log, require_profile, run_path, table4_dir
+from lab.harness import Stack
 from shared import models
+from shared.config import config_from_args, require
 from shared.stack_client import StackClient
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import clamp_to_workspace, uniform_postures
 from shared.zenoh_cli import add_zenoh_args, zenoh_config_from_args
 
 
-def fixed_postures(n: int = 10, seed: int = 7) -> np.ndarray:
+@dataclass(frozen=True)
+class ThresholdsConfig:
+    """`python -m lab.handling thresholds`."""
+    profile: str = field(default="ur5", metadata={"help": "robot profile of the stack started here"})
+    models: str = field(default="uniform_0kg,uniform_1kg", metadata={
+        "help": "without --connect: models of models/experiments/<profile>, comma-separated"})
+    sampler_id: str = field(default="s0", metadata={"help": "with --connect: the sampler stack"})
+    model: str | None = field(default=None, metadata={
+        "help": "with --connect: artifact path (stem, .json or directory)"})
+    payload_kg: float | None = field(default=None, metadata={"help": "default: the fixed model's payload"})
+    postures: int = field(default=10, metadata={"help": "fixed postures (eight uniform + two extreme ones)"})
+    seed: int = field(default=7, metadata={"help": "seed of the uniform postures"})
+    margin: float = field(default=1.0, metadata={"help": "threshold = margin * max error"})
+    band_model: str = field(default="", metadata={
+        "help": "friction_band artifact: thresholds per posture too "
+                "(default on its own stack: models/experiments/<profile>/friction_band when there)"})
+    out: str | None = field(default=None, metadata={
+        "help": "with --connect: the thresholds file; without: the summary "
+                "(default runs/experiments/table4_<profile>.json)"})
+
+    def __post_init__(self):
+        require_profile(self.profile)
+        require(self.postures >= 1, f"postures must be >= 1, got {self.postures}")
+
+
+def fixed_postures(n: int = ThresholdsConfig.postures, seed: int = ThresholdsConfig.seed) -> np.ndarray:
     """The ten postures: eight uniform in Table I plus two extreme ones (upper arm and forearm near
     horizontal; arm near vertical), where the paper saw the largest errors."""
     extreme = clamp_to_workspace(np.array([[1.0, -0.1, 0.2, -1.5, 0.0, 0.0],
@@ -102,36 +131,35 @@ def load_band(path):
     return band
 
 
-def run_on_own_stack(a) -> int:
+def run_on_own_stack(cfg: ThresholdsConfig) -> int:
     """Every --models model on one lockstep stack of the profile (its payload set per model)."""
-    from lab.harness import Stack
-    names = [n for n in a.models.split(",") if n]
-    out_dir = table4_dir(a.profile)
+    names = [n for n in cfg.models.split(",") if n]
+    out_dir = table4_dir(cfg.profile)
     out_dir.mkdir(parents=True, exist_ok=True)
-    summary = {"profile": a.profile, "postures": a.postures, "seed": a.seed, "margin": a.margin,
+    summary = {"profile": cfg.profile, "postures": cfg.postures, "seed": cfg.seed, "margin": cfg.margin,
                "load_avg": [load_avg()], "models": {}}
-    band_path = a.band_model or (experiment_models(a.profile) / "friction_band")
-    band = load_band(band_path) if (a.band_model or Path(f"{band_path}.json").exists()) else None
-    stack = Stack(arms=1, realtime=False, sid="t4", profile=a.profile)
+    band_path = cfg.band_model or (experiment_models(cfg.profile) / "friction_band")
+    band = load_band(band_path) if (cfg.band_model or Path(f"{band_path}.json").exists()) else None
+    stack = Stack(arms=1, realtime=False, sid="t4", profile=cfg.profile)
     try:
         for name in names:
-            path = experiment_models(a.profile) / name
+            path = experiment_models(cfg.profile) / name
             model = models.load_artifact(path)
             payload = float(model.metadata.get("model", {}).get("payload_kg", 0.0))
-            qs, err = measure_errors(stack.client, model, fixed_postures(a.postures, a.seed), payload)
-            out = thresholds_of(model, qs, err, a.margin, payload, path, band, band_path)
-            out["profile"] = a.profile
+            qs, err = measure_errors(stack.client, model, fixed_postures(cfg.postures, cfg.seed), payload)
+            out = thresholds_of(model, qs, err, cfg.margin, payload, path, band, band_path)
+            out["profile"] = cfg.profile
             target = out_dir / f"thresholds_{payload:g}kg.json"
             target.write_text(json.dumps(out, indent=2))
             summary["models"][name] = {k: out[k] for k in ("payload_kg", "thresholds_nm", "max_error_nm", "median_error_nm",
                                                            "band_margin_nm", "per_posture_median_nm",
                                                            "per_posture_min_nm", "per_posture_max_nm") if k in out}
             summary["models"][name]["file"] = str(target)
-            log(f"{a.profile} {name}: thresholds {np.round(out['thresholds_nm'], 3).tolist()} Nm -> {target}")
+            log(f"{cfg.profile} {name}: thresholds {np.round(out['thresholds_nm'], 3).tolist()} Nm -> {target}")
     finally:
         stack.close()
     summary["load_avg"].append(load_avg())
-    out = Path(a.out) if a.out else run_path("table4", a.profile)
+    out = Path(cfg.out) if cfg.out else run_path("table4", cfg.profile)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(summary, indent=1))
     print(markdown(summary))
@@ -166,35 +194,34 @@ def markdown(*summaries) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.handling thresholds", description=__doc__.splitlines()[0])
     add_zenoh_args(p)
-    p.add_argument("--profile", choices=PROFILES, default="ur5", help="robot profile of the stack started here")
-    p.add_argument("--models", default="uniform_0kg,uniform_1kg",
-                   help="without --connect: models of models/experiments/<profile>, comma-separated")
-    p.add_argument("--sampler-id", default="s0")
-    p.add_argument("--model", help="with --connect: artifact path (stem, .json or directory)")
-    p.add_argument("--payload-kg", type=float, default=None, help="default: the fixed model's payload")
-    p.add_argument("--postures", type=int, default=10)
-    p.add_argument("--seed", type=int, default=7)
-    p.add_argument("--margin", type=float, default=1.0, help="threshold = margin * max error")
-    p.add_argument("--band-model", default="", help="friction_band artifact: thresholds per posture too "
-                                                    "(default on its own stack: models/experiments/<profile>/friction_band when there)")
-    p.add_argument("--out", help="with --connect: the thresholds file; without: the summary "
-                                 "(default runs/experiments/table4_<profile>.json)")
-    a = p.parse_args(argv)
-    if not a.connect:
-        return run_on_own_stack(a)
-    if not a.model or not a.out:
+    p.add_argument("--profile", choices=PROFILES, default=ThresholdsConfig.profile,
+                   help="robot profile of the stack started here")
+    add_other_config_args(p, ThresholdsConfig)
+    args = p.parse_args(argv)
+    try:
+        cfg = config_from_args(ThresholdsConfig, args)
+    except ValueError as e:
+        p.error(str(e))
+    if not args.connect:
+        return run_on_own_stack(cfg)
+    if not cfg.model or not cfg.out:
         p.error("--connect needs --model and --out")
-    model = models.load_artifact(a.model)
-    payload = a.payload_kg if a.payload_kg is not None else float(model.metadata.get("model", {}).get("payload_kg", 0.0))
-    with zenoh.open(zenoh_config_from_args(a)) as session:
-        client = StackClient(session, a.sampler_id)
+    return run_on_running_stack(cfg, zenoh_config_from_args(args))
+
+
+def run_on_running_stack(cfg: ThresholdsConfig, conf: zenoh.Config) -> int:
+    """The --model on the running stack --sampler-id: the thresholds file --out."""
+    model = models.load_artifact(cfg.model)
+    payload = cfg.payload_kg if cfg.payload_kg is not None else float(model.metadata.get("model", {}).get("payload_kg", 0.0))
+    with zenoh.open(conf) as session:
+        client = StackClient(session, cfg.sampler_id)
         try:
-            qs, err = measure_errors(client, model, fixed_postures(a.postures, a.seed), payload)
+            qs, err = measure_errors(client, model, fixed_postures(cfg.postures, cfg.seed), payload)
         finally:
             client.close()
-    band = load_band(a.band_model) if a.band_model else None
-    out = thresholds_of(model, qs, err, a.margin, payload, a.model, band, a.band_model or None)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps(out, indent=2))
+    band = load_band(cfg.band_model) if cfg.band_model else None
+    out = thresholds_of(model, qs, err, cfg.margin, payload, cfg.model, band, cfg.band_model or None)
+    Path(cfg.out).parent.mkdir(parents=True, exist_ok=True)
+    Path(cfg.out).write_text(json.dumps(out, indent=2))
     print(json.dumps({k: out[k] for k in ("payload_kg", "thresholds_nm", "band_margin_nm") if k in out}))
     return 0
