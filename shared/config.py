@@ -34,8 +34,9 @@ def _parser_for(tp):
     return tp
 
 
-def add_config_args(parser: argparse.ArgumentParser, cls, settings_flag: bool = True) -> None:
-    """Add one flag per field of cls, plus --settings FILE (unless settings_flag is False: a second
+def add_config_args(parser: argparse.ArgumentParser, cls, settings_flag: bool = True, exclude=()) -> None:
+    """Add one flag per field of cls (but those named in exclude: the program gives them a flag of
+    its own, dest = the field's name), plus --settings FILE (unless settings_flag is False: a second
     config class of the same program shares the first one's --settings)."""
     hints = typing.get_type_hints(cls)
     group = parser.add_argument_group(f"{cls.__name__} settings")
@@ -43,6 +44,8 @@ def add_config_args(parser: argparse.ArgumentParser, cls, settings_flag: bool = 
         group.add_argument("--settings", type=Path, default=None,
                            help="TOML file with settings (e.g. one in deploy/config/)")
     for f in dataclasses.fields(cls):
+        if f.name in exclude:
+            continue
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()
         group.add_argument("--" + f.name.replace("_", "-"), dest=f.name, type=_parser_for(hints[f.name]),
                            # argparse %-formats help strings: a literal % must be doubled
