@@ -124,6 +124,31 @@ def alive(sampler_id: str, service: str) -> str:
     return _k(sampler_id, "alive", check_id(service))
 
 
+def sim_alive(sampler_id: str) -> str:
+    """Liveliness token of a simulator."""
+    return alive(sampler_id, "sim")
+
+
+def pid_alive(sampler_id: str) -> str:
+    """Liveliness token of a PID controller."""
+    return alive(sampler_id, "pid")
+
+
+def push_alive(sampler_id: str) -> str:
+    """Liveliness token of the virtual human, held during a push."""
+    return alive(sampler_id, "push")
+
+
+def recorder_alive(sampler_id: str) -> str:
+    """Liveliness token the recorder holds for each sampler it records."""
+    return alive(sampler_id, "recorder")
+
+
+def replay_alive(sampler_id: str) -> str:
+    """Liveliness token of a replay publishing as that sampler id."""
+    return alive(sampler_id, "replay")
+
+
 def alive_all(service: str = "*") -> str:
     """Liveliness selector matching that service (every service: "*") of every sampler stack."""
     return _k(_ANY, "alive", "*" if service == "*" else check_id(service))

@@ -30,14 +30,15 @@ import numpy as np
 import zenoh
 
 from services.collector.core import CollectorConfig, WorkQueue, plan, sample_matches_plan, settle_rule
-from shared import codec, keys
+from shared import codec, keys, ports
 from shared.codec import CodecError, Kind
+from shared.ports import COLLECTOR
 from shared.config import as_dict, explicit_values
 from shared.dataset import ShardWriter, content_hash, read_dataset, read_manifest, shard_paths, write_manifest
 from shared.service import Periodic, Service, parse, serve
 from shared.ur5.description import compatibility
 
-SERVICE = "collector"
+SERVICE = "collector"   # ports: shared/ports.py, COLLECTOR
 IDLE_WAIT_S = 0.01
 
 
@@ -105,7 +106,7 @@ class Collector(Service):
     name = SERVICE
 
     def __init__(self, session: zenoh.Session, cfg: CollectorConfig, log: logging.Logger):
-        super().__init__(session, cfg, log, keys.collector_alive(), None)
+        super().__init__(session, cfg, log, COLLECTOR["alive"].at(), None)
         self.q_plan, self.payload_plan, self.approach_plan = plan(cfg)
         self.total = len(self.q_plan)
         self.rule = settle_rule(cfg)
@@ -126,9 +127,8 @@ class Collector(Service):
         self.counters.update(samples=0, unsettled=0, requeued=0, timed_out=0, duplicates=0, refused=0, joins=0,
                              losses=0, robot_mismatch=0, forged=0, job_conflicts=0)
         self.started = time.monotonic()
-        self.pub_progress = self.declare(session.declare_publisher(keys.collector_progress()))
-        self.declare(session.liveliness().declare_subscriber(keys.alive_all("sampler"), self._on_liveliness,
-                                                             history=True))
+        self.pub_progress = self.declare(ports.publisher(session, COLLECTOR["progress"].at()))
+        self.declare(ports.watch(session, COLLECTOR["samplers"].at(), self._on_liveliness))
 
     # --- dataset ------------------------------------------------------------------------------
     def manifest_config(self) -> dict:
@@ -162,10 +162,10 @@ class Collector(Service):
     def _on_liveliness(self, sample) -> None:
         self.events.put(("join" if sample.kind == zenoh.SampleKind.PUT else "leave", str(sample.key_expr), None))
 
-    def _query_json(self, key: str, payload: bytes | None = None, timeout_s: float = 5.0) -> dict | None:
-        for reply in self.session.get(key, payload=payload, timeout=timeout_s):
+    def _query_json(self, bound: ports.Bound, payload: bytes | None = None, timeout_s: float = 5.0) -> dict | None:
+        for reply in ports.query(self.session, bound, payload=payload, timeout=timeout_s):
             if reply.ok is None:
-                self.log.warning("%s: %s", key, reply.err.payload.to_bytes().decode(errors="replace"))
+                self.log.warning("%s: %s", bound.key, reply.err.payload.to_bytes().decode(errors="replace"))
                 continue
             try:
                 d = json.loads(reply.ok.payload.to_bytes())
@@ -178,8 +178,8 @@ class Collector(Service):
     def _job_acks(self, sid: str, job: bytes, timeout_s: float = 5.0) -> list[tuple[str, dict]]:
         """(replier id, acknowledgement) of every session that answered the job query of sid."""
         acks = []
-        for reply in self.session.get(keys.sampler_job(sid), payload=job, target=zenoh.QueryTarget.ALL,
-                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s):
+        for reply in ports.query(self.session, COLLECTOR["job"].at(sid), payload=job, target=zenoh.QueryTarget.ALL,
+                                 consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s):
             rid = getattr(reply, "replier_id", None)
             who = "" if rid is None else str(rid.zid)
             if reply.ok is None:
@@ -201,7 +201,7 @@ class Collector(Service):
             return
         if sid in self.samplers:
             return
-        robot = self._query_json(keys.sim_robot(sid))
+        robot = self._query_json(COLLECTOR["robot"].at(sid))
         problem = "it gave no robot description" if robot is None else None
         if problem is None and self.robot is not None:
             problem = compatibility(robot, self.robot)
@@ -232,12 +232,12 @@ class Collector(Service):
         if self.robot is None:
             self.robot, self.attachment = robot, attachment
             self._write_manifest(complete=False)
-        sub = self.session.declare_subscriber(keys.sampler_samples(sid), lambda s, sid=sid: self.events.put(
+        sub = ports.subscriber(self.session, COLLECTOR["samples"].at(sid), lambda s, sid=sid: self.events.put(
             ("samples", sid, (s.payload.to_bytes(), None if s.attachment is None else s.attachment.to_bytes()))))
-        # DROP, not BLOCK: across hosts a put towards a dead link (cable pulled) blocks the router's
-        # receive from the collector, and every other sampler's work with it, until the dead host is
-        # dropped; a dropped assignment comes back after assign_timeout_s like any unanswered one.
-        pub = self.session.declare_publisher(keys.sampler_assign(sid), congestion_control=zenoh.CongestionControl.DROP)
+        # DROP (the port's), not BLOCK: across hosts a put towards a dead link (cable pulled) blocks the
+        # router's receive from the collector, and every other sampler's work with it, until the dead
+        # host is dropped; a dropped assignment comes back after assign_timeout_s like any unanswered one.
+        pub = ports.publisher(self.session, COLLECTOR["assign"].at(sid))
         self.samplers[sid] = Sampler(sid, ack["capacity"], ack.get("arms", 0), float(ack.get("control_period_s", 0.002)),
                                      sub, pub, key, replier)
         self.counters["joins"] += 1

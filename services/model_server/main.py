@@ -1,6 +1,6 @@
 """Model server service: answers predictions, publishes model metadata and hands out the weights.
 
-Ports (docs/protocol.md, "Adaptive handling"):
+Ports (shared/ports.py, MODEL_SERVER; docs/protocol.md):
   queryable ahl/model/predict?model=NAME   PREDICT_REQUEST -> PREDICT_REPLY (error reply if malformed)
   queryable ahl/model/weights?model=NAME   -> .npz bytes, attachment: the artifact's JSON metadata
   queryable ahl/model/meta                 -> JSON of every artifact (name, kind, version, sha256, ...)
@@ -32,9 +32,9 @@ import numpy as np
 import zenoh
 
 from services.model_server.core import ModelServerConfig, ModelStore, RequestError, answer_predict
-from shared import keys
-from shared import codec
+from shared import codec, ports
 from shared.codec import CodecError, Kind
+from shared.ports import MODEL_SERVER as PORTS
 from shared.service import Periodic, Service, parse, serve
 from shared.trust import identity_reply, load_keys
 
@@ -49,7 +49,7 @@ class ModelServer(Service):
     name = SERVICE
 
     def __init__(self, session: zenoh.Session, cfg: ModelServerConfig, log: logging.Logger):
-        super().__init__(session, cfg, log, keys.model_alive(str(session.info.zid())), keys.model_stats(),
+        super().__init__(session, cfg, log, PORTS["alive"].at(str(session.info.zid())), PORTS["stats"].at(),
                          cfg.stats_period_s)
         self.store = ModelStore(cfg.model_dir, log)
         self.server_id = str(session.info.zid())
@@ -60,23 +60,23 @@ class ModelServer(Service):
         self.store.scan()
         log.info("models: %s", {n: (e.metadata.get("kind"), e.version, e.describe()["signed_key_id"])
                                 for n, e in self.store.entries.items()})
-        self.pub_meta = self.declare(session.declare_publisher(keys.model_meta()))
+        self.pub_meta = self.declare(ports.publisher(session, PORTS["meta"].at()))
         self.queries = queue.Queue(cfg.predict_queue)
         self._predicting = threading.Lock()     # one prediction at a time, inline or on the loop
         self._inline_bytes = codec.message_size(Kind.PREDICT_REQUEST, cfg.inline_max_postures) if cfg.inline_max_postures else -1
-        self.declare(session.declare_queryable(keys.model_predict(), self._submit, complete=True))
-        self.declare(session.declare_queryable(keys.model_weights(), self._on_weights, complete=True))
-        self.declare(session.declare_queryable(keys.model_meta(), self._on_meta, complete=True))
+        self.declare(ports.queryable(session, PORTS["predict"].at(), self._submit))
+        self.declare(ports.queryable(session, PORTS["weights"].at(), self._on_weights))
+        self.declare(ports.queryable(session, PORTS["meta_query"].at(), self._on_meta))
         # its identity: a key file read once (a missing or unsafe one stops the server at start)
         self.server_keys = load_keys(cfg.server_key_file) if cfg.server_key_file else {}
-        self.declare(session.declare_queryable(keys.model_identity(), self._on_identity, complete=True))
+        self.declare(ports.queryable(session, PORTS["identity"].at(), self._on_identity))
 
     # Weights and metadata queries are rare and cheap (file bytes): answered from Zenoh's thread.
     def _on_weights(self, query: zenoh.Query) -> None:
         self.counters["weights_queries"] += 1
         try:
             npz, meta = self.store.weights(_model_param(query), self.cfg.default_model)
-            query.reply(query.key_expr, npz, attachment=meta)
+            ports.reply(query, PORTS["weights"], npz, attachment=meta)
         except (RequestError, OSError) as e:
             self.rejections.reject("weights", e)
             query.reply_err(str(e).encode())
@@ -89,7 +89,7 @@ class ModelServer(Service):
             if not self.server_keys:
                 raise ValueError("this model server has no server key (server_key_file)")
             reply = identity_reply(self.server_keys, query.parameters.get("nonce") or "", self.server_id)
-            query.reply(query.key_expr, json.dumps(reply).encode())
+            ports.reply(query, PORTS["identity"], json.dumps(reply).encode())
         except ValueError as e:
             self.rejections.reject("identity", e)
             query.reply_err(str(e).encode())
@@ -98,7 +98,7 @@ class ModelServer(Service):
 
     def _on_meta(self, query: zenoh.Query) -> None:
         self.counters["meta_queries"] += 1
-        query.reply(query.key_expr, self.meta_json())
+        ports.reply(query, PORTS["meta_query"], self.meta_json())
         query.drop()
 
     def meta_json(self) -> bytes:
@@ -129,7 +129,7 @@ class ModelServer(Service):
                 raise CodecError("predict query carries no payload")
             reply = answer_predict(self.store, query.payload.to_bytes(), _model_param(query), self.cfg.default_model,
                                    self.cfg.max_batch_postures)
-            query.reply(query.key_expr, reply)
+            ports.reply(query, PORTS["predict"], reply)
             self.counters["predict_queries"] += 1
             self.counters["predicted_postures"] += (len(reply) - 24) // 48
         except (CodecError, RequestError) as e:

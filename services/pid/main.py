@@ -18,11 +18,12 @@ import numpy as np
 import zenoh
 
 from services.pid.core import PidConfig, PidCore, target_in_limits
-from shared import codec, keys
+from shared import codec, ports
 from shared.codec import STATUS_EPOCH, STATUS_PAYLOAD, CodecError, Kind
+from shared.ports import PID
 from shared.service import Service, parse, serve
 
-SERVICE = "pid"
+SERVICE = "pid"   # ports: shared/ports.py, PID
 TARGET_HORIZON_TICKS = 500_000   # a target for a later tick may name one at most this far ahead
 MAX_PENDING_TARGETS = 64
 
@@ -32,7 +33,7 @@ class PidService(Service):
 
     def __init__(self, session: zenoh.Session, cfg: PidConfig, log: logging.Logger):
         sid = cfg.sampler_id
-        super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.pid_stats(sid), cfg.stats_period_s)
+        super().__init__(session, cfg, log, PID["alive"].at(sid), PID["stats"].at(sid), cfg.stats_period_s)
         self.core: PidCore | None = None
         self.counters.update(states=0, dropped_states=0, targets=0, stale_events=0, teleport_resets=0, period_mismatch=0)
         self._pending_targets: list[codec.Message] = []
@@ -42,13 +43,11 @@ class PidService(Service):
         self._last_tau = None
         self._last_state_wall = None
         self._epochs = None
-        self.pub_torque = self.declare(session.declare_publisher(
-            keys.pid_torque(sid), congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME, express=True))
-        self.targets = self.inbox(keys.pid_target(sid))
+        self.pub_torque = self.declare(ports.publisher(session, PID["torque"].at(sid)))
+        self.targets = self.inbox(PID["target"].at(sid))
         # States are handled on their own receive thread, as they arrive: the state-to-torque path
         # has no hand-over between threads (the main loop only watches for silence and publishes stats).
-        self.receive(keys.sim_state(sid), self._on_states)
+        self.receive(PID["state"].at(sid), self._on_states)
 
     def _on_states(self, batch: list[bytes]) -> None:
         """The freshest valid STATE of what arrived is handled; every message is validated (and

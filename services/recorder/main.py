@@ -16,21 +16,19 @@ from pathlib import Path
 
 import zenoh
 
-from services.recorder.core import PAYLOAD_ESTIMATE_PORT, ROBOT_PORT, SIGNALS, STATS, RecorderConfig, RecorderCore
+from services.recorder.core import ROBOT_PORT, RecorderConfig, RecorderCore
 from services.recorder.rerun_log import FileRotation, RerunSink, SinkConfig, blueprint, open_recording
-from shared import keys
+from shared import keys, ports
 from shared.config import as_dict
+from shared.ports import RECORDER, SUBSCRIBE
 from shared.service import Periodic, Service, parse, serve
 
 SERVICE = "recorder"
 LIVE = "__liveliness__"
-# Ports, per recorded sampler <sid> (key builders from shared/keys.py):
-#   sim_state, pid_torque, pid_target, sim_wrench, sim_payload, interaction_status -> SIGNALS in core.py
-#   sim_stats, pid_stats, interaction_stats (JSON)                                 -> STATS in core.py
-#   liveliness ahl/*/alive/* (history)                                             -> joins, losses, discovery
-#   query sim_robot (once per sampler, retried until its simulator answers)      -> /<sid>/robot
-#   interaction_payload (JSON payload estimate)                                   -> /<sid>/arm<k>/payload_estimate/*
-# Out: liveliness token keys.alive(<sid>, "recorder") once <sid> is subscribed; stats on keys.recorder_stats().
+# Ports: shared/ports.py, RECORDER. Every subscribe port there is subscribed per recorded sampler and
+# handed to the core under its port name (SIGNALS, STATS and the payload estimate in core.py); the
+# robot query runs once per sampler, retried until its simulator answers; the liveliness watch finds
+# joins, losses and (without sampler_ids) the samplers; the token is held per subscribed sampler.
 
 
 class RecorderService(Service):
@@ -38,7 +36,7 @@ class RecorderService(Service):
 
     def __init__(self, session: zenoh.Session, cfg: RecorderConfig, sink_cfg: SinkConfig, log: logging.Logger,
                  stats_path: str = ""):
-        super().__init__(session, cfg, log, None, keys.recorder_stats(), 1.0)
+        super().__init__(session, cfg, log, None, RECORDER["stats"].at(), 1.0)
         self.sink_cfg, self.stats_path = sink_cfg, stats_path
         bp = blueprint(cfg.blueprint_sampler_id, cfg.blueprint_arm)
         self.rec, self.served = open_recording(sink_cfg, bp, log)
@@ -49,7 +47,7 @@ class RecorderService(Service):
         self._subscribed = set()
         for sid in cfg.sampler_ids:
             self.subscribe(sid)
-        self.declare(session.liveliness().declare_subscriber(keys.alive_all("*"), self._on_live, history=True))
+        self.declare(ports.watch(session, RECORDER["liveliness"].at(), self._on_live))
         log.info("sinks %s", as_dict(sink_cfg))
 
     def _on_live(self, sample) -> None:
@@ -59,14 +57,10 @@ class RecorderService(Service):
         if sid in self._subscribed:
             return
         put = self.inbox_q.put
-        for sig in SIGNALS:
-            self.declare(self.session.declare_subscriber(
-                sig.key_fn(sid), lambda s, p=sig.port: put((sid, p, s.payload.to_bytes()))))
-        for port, fn, _service in STATS:
-            self.declare(self.session.declare_subscriber(fn(sid), lambda s, p=port: put((sid, p, s.payload.to_bytes()))))
-        self.declare(self.session.declare_subscriber(
-            keys.interaction_payload(sid), lambda s: put((sid, PAYLOAD_ESTIMATE_PORT, s.payload.to_bytes()))))
-        self.declare(self.session.liveliness().declare_token(keys.alive(sid, SERVICE)))
+        for port in RECORDER.by(SUBSCRIBE):
+            self.declare(ports.subscriber(self.session, port.at(sid),
+                                          lambda s, p=port.name: put((sid, p, s.payload.to_bytes()))))
+        self.declare(ports.token(self.session, RECORDER["alive"].at(sid)))
         self._subscribed.add(sid)
         threading.Thread(target=self._fetch_robot, args=(sid,), daemon=True, name=f"robot {sid}").start()
         self.log.info("recording sampler %s", sid)
@@ -78,7 +72,7 @@ class RecorderService(Service):
             if self.closing:
                 return
             try:
-                for reply in self.session.get(keys.sim_robot(sid), timeout=1.0):
+                for reply in ports.query(self.session, RECORDER["robot"].at(sid), timeout=1.0):
                     if reply.ok is not None:
                         self.inbox_q.put((sid, ROBOT_PORT, reply.ok.payload.to_bytes()))
                         return

@@ -17,9 +17,10 @@ import numpy as np
 import zenoh
 
 from services.recorder.entities import SEQ_TIMELINE, TIMELINE
-from shared import codec, keys
+from shared import codec, keys, ports
 from shared.codec import Kind
 from shared.config import require
+from shared.ports import REPLAY
 from shared.service import Service, parse, serve
 
 
@@ -142,13 +143,12 @@ class ReplayService(Service):
 
     def __init__(self, session: zenoh.Session, cfg: ReplayConfig, log: logging.Logger):
         sid = cfg.out_sampler_id
-        super().__init__(session, cfg, log, keys.alive(sid, "replay"), None)
+        super().__init__(session, cfg, log, REPLAY["alive"].at(sid), None)
         scan = _scan(cfg.recording, cfg.sampler_id)
         self.state = load_trace(cfg.recording, cfg.sampler_id, Kind.STATE, scan)
         self.torque = load_trace(cfg.recording, cfg.sampler_id, Kind.TORQUE, scan) if cfg.with_torque else None
-        opts = dict(congestion_control=zenoh.CongestionControl.BLOCK)
-        self.pubs = {0: self.declare(session.declare_publisher(keys.sim_state(sid), **opts)),
-                     1: self.declare(session.declare_publisher(keys.pid_torque(sid), **opts))}
+        self.pubs = {0: self.declare(ports.publisher(session, REPLAY["state"].at(sid))),
+                     1: self.declare(ports.publisher(session, REPLAY["torque"].at(sid)))}
         self.counters.update(states=0, torques=0)
 
     def run(self, stop) -> None:

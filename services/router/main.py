@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import zenoh
 
-from shared import keys
+from shared.ports import ROUTER
 from shared.service import Service, parse, serve
 from shared.zenoh_cli import DEFAULT_ZENOH_CONFIG, zenoh_config_from_args
 
@@ -24,7 +24,7 @@ class Router(Service):
     name = "router"
 
     def __init__(self, session: zenoh.Session, cfg: RouterConfig, log):
-        super().__init__(session, cfg, log, keys.router_alive(), None)
+        super().__init__(session, cfg, log, ROUTER["alive"].at(), None)
         log.info("router zid %s", session.info.zid())
 
     def run(self, stop) -> None:

@@ -12,16 +12,18 @@ the arm; null when it never did). Exit code 0 when the arm followed
 import json
 import logging
 import sys
+import threading
 import time
 
 import numpy as np
 import zenoh
 
 from services.virtual_human.core import PushConfig, wrench
-from shared import keys
+from shared import codec, ports
+from shared.codec import Kind
 from shared.config import as_dict
+from shared.ports import VIRTUAL_HUMAN
 from shared.service import Service, parse, serve
-from shared.stack_client import StackClient
 from shared.ur5 import dh
 
 SERVICE = "push"
@@ -32,7 +34,7 @@ class PushService(Service):
     name = SERVICE
 
     def __init__(self, session: zenoh.Session, cfg: PushConfig, log: logging.Logger, stop_tol_m: float):
-        super().__init__(session, cfg, log, keys.alive(cfg.sampler_id, SERVICE), None)
+        super().__init__(session, cfg, log, VIRTUAL_HUMAN["alive"].at(cfg.sampler_id), None)
         self.stop_tol_m = stop_tol_m
         self.report: dict | None = None
 
@@ -43,76 +45,134 @@ class PushService(Service):
         return {**self.base_stats(), "report": self.report}
 
 
+class _Arm:
+    """The newest STATE of one sampler stack, and the wrench it is pushed with (VIRTUAL_HUMAN ports)."""
+
+    def __init__(self, session: zenoh.Session, sampler_id: str):
+        self.sampler_id = sampler_id
+        self._lock = threading.Lock()
+        self._newest = None
+        self._event = threading.Event()
+        self._sub = ports.subscriber(session, VIRTUAL_HUMAN["state"].at(sampler_id), self._on_state)
+        self._pub = ports.publisher(session, VIRTUAL_HUMAN["wrench"].at(sampler_id))
+
+    def _on_state(self, sample) -> None:
+        raw = sample.payload.to_bytes()
+        with self._lock:
+            self._newest = raw
+        self._event.set()
+
+    def newest(self) -> codec.Message | None:
+        with self._lock:
+            raw = self._newest
+        return None if raw is None else codec.decode(raw, Kind.STATE)
+
+    def wait_state(self, timeout_s: float) -> codec.Message:
+        deadline = time.monotonic() + timeout_s
+        while (msg := self.newest()) is None:
+            if time.monotonic() >= deadline:
+                raise TimeoutError(f"no state from sampler {self.sampler_id!r} in {timeout_s} s")
+            self._event.clear()
+            self._event.wait(min(deadline - time.monotonic(), 0.05))
+        return msg
+
+    def wrench(self, rows) -> None:
+        self._pub.put(codec.encode(Kind.WRENCH, 0, 0.0, rows))
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._pub.undeclare()
+
+
+class _Track:
+    """The push's samples on the simulator's clock: a simulation that slips behind the wall clock (a
+    loaded machine) gets the same push, in the arm's time, as one that keeps up."""
+
+    def __init__(self, arm: _Arm, cfg: PushConfig, stop):
+        self.arm, self.cfg, self.stop = arm, cfg, stop
+        self.period = 1.0 / cfg.rate_hz
+        self.rows = []   # (sim t since push start, sim time, flange xyz, max |qd|, force applied [N])
+        self.wall_limit = time.monotonic() + 10.0 * (cfg.delay_s + cfg.duration_s + cfg.after_s) + 10.0
+        self.t0 = 0.0    # sim time of the push's start
+
+    def now(self) -> float:
+        """Simulator time since the push's start [s]."""
+        if time.monotonic() > self.wall_limit:
+            raise TimeoutError("the simulator's time stopped advancing during the push")
+        return self.arm.newest().sim_time_s - self.t0
+
+    def stopped(self) -> bool:
+        return self.stop is not None and self.stop.is_set()
+
+    def sample(self, t: float, force_n: float) -> None:
+        m, k = self.arm.newest(), self.cfg.arm
+        self.rows.append((t, m.sim_time_s, *dh.flange_position(m["q"][k]), float(np.abs(m["qd"][k]).max()), force_n))
+
+    def position(self) -> np.ndarray:
+        return np.array(self.rows[-1][2:5])
+
+    def hold(self, t_end: float) -> None:
+        """Sample, pushing nothing, until t_end."""
+        while (t := self.now()) < t_end and not self.stopped():
+            self.sample(t, 0.0)
+            time.sleep(self.period)
+
+
 def push(session: zenoh.Session, cfg: PushConfig, stop_tol_m: float = 1e-3, stop=None,
          start_tol_m: float = 1e-3) -> dict:
-    client = StackClient(session, cfg.sampler_id)
+    arm = _Arm(session, cfg.sampler_id)
     try:
-        first = client.wait_state(timeout_s=10)
-        arms = first.arms
+        arms = arm.wait_state(timeout_s=10).arms
         if cfg.arm >= arms:
             raise ValueError(f"arm {cfg.arm} does not exist (K = {arms})")
-        period = 1.0 / cfg.rate_hz
-        track = []   # (sim t since push start, sim time, flange xyz, max |qd|, force applied [N])
-        # The push runs on the simulator's clock: a simulation that slips behind the wall clock (a
-        # loaded machine) gets the same push, in the arm's time, as one that keeps up.
-        wall_limit = time.monotonic() + 10.0 * (cfg.delay_s + cfg.duration_s + cfg.after_s) + 10.0
-
-        def sim_now() -> float:
-            if time.monotonic() > wall_limit:
-                raise TimeoutError("the simulator's time stopped advancing during the push")
-            return client.newest().sim_time_s
-
-        def sample(t, force_n):
-            m = client.newest()
-            track.append((t, m.sim_time_s, *dh.flange_position(m["q"][cfg.arm]), float(np.abs(m["qd"][cfg.arm]).max()),
-                          force_n))
-
-        t0 = sim_now() + cfg.delay_s
-        while (t := sim_now() - t0) < 0 and not (stop is not None and stop.is_set()):
-            sample(t, 0.0)
-            time.sleep(period)
-        q_start = client.newest()["q"][cfg.arm].copy()
-        start_pos = np.array(track[-1][2:5]) if track else dh.flange_position(q_start)
+        track = _Track(arm, cfg, stop)
+        track.t0 = track.now() + cfg.delay_s
+        track.hold(0.0)
+        q_start = arm.newest()["q"][cfg.arm].copy()
+        start_pos = track.position() if track.rows else dh.flange_position(q_start)
         end = cfg.duration_s
         d_unit = np.asarray(cfg.direction, float) / np.linalg.norm(cfg.direction)
-        while (t := sim_now() - t0) < end and not (stop is not None and stop.is_set()):
+        while (t := track.now()) < end and not track.stopped():
             w = wrench(cfg, t, arms)
-            client.wrench(w)
-            sample(t, float(np.linalg.norm(w[cfg.arm, :3])))
-            if cfg.release_on_start and (np.array(track[-1][2:5]) - start_pos) @ d_unit >= start_tol_m:
+            arm.wrench(w)
+            track.sample(t, float(np.linalg.norm(w[cfg.arm, :3])))
+            if cfg.release_on_start and (track.position() - start_pos) @ d_unit >= start_tol_m:
                 break
-            time.sleep(period)
-        client.wrench(np.zeros((arms, 6)))
-        release_pos = np.array(track[-1][2:5])
-        end = min(end, track[-1][0]) if cfg.release_on_start else end
-        while (t := sim_now() - t0) < end + cfg.after_s and not (stop is not None and stop.is_set()):
-            sample(t, 0.0)
-            time.sleep(period)
-        tr = np.array(track)
-        d = np.asarray(cfg.direction, float)
-        d /= np.linalg.norm(d)
-        final = tr[-1, 2:5]
-        # The start force: the force applied when the flange had first moved start_tol_m along the push.
-        along = (tr[:, 2:5] - start_pos) @ d
-        hit = np.flatnonzero((along >= start_tol_m) & (tr[:, 0] >= 0))
-        start_force = float(tr[hit[0], 6]) if hit.size else None
-        # Stopped: the flange moved less than stop_tol_m between half-way through after_s and the end.
-        mid = int(np.searchsorted(tr[:, 0], end + cfg.after_s / 2))
-        mid = min(mid, len(tr) - 1)
-        moved_late = float(np.linalg.norm(final - tr[mid, 2:5]))
-        after = tr[tr[:, 0] >= end]
-        return dict(sampler_id=cfg.sampler_id, arm=cfg.arm, profile=cfg.profile, force_n=cfg.force_n,
-                    direction=d.tolist(), push_s=end,
-                    displacement_at_release_m=(release_pos - start_pos).tolist(),
-                    displacement_final_m=(final - start_pos).tolist(),
-                    along_push_at_release_m=float((release_pos - start_pos) @ d),
-                    along_push_final_m=float((final - start_pos) @ d),
-                    after_release_m=float(np.linalg.norm(final - release_pos)),
-                    moved_in_last_half_m=moved_late, max_qd_after_release_radps=float(after[:, 5].max()),
-                    final_qd_radps=float(tr[-1, 5]), stopped=bool(moved_late < stop_tol_m),
-                    start_force_n=start_force, start_tol_m=start_tol_m, q_start=q_start.tolist())
+            time.sleep(track.period)
+        arm.wrench(np.zeros((arms, 6)))
+        release_pos = track.position()
+        end = min(end, track.rows[-1][0]) if cfg.release_on_start else end
+        track.hold(end + cfg.after_s)
+        return _report(cfg, np.array(track.rows), start_pos, release_pos, end, q_start, stop_tol_m, start_tol_m)
     finally:
-        client.close()
+        arm.close()
+
+
+def _report(cfg: PushConfig, tr: np.ndarray, start_pos, release_pos, end: float, q_start, stop_tol_m: float,
+            start_tol_m: float) -> dict:
+    """The push's report from its track (rows of _Track), the push having lasted end [s]."""
+    d = np.asarray(cfg.direction, float)
+    d /= np.linalg.norm(d)
+    final = tr[-1, 2:5]
+    # The start force: the force applied when the flange had first moved start_tol_m along the push.
+    along = (tr[:, 2:5] - start_pos) @ d
+    hit = np.flatnonzero((along >= start_tol_m) & (tr[:, 0] >= 0))
+    start_force = float(tr[hit[0], 6]) if hit.size else None
+    # Stopped: the flange moved less than stop_tol_m between half-way through after_s and the end.
+    mid = int(np.searchsorted(tr[:, 0], end + cfg.after_s / 2))
+    mid = min(mid, len(tr) - 1)
+    moved_late = float(np.linalg.norm(final - tr[mid, 2:5]))
+    after = tr[tr[:, 0] >= end]
+    return dict(sampler_id=cfg.sampler_id, arm=cfg.arm, profile=cfg.profile, force_n=cfg.force_n,
+                direction=d.tolist(), push_s=end,
+                displacement_at_release_m=(release_pos - start_pos).tolist(),
+                displacement_final_m=(final - start_pos).tolist(),
+                along_push_at_release_m=float((release_pos - start_pos) @ d),
+                along_push_final_m=float((final - start_pos) @ d),
+                after_release_m=float(np.linalg.norm(final - release_pos)),
+                moved_in_last_half_m=moved_late, max_qd_after_release_radps=float(after[:, 5].max()),
+                final_qd_radps=float(tr[-1, 5]), stopped=bool(moved_late < stop_tol_m),
+                start_force_n=start_force, start_tol_m=start_tol_m, q_start=q_start.tolist())
 
 
 def main(argv=None) -> int:

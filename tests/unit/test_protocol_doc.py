@@ -1,4 +1,5 @@
-"""docs/protocol.md names every key of shared/keys.py, every message kind and the codec's header."""
+"""docs/protocol.md names every key of shared/keys.py, every message kind and the codec's header
+(tests/unit/test_ports.py checks its key tables against the port tables)."""
 import inspect
 import re
 from pathlib import Path
@@ -6,7 +7,6 @@ from pathlib import Path
 from shared import codec, keys
 
 DOC = (Path(__file__).resolve().parents[2] / "docs" / "protocol.md").read_text()
-SERVICES_WITH_TOKENS = ("sim", "pid", "sampler", "interaction", "recorder", "push", "replay")
 
 
 def _documented_keys() -> set[str]:
@@ -19,7 +19,6 @@ def _documented_keys() -> set[str]:
         key = keys.any_sampler(fn).replace("*", "<sid>") if "sampler_id" in params else \
             fn("<server id>") if "server_id" in params else fn()
         out.add(key)
-    out |= {keys.any_sampler(lambda s, v=v: keys.alive(s, v)).replace("*", "<sid>") for v in SERVICES_WITH_TOKENS}
     return out
 
 
