@@ -40,9 +40,9 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from shared import dataset as ds
-from shared.config import config_from_args, require
+from shared.config import require
 from shared.dataset import (
     BAND_COLUMNS,
     COLUMNS,
@@ -377,10 +377,7 @@ def main(argv=None) -> None:
     p.add_argument("--json", action="store_true", default=CheckConfig.json, help=_help("json"))
     p.add_argument("--repair", action="store_true", default=CheckConfig.repair, help=_help("repair"))
     add_other_config_args(p, CheckConfig)
-    try:
-        cfg = config_from_args(CheckConfig, p.parse_args(argv))
-    except ValueError as e:
-        p.error(str(e))
+    cfg = config_or_exit(p, CheckConfig, p.parse_args(argv))
     reports = [check(d, cfg.tau_static_tol_nm, cfg.repair) for d in cfg.datasets]
     if cfg.json:
         print(json.dumps(reports, indent=2))

@@ -30,11 +30,11 @@ from pathlib import Path
 
 import numpy as np
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from lab.sampling_reference import sample_assignments, sample_in_process
 from services.collector.core import CollectorConfig, settle_rule
 from services.sim.core import SimConfig
-from shared.config import config_from_args, require
+from shared.config import require
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.ur5.profiles import PROFILE_NAMES
 from shared.ur5.profiles import profile as robot_profile
@@ -123,10 +123,7 @@ def main(argv=None) -> int:
                    help="instead: where in the band the rows of these whole presets sit, one- and two-sided "
                         "(a markdown table row each; JSON lines with --out)")
     add_other_config_args(p, BandConfig)
-    try:
-        cfg = config_from_args(BandConfig, p.parse_args(argv))
-    except ValueError as e:
-        p.error(str(e))
+    cfg = config_or_exit(p, BandConfig, p.parse_args(argv))
     if cfg.where:
         return print_where(cfg)
     out = cfg.out or Path("runs/experiments") / f"friction_band_{cfg.profile}.json"

@@ -11,9 +11,9 @@ import sys
 import time
 from dataclasses import dataclass, field
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from shared import children
-from shared.config import config_from_args, require
+from shared.config import require
 
 
 @dataclass(frozen=True)
@@ -39,10 +39,7 @@ def main(argv=None) -> int:
     p.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     add_other_config_args(p, HogConfig)
     a = p.parse_args(argv)
-    try:
-        cfg = config_from_args(HogConfig, a)
-    except ValueError as e:
-        p.error(str(e))
+    cfg = config_or_exit(p, HogConfig, a)
     if a.worker:
         spin(cfg.seconds)
         return 0

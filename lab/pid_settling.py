@@ -18,14 +18,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from lab.sampling_reference import sample_in_process
 from services.collector.core import CollectorConfig
 from services.pid.core import PidConfig, PidCore
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import approach_velocity
 from shared.codec import STATUS_PAYLOAD
-from shared.config import config_from_args, require
+from shared.config import require
 from shared.ur5.profiles import PROFILE_NAMES, profile
 from shared.workspace import Q_BOUNDS_RAD, q3_bounds
 
@@ -93,10 +93,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m lab.pid_settling", description=__doc__.splitlines()[0])
     p.add_argument("--profiles", nargs="+", default=list(SettlingConfig.profiles), choices=PROFILE_NAMES)
     add_other_config_args(p, SettlingConfig)
-    try:
-        cfg = config_from_args(SettlingConfig, p.parse_args(argv))
-    except ValueError as e:
-        p.error(str(e))
+    cfg = config_or_exit(p, SettlingConfig, p.parse_args(argv))
     out = {}
     print("| profile | Table I corners: reach 1 mrad (p50 / max) | max overshoot | uniform postures settled | settle p50 / p90 / max |")
     print("| --- | --- | --- | --- | --- |")

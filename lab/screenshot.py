@@ -25,10 +25,10 @@ from urllib.parse import quote
 
 import numpy as np
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from services.recorder.rerun_log import rerun_cli
 from shared import children
-from shared.config import config_from_args, require
+from shared.config import require
 from shared.net import free_port, wait_port
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
@@ -186,10 +186,7 @@ def main(argv=None) -> None:
     parser.add_argument("--height", dest="height_px", metavar="HEIGHT", type=int, default=ScreenshotConfig.height_px)
     add_other_config_args(parser, ScreenshotConfig)
     args = parser.parse_args(argv)
-    try:
-        cfg = config_from_args(ScreenshotConfig, args)
-    except ValueError as e:
-        parser.error(str(e))
+    cfg = config_or_exit(parser, ScreenshotConfig, args)
     with ServedFile(args.recording) as served:
         std = screenshot_url(served.url, args.out_png, cfg.timeout_s, cfg.width_px, cfg.height_px)
     print(f"wrote {args.out_png} (pixel std {std:.1f})")

@@ -55,7 +55,7 @@ import dataclasses
 import signal
 import sys
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from lab.handling import thresholds
 from lab.handling.attachments import (AttachmentsConfig, ReportConfig, StabilityConfig, cmd_attachments, cmd_report,
                                       cmd_stability)
@@ -67,7 +67,6 @@ from lab.handling.results import ResultsConfig, cmd_results
 from lab.handling.sensitivity import Fig5Config, cmd_fig5
 from services.collector.core import GENERATORS
 from services.interaction.core import FRICTION_MODES
-from shared.config import config_from_args
 
 
 def floats(text: str) -> tuple:
@@ -162,10 +161,7 @@ def main(argv=None) -> int:
     parser = build_parser()
     a = parser.parse_args(argv)
     cls, run, _, _ = COMMANDS[a.cmd]
-    try:
-        cfg = config_from_args(cls, a)
-    except ValueError as e:
-        parser.error(str(e))
+    cfg = config_or_exit(parser, cls, a)
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))   # run the finally blocks: stop the stacks
     return run(cfg)
 

@@ -31,11 +31,11 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from lab import add_other_config_args
+from lab import add_other_config_args, config_or_exit
 from lab.handling.common import PROFILES, experiment_models, load_avg, log, require_profile, run_path, table4_dir
 from lab.harness import Stack
 from shared import models
-from shared.config import config_from_args, require
+from shared.config import require
 from shared.stack_client import StackClient
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
 from shared.workspace import clamp_to_workspace, uniform_postures
@@ -198,10 +198,7 @@ def main(argv=None) -> int:
                    help="robot profile of the stack started here")
     add_other_config_args(p, ThresholdsConfig)
     args = p.parse_args(argv)
-    try:
-        cfg = config_from_args(ThresholdsConfig, args)
-    except ValueError as e:
-        p.error(str(e))
+    cfg = config_or_exit(p, ThresholdsConfig, args)
     if not args.connect:
         return run_on_own_stack(cfg)
     if not cfg.model or not cfg.out:
