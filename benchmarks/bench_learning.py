@@ -25,7 +25,9 @@ import torch  # noqa: E402
 
 from shared.ur5.dh import static_torque  # noqa: E402
 from shared.workspace import grid_postures  # noqa: E402
-from lab.trainer import core  # noqa: E402
+from lab.trainer.config import CVConfig, ELMConfig  # noqa: E402
+from lab.trainer.cv import cv_fast, cv_reference  # noqa: E402
+from lab.trainer.fit import fit_elm, subsample  # noqa: E402
 from shared.elm import default_device  # noqa: E402
 
 
@@ -55,26 +57,26 @@ def main(argv=None) -> int:
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, device {default_device()}, "
           f"{os.cpu_count()} CPUs, {_load()}")
     q = grid_postures(5, seed=0)
-    idx = core.subsample(len(q), a.n, 1)
+    idx = subsample(len(q), a.n, 1)
     x = q[idx]
     y = static_torque(x, 0.0) + 0.01 * np.random.default_rng(0).standard_normal((len(x), 6))
-    cfg = core.CVConfig()
+    cfg = CVConfig()
     fast = t_fast = None
     if a.only in (None, "cv"):
         print(f"grid: R {cfg.hidden_sizes} x {len(cfg.lambdas)} lambda x {cfg.n_folds} folds, N = {len(x)}")
-        core.cv_fast(x[:500], y[:500], core.CVConfig(hidden_sizes=(50,), lambdas=(1e-3,)))  # warm-up
+        cv_fast(x[:500], y[:500], CVConfig(hidden_sizes=(50,), lambdas=(1e-3,)))  # warm-up
         print(_load())
-        t_fast, c_fast, fast = _timed(lambda: core.cv_fast(x, y, cfg), a.repeats)
+        t_fast, c_fast, fast = _timed(lambda: cv_fast(x, y, cfg), a.repeats)
         print(f"fast CV: {t_fast:.2f} s wall (median of {a.repeats}), {c_fast:.2f} CPU-s, best {fast.best}, "
               f"eigh fallbacks {fast.fallbacks}; {_load()}", flush=True)
     if a.only in (None, "fit"):
-        t, c, _ = _timed(lambda: core.fit_elm(x, y, core.ELMConfig(750, 1e-5)), a.repeats)
+        t, c, _ = _timed(lambda: fit_elm(x, y, ELMConfig(750, 1e-5)), a.repeats)
         print(f"single fit R = 750, N = {len(x)}: {t:.3f} s wall (median of {a.repeats}), {c:.3f} CPU-s; "
               f"{_load()}", flush=True)
     if a.only in (None, "predict"):
         big = np.tile(x, (a.predict_rows // len(x) + 1, 1))[:a.predict_rows]
         for r in (500, 750, 1500):
-            m = core.fit_elm(x, y, core.ELMConfig(r, 1e-5))
+            m = fit_elm(x, y, ELMConfig(r, 1e-5))
             ref = m.predict(big)
             for label, fn in (
                     ("float64", lambda: m.predict(big)),
@@ -90,7 +92,7 @@ def main(argv=None) -> int:
     if a.only in (None, "cv") and not a.skip_reference:
         print(_load())
         t0 = time.perf_counter()
-        ref = core.cv_reference(x, y, cfg)
+        ref = cv_reference(x, y, cfg)
         t_ref = time.perf_counter() - t0
         rel = np.max(np.abs(fast.mse - ref.mse) / ref.mse)
         print(f"reference CV (per-point refit, one run): {t_ref:.1f} s wall, best {ref.best}; {_load()}")

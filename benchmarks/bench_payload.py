@@ -36,7 +36,7 @@ Per robot profile:
    queryable), ``mass_z`` (RMS of (m_hat - m) / mass_std: ~1 when the stated uncertainty is right).
 
 Goals (the issue): ideal mass <= 0.02 kg, CoG <= 5 mm; ur5 <= 0.1 kg, <= 15 mm; from <= 4 postures;
-torque_err_ratio <= 2. Measured, not asserted. ``lab.payload_report.render`` turns the JSON into
+torque_err_ratio <= 2. Measured, not asserted. ``lab.trainer.report.payload.render`` turns the JSON into
 markdown and a plot.
 """
 from __future__ import annotations
@@ -53,7 +53,8 @@ import numpy as np
 
 from lab import payload_estimate as pe
 from lab.harness import ServiceProcess, Stack
-from lab.trainer import core
+from lab.trainer.config import ELMConfig
+from lab.trainer.inertial import train_inertial_affine, train_inertial_identification, train_inertial_input_extension
 from lab.trainer.main import main as trainer_main
 from services.collector.core import INERTIAL_CONDITIONS, CollectorConfig, plan, random_cogs
 from shared.codec import STATUS_COG, STATUS_PAYLOAD_KG
@@ -146,10 +147,10 @@ def models_for(profile: str, a) -> dict:
             r = hidden_size(profile, a)
             log(f"[{profile}] train inertial_affine on {len(q)} SYNTHETIC rows, R = {r}")
             save_artifact(stems["inertial_affine"],
-                          core.train_inertial_affine(q, rows, tau, core.ELMConfig(r, a.ridge_lambda), meta))
-            save_artifact(stems["inertial_identification"], core.train_inertial_identification(q, rows, tau, meta))
-            save_artifact(stems["input_extension_inertial"], core.train_inertial_input_extension(
-                *synthetic_presets(a.train_count, (METHOD_I_PRESET,)), core.ELMConfig(*METHOD_I), meta))
+                          train_inertial_affine(q, rows, tau, ELMConfig(r, a.ridge_lambda), meta))
+            save_artifact(stems["inertial_identification"], train_inertial_identification(q, rows, tau, meta))
+            save_artifact(stems["input_extension_inertial"], train_inertial_input_extension(
+                *synthetic_presets(a.train_count, (METHOD_I_PRESET,)), ELMConfig(*METHOD_I), meta))
         else:
             *dirs, random_dir = collect_presets(profile, Path(a.data_dir or RUN_DIR / "data") / d.name,
                                                 a.train_count, a.scenario)

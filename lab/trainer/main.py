@@ -1,13 +1,18 @@
-"""CLI: ``python -m lab.trainer {train,cv,report,synth,keygen,sign,digest}`` (console script ``ahl-trainer``;
-docs/learning.md; keys and signatures: docs/security.md, "Model keys").
+"""CLI: ``python -m lab.trainer {train,cv,report,payload-section,synth,keygen,sign,digest}`` (console
+script ``ahl-trainer``; docs/learning.md; keys and signatures: docs/security.md, "Model keys").
 
 The trainer is an offline batch command, not a service: it reads datasets, writes model artifacts
 and opens no Zenoh session. What the services need of its output (the ELM forward pass, the model
 kinds and the artifact format) is in shared/.
+
+Every flag that sets a field of a settings dataclass (lab.trainer.config, lab.trainer.report.config)
+takes its default from that field; a flag that feeds a function's argument, from its signature.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import inspect
 import json
 import sys
 import time
@@ -15,10 +20,44 @@ from pathlib import Path
 
 import numpy as np
 
-from lab.trainer import core
+from lab.trainer.band import train_friction_band
+from lab.trainer.config import JOINTS_2_5, CurveConfig, CVConfig, ELMConfig, InertialCVConfig
+from lab.trainer.cv import cv_fast, cv_reference
+from lab.trainer.fit import mse_per_output, rmse, subsample, train_fixed, train_input_extension, train_payload_predictor
+from lab.trainer.inertial import (
+    INERTIAL_KINDS, INERTIAL_METHODS, train_inertial_affine, train_inertial_identification,
+    train_inertial_input_extension,
+)
+from lab.trainer.inertial_cv import cv_inertial_affine
+from lab.trainer.model_space import train_model_space
+from lab.trainer.report.config import SELECTIONS, TRAIN_SOURCES, UNSETTLED_POLICIES, ReportConfig
+from lab.trainer.report.synthetic import make_synthetic_presets
 from shared import dataset as ds
 from shared.models import KINDS, NominalModel, provenance, save_artifact
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M
+
+RESULTS_MD = "docs/results.md"      # the report's default output, and the report payload-section rewrites
+
+
+def _default(cls, name: str):
+    """The default of the field name of the dataclass cls."""
+    f = next(f for f in dataclasses.fields(cls) if f.name == name)
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
+
+
+def _arg_default(fn, name: str):
+    """The default of the argument name of fn."""
+    return inspect.signature(fn).parameters[name].default
+
+
+def _given(**values) -> dict:
+    """The values given (not None or empty; 0 folds, as an empty grid, means: the default)."""
+    return {k: v for k, v in values.items() if v}
+
+
+def _num(v) -> str:
+    """A number as the help texts write it: 1e-10, 1e-8, 1000."""
+    return f"{v:g}".replace("e-0", "e-").replace("e+0", "e+")
 
 
 def _bar(desc: str):
@@ -87,61 +126,70 @@ def cmd_train(a) -> int:
         return 0
     if not a.data:
         raise SystemExit(f"--kind {a.kind} needs --data")
-    inertial = a.kind in core.INERTIAL_KINDS   # payload rows (mass, CoG), not masses
+    inertial = a.kind in INERTIAL_KINDS   # payload rows (mass, CoG), not masses
     bands = []
     q, tau, p, sources, robot = _load_train(a.data, with_cog=inertial, bands=bands)
     band = bands[0]
     if a.max_samples and len(q) > a.max_samples:
-        idx = core.subsample(len(q), a.max_samples, a.seed)
+        idx = subsample(len(q), a.max_samples, a.seed)
         q, tau, p, band = q[idx], tau[idx], p[idx], band[idx]
-    cfg = core.ELMConfig(a.hidden, a.ridge_lambda, a.seed)
+    cfg = ELMConfig(a.hidden, a.ridge_lambda, a.seed)
     training = {"kind": a.kind, "R": a.hidden, "lambda": a.ridge_lambda, "seed": a.seed, "n_train": int(len(q)),
                 "max_samples": a.max_samples}
     if a.kind == "model_space":
         training.update(generalist_R=a.generalist_hidden, generalist_lambda=a.generalist_lambda)
     meta = {"n_train": int(len(q)), "provenance": provenance(sources, robot, training)}
-    if a.kind == "fixed":
-        if np.ptp(p) > 0:
-            raise SystemExit("fixed: the training data hold several payloads")
-        model = core.train_fixed(q, tau, float(p[0]), cfg, meta)
-    elif a.kind == "input_extension":
-        model = core.train_input_extension(q, p, tau, cfg, meta)
-    elif a.kind == "payload_predictor":
-        model = core.train_payload_predictor(q, tau, p, cfg, meta)
-    elif a.kind == "inertial_affine":
-        model = core.train_inertial_affine(q, p, tau, cfg, meta, method=a.inertial_method)
-    elif a.kind == "input_extension_inertial":
-        model = core.train_inertial_input_extension(q, p, tau, cfg, meta)
-    elif a.kind == "inertial_identification":
-        model = core.train_inertial_identification(q, p, tau, meta)
-    elif a.kind == "friction_band":
-        if not np.isfinite(band).all():
-            raise SystemExit("friction_band: the training data hold one-sided rows (band NaN); collect "
-                             "two-sided (--sides 2)")
-        model = core.train_friction_band(q, p, band, cfg, meta)
-    else:
-        gen = core.ELMConfig(a.generalist_hidden, a.generalist_lambda, a.seed)
-        model = core.train_model_space(q, p, tau, cfg, gen, linear=a.kind == "model_space_linear", metadata=meta)
+    model = _fit(a, q, tau, p, band, cfg, meta)
     if a.eval:
-        eval_bands = []
-        qe, te, pe, eval_sources, _ = _load_train([a.eval], split="test" if a.eval_split == "test" else None,
-                                                  with_cog=inertial, bands=eval_bands)
-        if a.kind == "friction_band":
-            be = eval_bands[0]
-            ok = np.isfinite(be).all(axis=1)
-            model.metadata["metrics"] = {"band_rmse_per_joint_nm": np.sqrt(core.mse_per_output(
-                model.predict_band(qe[ok], pe[ok]), be[ok])).tolist(), "eval_rows": int(ok.sum())}
-        elif a.kind == "payload_predictor":
-            model.metadata["metrics"] = {"payload_rmse_kg": core.rmse(model.predict_payload(qe, te), pe)}
-        else:
-            model.metadata["metrics"] = {"test_mse_per_joint_nm2": core.mse_per_output(
-                model.predict_torque(qe, pe if a.kind != "fixed" else None), te).tolist()}
-        if a.kind == "model_space_linear":   # it also predicts payload (affine inversion)
-            model.metadata["metrics"]["payload_rmse_kg"] = core.rmse(model.predict_payload(qe, te), pe)
-        model.metadata["eval_datasets"] = eval_sources
+        _evaluate(a, model, inertial)
     npz, js = save_artifact(a.out, model)
     print(json.dumps({"weights": str(npz), "metadata": str(js), "metrics": model.metadata.get("metrics"), **_signed(a, js)}))
     return 0
+
+
+def _fit(a, q, tau, p, band, cfg: ELMConfig, meta: dict):
+    """The model of kind a.kind (not nominal) fitted on the training rows."""
+    if a.kind == "fixed":
+        if np.ptp(p) > 0:
+            raise SystemExit("fixed: the training data hold several payloads")
+        return train_fixed(q, tau, float(p[0]), cfg, meta)
+    if a.kind == "input_extension":
+        return train_input_extension(q, p, tau, cfg, meta)
+    if a.kind == "payload_predictor":
+        return train_payload_predictor(q, tau, p, cfg, meta)
+    if a.kind == "inertial_affine":
+        return train_inertial_affine(q, p, tau, cfg, meta, method=a.inertial_method)
+    if a.kind == "input_extension_inertial":
+        return train_inertial_input_extension(q, p, tau, cfg, meta)
+    if a.kind == "inertial_identification":
+        return train_inertial_identification(q, p, tau, meta)
+    if a.kind == "friction_band":
+        if not np.isfinite(band).all():
+            raise SystemExit("friction_band: the training data hold one-sided rows (band NaN); collect "
+                             "two-sided (--sides 2)")
+        return train_friction_band(q, p, band, cfg, meta)
+    gen = ELMConfig(a.generalist_hidden, a.generalist_lambda, a.seed)
+    return train_model_space(q, p, tau, cfg, gen, linear=a.kind == "model_space_linear", metadata=meta)
+
+
+def _evaluate(a, model, inertial: bool) -> None:
+    """train --eval: the model's metrics on the evaluation dataset, into its metadata."""
+    eval_bands = []
+    qe, te, pe, eval_sources, _ = _load_train([a.eval], split="test" if a.eval_split == "test" else None,
+                                              with_cog=inertial, bands=eval_bands)
+    if a.kind == "friction_band":
+        be = eval_bands[0]
+        ok = np.isfinite(be).all(axis=1)
+        model.metadata["metrics"] = {"band_rmse_per_joint_nm": np.sqrt(mse_per_output(
+            model.predict_band(qe[ok], pe[ok]), be[ok])).tolist(), "eval_rows": int(ok.sum())}
+    elif a.kind == "payload_predictor":
+        model.metadata["metrics"] = {"payload_rmse_kg": rmse(model.predict_payload(qe, te), pe)}
+    else:
+        model.metadata["metrics"] = {"test_mse_per_joint_nm2": mse_per_output(
+            model.predict_torque(qe, pe if a.kind != "fixed" else None), te).tolist()}
+    if a.kind == "model_space_linear":   # it also predicts payload (affine inversion)
+        model.metadata["metrics"]["payload_rmse_kg"] = rmse(model.predict_payload(qe, te), pe)
+    model.metadata["eval_datasets"] = eval_sources
 
 
 def _signed(a, json_path) -> dict:
@@ -190,17 +238,17 @@ def cmd_cv(a) -> int:
         return _cv_inertial(a)
     q, tau, p, _, _ = _load_train(a.data)
     if a.samples and len(q) > a.samples:
-        idx = core.subsample(len(q), a.samples, a.seed)
+        idx = subsample(len(q), a.samples, a.seed)
         q, tau, p = q[idx], tau[idx], p[idx]
-    score = (0,) if a.target == "payload" else core.JOINTS_2_5
-    cfg = core.CVConfig(a.hidden_sizes or core.HIDDEN_GRID, a.lambdas or core.LAMBDA_GRID, a.folds or 5, a.seed,
-                        score_outputs=score)
+    score = (0,) if a.target == "payload" else JOINTS_2_5
+    cfg = CVConfig(**_given(hidden_sizes=a.hidden_sizes, lambdas=a.lambdas, n_folds=a.folds), seed=a.seed,
+                   score_outputs=score)
     if a.target == "torque":
         x, y = (q, tau) if np.ptp(p) == 0 else (np.concatenate([q, p[:, None]], axis=1), tau)
     else:
         x, y = np.concatenate([q, tau], axis=1), p
     cb, close = _bar(f"cv {a.method}")
-    fn = core.cv_fast if a.method == "fast" else core.cv_reference
+    fn = cv_fast if a.method == "fast" else cv_reference
     res = fn(x, y, cfg, progress=cb)
     close()
     out = res.to_json()
@@ -213,11 +261,10 @@ def cmd_cv(a) -> int:
 def _cv_inertial(a) -> int:
     """cv --target inertial: the inertial_affine model's R, lambda and postures per condition."""
     q, tau, rows, sources, _ = _load_train(a.data, with_cog=True)
-    d = core.InertialCVConfig()
-    cfg = core.InertialCVConfig(a.hidden_sizes or d.hidden_sizes, a.lambdas or d.lambdas, a.sizes,
-                                a.folds or d.n_folds, a.seed, a.estimate_postures)
+    cfg = InertialCVConfig(**_given(hidden_sizes=a.hidden_sizes, lambdas=a.lambdas, n_folds=a.folds),
+                           sizes=a.sizes, seed=a.seed, estimate_postures=a.estimate_postures)
     cb, close = _bar("cv inertial_affine")
-    res = core.cv_inertial_affine(q, rows, tau, cfg, progress=cb)
+    res = cv_inertial_affine(q, rows, tau, cfg, progress=cb)
     close()
     res["datasets"] = sources
     if a.out:
@@ -227,15 +274,14 @@ def _cv_inertial(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from lab import report
-    cfg = report.ReportConfig(table_ii_repeats=a.repeats, select=a.select, parameterised_train=a.train_postures,
-                              curve=core.CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials),
-                              unsettled=a.unsettled, band_postures=a.band_postures, band_repeats=a.band_repeats)
+    from lab.trainer.report.generate import generate
+    cfg = ReportConfig(table_ii_repeats=a.repeats, select=a.select, parameterised_train=a.train_postures,
+                       curve=CurveConfig(train_sizes_per_payload=a.sizes, n_trials=a.trials),
+                       unsettled=a.unsettled, band_postures=a.band_postures, band_repeats=a.band_repeats)
     profiles = [p for p in a.profiles.split(",") if p] if a.profiles else None
     def progress(msg):
         print(time.strftime("%H:%M:%S"), msg, file=sys.stderr, flush=True)
-    res = report.generate(a.data, a.out, cfg, progress=progress, profiles=profiles,
-                          payload_json=a.payload_json or None)
+    res = generate(a.data, a.out, cfg, progress=progress, profiles=profiles, payload_json=a.payload_json or None)
     per = res["profiles"] if profiles else {"": res}
     keys = ("torque_goals_met", "payload_rmse_kg", "synthetic", "unsettled_kept")
     print(json.dumps({p: {k: r[k] for k in keys} for p, r in per.items()} if profiles else
@@ -243,9 +289,15 @@ def cmd_report(a) -> int:
     return 0
 
 
+def cmd_payload_section(a) -> int:
+    from lab.trainer.report.splice import splice_payload
+    splice_payload(a.results, a.json)
+    print(f"{a.results}: payload estimation from {a.json}")
+    return 0
+
+
 def cmd_synth(a) -> int:
-    from lab import report
-    report.make_synthetic_presets(a.out, a.noise_std_nm, a.seed, a.values_per_joint)
+    make_synthetic_presets(a.out, a.noise_std_nm, a.seed, a.values_per_joint)
     print(f"SYNTHETIC presets written to {a.out}")
     return 0
 
@@ -253,29 +305,44 @@ def cmd_synth(a) -> int:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m lab.trainer", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
+    for add in (_add_train, _add_keygen, _add_sign, _add_digest, _add_cv, _add_report, _add_payload_section,
+                _add_synth):
+        add(sub)
+    return ap
+
+
+def _add_train(sub) -> None:
     t = sub.add_parser("train", help="train one model and write its artifact")
+    gen = _default(CurveConfig, "generalist")
     t.add_argument("--kind", choices=sorted(KINDS), default="fixed")
     t.add_argument("--data", nargs="+", default=[], help="dataset dir(s); their train split is used (not for nominal)")
     t.add_argument("--out", required=True, help="artifact stem, e.g. models/fixed_0kg")
-    t.add_argument("--hidden", type=int, default=750, help="hidden units R")
-    t.add_argument("--ridge-lambda", type=float, default=1e-5)
-    t.add_argument("--generalist-hidden", type=int, default=20)
-    t.add_argument("--generalist-lambda", type=float, default=1e-9)
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--hidden", type=int, default=_default(ELMConfig, "n_hidden"), help="hidden units R")
+    t.add_argument("--ridge-lambda", type=float, default=_default(ELMConfig, "ridge_lambda"))
+    t.add_argument("--generalist-hidden", type=int, default=gen.n_hidden)
+    t.add_argument("--generalist-lambda", type=float, default=gen.ridge_lambda)
+    t.add_argument("--seed", type=int, default=_default(ELMConfig, "seed"))
     t.add_argument("--max-samples", type=int, default=0, help="subsample the training rows (0: all)")
     t.add_argument("--eval", help="dataset to compute metrics on")
     t.add_argument("--eval-split", choices=("test", "all"), default="test")
-    t.add_argument("--payload-kg", type=float, default=0.0, help="nominal: the declared payload [kg]")
+    t.add_argument("--payload-kg", type=float, default=_arg_default(NominalModel, "payload_kg"),
+                   help="nominal: the declared payload [kg]")
     t.add_argument("--payload-cog-m", type=_floats, default=DEFAULT_PAYLOAD_COG_M, help="nominal: its CoG x,y,z [m]")
-    t.add_argument("--inertial-method", choices=("auto", "conditions", "kronecker"), default="auto",
+    t.add_argument("--inertial-method", choices=INERTIAL_METHODS, default=_arg_default(train_inertial_affine, "method"),
                    help="inertial_affine: per-condition readouts + affine fit, or one ridge on h(q) x (1, theta)")
     t.add_argument("--sign-key", default="", help="sign the artifact with the first key of this key file")
     t.set_defaults(fn=cmd_train)
+
+
+def _add_keygen(sub) -> None:
     k = sub.add_parser("keygen", help="create a model signing key file (mode 600; never overwritten)")
     k.add_argument("--key", required=True, help="key file to create, e.g. models/default/model.key")
     k.add_argument("--key-id", default="", help="its key id (default: k<date>-<random>)")
     k.add_argument("--if-missing", action="store_true", help="do nothing when the file exists")
     k.set_defaults(fn=cmd_keygen)
+
+
+def _add_sign(sub) -> None:
     g = sub.add_parser("sign", help="sign artifacts in place with a key of a key file")
     g.add_argument("--key", required=True, help="key file (KEY_ID HEX lines, mode 600)")
     g.add_argument("--key-id", default="", help="the key to sign with (default: the file's first)")
@@ -284,53 +351,77 @@ def build_parser() -> argparse.ArgumentParser:
                         "release); a consumer refuses a release below the one it holds")
     g.add_argument("artifacts", nargs="+", help="artifact stems, .json/.npz names or directories")
     g.set_defaults(fn=cmd_sign)
+
+
+def _add_digest(sub) -> None:
     d = sub.add_parser("digest", help="print artifacts' digests (for the consumer's pinned_sha256)")
     d.add_argument("artifacts", nargs="+")
     d.set_defaults(fn=cmd_digest)
+
+
+def _add_cv(sub) -> None:
+    ic = InertialCVConfig()
     c = sub.add_parser("cv", help="grid search with K-fold CV")
     c.add_argument("--data", nargs="+", required=True)
     c.add_argument("--target", choices=("torque", "payload", "inertial"), default="torque",
                    help="inertial: the inertial_affine model over the datasets' (mass, CoG) conditions "
-                        "(defaults: R 1000,2000,4000,8000; lambda 1e-10,1e-8,1e-6; 3 folds)")
+                        f"(defaults: R {','.join(map(_num, ic.hidden_sizes))}; lambda "
+                        f"{','.join(map(_num, ic.lambdas))}; {ic.n_folds} folds)")
     c.add_argument("--samples", type=int, default=7500, help="random training rows used (0: all; not inertial)")
     c.add_argument("--hidden-sizes", type=_ints, default=None)
     c.add_argument("--lambdas", type=_floats, default=None)
     c.add_argument("--folds", type=int, default=None)
-    c.add_argument("--sizes", type=_ints, default=(0,), help="inertial: training postures per condition to "
-                                                             "try, e.g. 5000,15625,0 (0: all of a fold's)")
-    c.add_argument("--estimate-postures", type=int, default=4,
+    c.add_argument("--sizes", type=_ints, default=ic.sizes, help="inertial: training postures per condition to "
+                                                               "try, e.g. 5000,15625,0 (0: all of a fold's)")
+    c.add_argument("--estimate-postures", type=int, default=ic.estimate_postures,
                    help="inertial: validation postures per payload estimate")
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--seed", type=int, default=_default(CVConfig, "seed"))
     c.add_argument("--method", choices=("fast", "reference"), default="fast")
     c.add_argument("--out", help="write the full CV table as JSON")
     c.set_defaults(fn=cmd_cv)
+
+
+def _add_report(sub) -> None:
+    rc, curve = ReportConfig(), _default(ReportConfig, "curve")
     r = sub.add_parser("report", help="regenerate docs/results.md (learning results, one or more robot profiles)")
     r.add_argument("--profiles", default="", help="comma-separated robot profiles, e.g. ideal,ur5: the datasets "
                                                   "of profile P are read from DATA/P/<preset>, side by side; "
                                                   "without: one profile, DATA/<preset>")
     r.add_argument("--data", default="data", help="root holding the ten preset datasets (per profile with --profiles)")
-    r.add_argument("--out", default="docs/results.md")
-    r.add_argument("--repeats", type=int, default=10, help="Table II repeats")
-    r.add_argument("--trials", type=int, default=10, help="Fig 8/9 trials per training-set size")
-    r.add_argument("--sizes", type=_ints, default=core.TRAIN_SIZES, help="Fig 8/9 training samples per payload")
-    r.add_argument("--select", choices=("table3", "cv"), default="table3")
-    r.add_argument("--train-postures", choices=("uniform", "grid"), default="uniform",
+    r.add_argument("--out", default=RESULTS_MD)
+    r.add_argument("--repeats", type=int, default=rc.table_ii_repeats, help="Table II repeats")
+    r.add_argument("--trials", type=int, default=curve.n_trials, help="Fig 8/9 trials per training-set size")
+    r.add_argument("--sizes", type=_ints, default=curve.train_sizes_per_payload,
+                   help="Fig 8/9 training samples per payload")
+    r.add_argument("--select", choices=SELECTIONS, default=rc.select)
+    r.add_argument("--train-postures", choices=tuple(TRAIN_SOURCES), default=rc.parameterised_train,
                    help="training sets of the parameterised learners and payload predictors (Fig 6-9)")
-    r.add_argument("--unsettled", choices=("auto", "drop", "keep"), default="auto",
+    r.add_argument("--unsettled", choices=UNSETTLED_POLICIES, default=rc.unsettled,
                    help="rows that did not settle: auto keeps them on a profile with joint friction, drops them "
                         "on a frictionless one")
-    r.add_argument("--band-postures", type=int, default=256, help="friction band postures (0: no band)")
-    r.add_argument("--band-repeats", type=int, default=8, help="friction band approaches per posture")
+    r.add_argument("--band-postures", type=int, default=rc.band_postures, help="friction band postures (0: no band)")
+    r.add_argument("--band-repeats", type=int, default=rc.band_repeats, help="friction band approaches per posture")
     r.add_argument("--payload-json", default="", help="a benchmarks.bench_payload JSON: rendered as the payload "
                                                       "estimation section")
     r.set_defaults(fn=cmd_report)
+
+
+def _add_payload_section(sub) -> None:
+    s = sub.add_parser("payload-section", help="write the payload estimation section of a generated report "
+                                               "anew from a bench_payload JSON (the rest stays as it is)")
+    s.add_argument("--json", required=True, help="benchmarks.bench_payload output")
+    s.add_argument("--results", default=RESULTS_MD, help="report written by lab.trainer report")
+    s.set_defaults(fn=cmd_payload_section)
+
+
+def _add_synth(sub) -> None:
     s = sub.add_parser("synth", help="write SYNTHETIC stand-ins of the ten presets (tests, demos)")
     s.add_argument("--out", required=True)
-    s.add_argument("--noise-std-nm", type=float, default=0.01)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--values-per-joint", type=int, default=5, help="grid size n (n^6 postures per set)")
+    s.add_argument("--noise-std-nm", type=float, default=_arg_default(make_synthetic_presets, "noise_std_nm"))
+    s.add_argument("--seed", type=int, default=_arg_default(make_synthetic_presets, "seed"))
+    s.add_argument("--values-per-joint", type=int, default=_arg_default(make_synthetic_presets, "values_per_joint"),
+                   help="grid size n (n^6 postures per set)")
     s.set_defaults(fn=cmd_synth)
-    return ap
 
 
 def main(argv=None) -> int:

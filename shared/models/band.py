@@ -13,7 +13,7 @@ class FrictionBandModel(_OneELM):
     """(q, payload mass) -> the friction band's half-width per joint [Nm] (two-sided datasets'
     ``band1..6``: how far either side of the band's centre a joint at rest can sit). Per joint either
     the ELM's output (``learned``) or one number (``constant_nm``, the training median) where the
-    ELM did not explain the band better than a constant (lab.trainer.core.train_friction_band)."""
+    ELM did not explain the band better than a constant (lab.trainer.band.train_friction_band)."""
 
     kind = "friction_band"
     parameterised = True

@@ -48,7 +48,7 @@ class InertialAffineModel(_InertialTerms):
     """Model space over the payload's inertial parameters: the readout affine in theta,
     W(theta) = W_0 + sum_k theta_k W_k, on one specialist hidden layer h(q):
     a(q) = W_0 h(q), B(q)[:, k] = W_{k+1} h(q). Trained by ridge regression on h(q) x (1, theta)
-    (lab.trainer.core.train_inertial_affine); payload estimation in closed form (shared.payload)."""
+    (lab.trainer.inertial.train_inertial_affine); payload estimation in closed form (shared.payload)."""
 
     kind = "inertial_affine"
 
@@ -115,7 +115,7 @@ class InertialInputExtensionModel(InputExtensionModel):
 @register
 class InertialIdentificationModel(_InertialTerms):
     """Least-squares identification with the payload's CoG (baseline (c) extended): the 24 raw link
-    parameters theta_L identified from data with known payloads (lab.trainer.core), the payload's
+    parameters theta_L identified from data with known payloads (lab.trainer.inertial), the payload's
     theta through the same regressor: a(q) = Y(q) theta_L, B(q) = Y_6(q) (columns 20:24 of
     shared.ur5.dh.gravity_regressor, the flange body's). Knows nothing the rigid-body model cannot
     express (an attachment's spring)."""

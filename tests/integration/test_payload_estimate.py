@@ -8,7 +8,8 @@ import pytest
 from lab import payload_estimate as pe
 from lab.fixtures import ideal_robot
 from lab.harness import start_stack
-from lab.trainer import core
+from lab.trainer.config import ELMConfig
+from lab.trainer.inertial import train_inertial_affine
 from shared import codec
 from shared.models import NominalModel, provenance, save_artifact
 from shared.stack_client import StackClient
@@ -31,8 +32,8 @@ def learned():
         q = uniform_postures(5000, seed=40 + i)
         qs.append(q), rows.append(np.tile(c, (5000, 1))), taus.append(static_torque(q, c[0], c[1:]))
     meta = {"synthetic": True, "provenance": provenance([], ideal_robot(), {"source": "nominal static torque"})}
-    return core.train_inertial_affine(np.concatenate(qs), np.concatenate(rows), np.concatenate(taus),
-                                      core.ELMConfig(1500, 1e-8), meta)
+    return train_inertial_affine(np.concatenate(qs), np.concatenate(rows), np.concatenate(taus),
+                                      ELMConfig(1500, 1e-8), meta)
 
 
 def _stack_with_payload(services, session, sid):

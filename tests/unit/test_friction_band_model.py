@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from lab.fixtures import INERTIAL_CONDITION_ROWS as CONDITIONS, condition_rows, make_synthetic_dataset
-from lab.trainer import core
+from lab.trainer.band import train_friction_band
+from lab.trainer.config import ELMConfig, InertialCVConfig
+from lab.trainer.inertial_cv import cv_inertial_affine
 from lab.trainer.main import main
 from shared.models import FrictionBandModel, load_artifact, load_artifact_bytes, artifact_bytes
 from shared.workspace import uniform_postures
@@ -25,7 +27,7 @@ def _band_rows(n, seed):
 
 def test_band_learned_where_it_varies_and_constant_where_it_does_not():
     q, p, band = _band_rows(3000, seed=1)
-    m = core.train_friction_band(q, p, band, core.ELMConfig(200, 1e-6))
+    m = train_friction_band(q, p, band, ELMConfig(200, 1e-6))
     assert m.learned.tolist() == [False, True, True, False, False, False]
     np.testing.assert_allclose(m.constant_nm[[0, 3, 4, 5]], [4.0, 0.13, 0.11, 0.12], atol=0.01)
     qt, pt, bt = _band_rows(500, seed=2)
@@ -48,7 +50,7 @@ def test_band_refuses_one_sided_rows():
     q, p, band = _band_rows(100, seed=3)
     band[5, 2] = np.nan
     with pytest.raises(ValueError, match="two-sided"):
-        core.train_friction_band(q, p, band, core.ELMConfig(20, 1e-4))
+        train_friction_band(q, p, band, ELMConfig(20, 1e-4))
 
 
 def test_cli_trains_the_band_from_a_two_sided_dataset_and_refuses_a_one_sided_one(tmp_path, capsys):
@@ -78,8 +80,8 @@ def test_inertial_cv_prefers_the_model_that_estimates_payloads_better():
     """More hidden units and more postures per condition estimate payloads better on smooth,
     lightly noisy torques; the CV's cells and its choice say so in kg and m."""
     q, rows, tau = _conditions(600, noise_nm=0.01)
-    cfg = core.InertialCVConfig(hidden_sizes=(10, 150), lambdas=(1e-8, 1e-2), sizes=(60, 0), n_folds=3)
-    res = core.cv_inertial_affine(q, rows, tau, cfg)
+    cfg = InertialCVConfig(hidden_sizes=(10, 150), lambdas=(1e-8, 1e-2), sizes=(60, 0), n_folds=3)
+    res = cv_inertial_affine(q, rows, tau, cfg)
     mass = np.asarray(res["mass_rms_kg"])          # (sizes, R, lambda)
     assert mass.shape == (2, 2, 2)
     assert mass[1, 1, 0] < 0.5 * mass[1, 0, 0]     # R 150 beats R 10

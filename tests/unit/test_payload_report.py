@@ -1,5 +1,5 @@
-"""lab.payload_report on a small hand-made results dict: the table's figures and the plot file."""
-from lab.payload_report import FIGURE, render
+"""lab.trainer.report.payload on a small hand-made results dict: the table's figures and the plot file."""
+from lab.trainer.report.payload import FIGURE, render
 
 
 def _method(mass, cog, ratio):

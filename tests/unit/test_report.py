@@ -1,4 +1,4 @@
-"""lab.report: the multi-profile report's tables on tiny SYNTHETIC datasets, the unsettled-row policy
+"""lab.trainer.report: the multi-profile report's tables on tiny SYNTHETIC datasets, the unsettled-row policy
 and the sag-side bias."""
 from __future__ import annotations
 
@@ -7,17 +7,23 @@ import shutil
 import numpy as np
 import pytest
 
-from lab import report
 from lab.fixtures import ideal_robot, make_synthetic_dataset
-from lab.trainer import core
+from lab.trainer.config import CurveConfig, CVConfig, ELMConfig
+from lab.trainer.report.config import PRESETS, ReportConfig
+from lab.trainer.report.datasets import has_friction, keep_unsettled, load_split, profile_name, sag_bias
+from lab.trainer.report.discussion import _two_sided, _two_sided_bias_text
+from lab.trainer.report.figures import FIGURES
+from lab.trainer.report.generate import generate
+from lab.trainer.report.synthetic import make_synthetic_presets
+from lab.trainer.report.tables import fmt
 from shared import dataset as ds
 from shared.workspace import uniform_postures
 
-SMALL = core.ELMConfig(40, 1e-6)
-CFG = report.ReportConfig(
+SMALL = ELMConfig(40, 1e-6)
+CFG = ReportConfig(
     table_ii_repeats=2, table_ii_train_samples=200, cv_sample_sizes=(100, 200), select="cv",
-    cv=core.CVConfig(hidden_sizes=(10, 40), lambdas=(1e-6, 1e-3)), generalist_hidden_sizes=(2, 5),
-    curve=core.CurveConfig((50, 100), 1, SMALL, SMALL, SMALL, core.ELMConfig(5, 1e-9), SMALL),
+    cv=CVConfig(hidden_sizes=(10, 40), lambdas=(1e-6, 1e-3)), generalist_hidden_sizes=(2, 5),
+    curve=CurveConfig((50, 100), 1, SMALL, SMALL, SMALL, ELMConfig(5, 1e-9), SMALL),
     band_postures=4, band_repeats=3)
 NOISE_NM = {"ideal": 0.01, "ur5": 1.0}     # per-joint Gaussian noise std of each profile's stand-ins
 # A friction band for ur5 only (injected: no simulator in a unit test)
@@ -35,7 +41,7 @@ def two_profiles(tmp_path_factory):
     """The report of two profiles' SYNTHETIC stand-ins (3^6 postures per set), one noisier."""
     root = tmp_path_factory.mktemp("rep")
     for prof, noise in NOISE_NM.items():
-        report.make_synthetic_presets(root / "data" / prof, noise_std_nm=noise, seed=1, values_per_joint=3)
+        make_synthetic_presets(root / "data" / prof, noise_std_nm=noise, seed=1, values_per_joint=3)
     for d in (root / "data" / "ur5").iterdir():      # the noisy stand-in says it has joint friction
         m = ds.read_manifest(d)
         ds.write_manifest(d, config=m["config"], seed=m["seed"], extra={"robot": FRICTION_ROBOT})
@@ -45,7 +51,7 @@ def two_profiles(tmp_path_factory):
     def band_fn(profile, postures, repeats):
         calls.append((profile, postures, repeats))
         return FAKE_BAND if profile == "ur5" else None
-    res = report.generate(root / "data", out, CFG, progress=lambda s: None, profiles=list(NOISE_NM), band_fn=band_fn)
+    res = generate(root / "data", out, CFG, progress=lambda s: None, profiles=list(NOISE_NM), band_fn=band_fn)
     return root, out.read_text(), res, calls
 
 
@@ -54,11 +60,11 @@ def test_two_profiles_side_by_side(two_profiles):
     assert set(res["profiles"]) == {"ideal", "ur5"}
     assert calls == [("ideal", 4, 3), ("ur5", 4, 3)]
     assert "python -m lab.trainer report --profiles ideal,ur5" in text and "SYNTHETIC DATA" in text
-    for fig in report.FIGURES:       # one figure per profile, each linked from the markdown
+    for fig in FIGURES:       # one figure per profile, each linked from the markdown
         for prof in NOISE_NM:
             assert (root / "docs" / "figures" / f"{fig}_{prof}.png").stat().st_size > 1000
             assert f"figures/{fig}_{prof}.png" in text
-    for n in report.PRESETS:         # every dataset row once per profile: datasets + noise-floor tables
+    for n in PRESETS:         # every dataset row once per profile: datasets + noise-floor tables
         for prof in NOISE_NM:
             assert text.count(f"| {n} | {prof} | ") >= 2, (n, prof)
     # Table II: per joint a paper row and one row per profile, in both posture sources
@@ -94,7 +100,7 @@ def test_band_table_and_band_columns(two_profiles):
     # the 0 kg joint 2 row of the grid table: ideal's 3 cells, then ur5's ours, / paper, / floor, / band^2
     ours = res["profiles"]["ur5"]["table_ii"]["grid"]["0.0"]["mean"][1]
     row = next(line for line in text.splitlines() if line.startswith("| 0 kg | 2 | "))
-    assert row.split(" | ")[-1].rstrip(" |") == report._fmt(ours / 4.0, 3)           # ours / 2^2
+    assert row.split(" | ")[-1].rstrip(" |") == fmt(ours / 4.0, 3)           # ours / 2^2
 
 
 def _with_unsettled(src, dst, unsettled_ids, robot):
@@ -109,23 +115,23 @@ def _with_unsettled(src, dst, unsettled_ids, robot):
 
 def test_unsettled_policy(tmp_path):
     frictionless, friction = ideal_robot(), FRICTION_ROBOT
-    assert not report.has_friction({"robot": frictionless}) and report.has_friction({"robot": friction})
-    assert report.keep_unsettled("auto", {"robot": friction}) and not report.keep_unsettled("auto", {"robot": frictionless})
-    assert report.keep_unsettled("keep", {"robot": frictionless}) and not report.keep_unsettled("drop", {"robot": friction})
+    assert not has_friction({"robot": frictionless}) and has_friction({"robot": friction})
+    assert keep_unsettled("auto", {"robot": friction}) and not keep_unsettled("auto", {"robot": frictionless})
+    assert keep_unsettled("keep", {"robot": frictionless}) and not keep_unsettled("drop", {"robot": friction})
     with pytest.raises(ValueError):
-        report.ReportConfig(unsettled="sometimes")
+        ReportConfig(unsettled="sometimes")
 
     q = uniform_postures(100, seed=3)
     make_synthetic_dataset(tmp_path / "src", q, 1.0, 0.5, seed=4)
     data = _with_unsettled(tmp_path / "src", tmp_path / "d", np.arange(10), friction)
     dev = ds.get_tau(data) - ds.get_tau_static(data)
-    drop, keep = report.load_split(tmp_path / "d", False), report.load_split(tmp_path / "d", True)
+    drop, keep = load_split(tmp_path / "d", False), load_split(tmp_path / "d", True)
     assert drop["n_rows"] == keep["n_rows"] == 100 and drop["n_unsettled"] == 10
     assert drop["n_used"] == 90 and keep["n_used"] == 100
     assert len(keep["train"][0]) + len(keep["test"][0]) == 100
     np.testing.assert_allclose(keep["dev_rms_unsettled"], np.sqrt((dev[:10] ** 2).mean(axis=0)))
     np.testing.assert_allclose(keep["dev_rms_settled"], np.sqrt((dev[10:] ** 2).mean(axis=0)))
-    assert report.profile_name(ds.read_manifest(tmp_path / "d")) == "ur5"
+    assert profile_name(ds.read_manifest(tmp_path / "d")) == "ur5"
 
 
 def test_sag_bias_by_hand():
@@ -133,7 +139,7 @@ def test_sag_bias_by_hand():
     per joint; a row of static torque 0 contributes 0 (sign 0)."""
     ts = np.array([[10.0, -10.0], [0.0, 0.0]])
     tau = np.array([[8.0, -7.0], [5.0, 5.0]])
-    np.testing.assert_allclose(report.sag_bias(tau, ts), [-1.0, -1.5])     # (-2 + 0) / 2, (-3 + 0) / 2
+    np.testing.assert_allclose(sag_bias(tau, ts), [-1.0, -1.5])     # (-2 + 0) / 2, (-3 + 0) / 2
 
 
 def test_two_sided_rows_at_the_band_centre_are_said_to_sit_there():
@@ -150,9 +156,9 @@ def test_two_sided_rows_at_the_band_centre_are_said_to_sit_there():
     tau = sensed_static(robot, static)
     r = SimpleNamespace(manifests={"uniform_0kg": {"config": {"sides": 2}, "robot": robot}},
                         sets={"uniform_0kg": {"all": (q, tau, np.zeros(len(q)), static)}})
-    assert report._two_sided(r)
-    bias = report.sag_bias(tau, static)
+    assert _two_sided(r)
+    bias = sag_bias(tau, static)
     assert bias[1] > 0.1                       # J2: 0.92 % gain error x |tau|
-    text = report._two_sided_bias_text(r, bias)
+    text = _two_sided_bias_text(r, bias)
     assert "sit 0 / 0 / 0 / 0 Nm from the band's centre" in text, text
-    assert not report._two_sided(SimpleNamespace(manifests={"uniform_0kg": {"config": {"sides": 1}}}))
+    assert not _two_sided(SimpleNamespace(manifests={"uniform_0kg": {"config": {"sides": 1}}}))

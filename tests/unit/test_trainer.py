@@ -9,7 +9,13 @@ from shared import dataset as ds
 from shared.models import load_artifact
 from shared.ur5.dh import static_torque
 from shared.workspace import uniform_postures
-from lab.trainer import core
+from lab.trainer.baselines import GravityIdentification, nominal_payload, nominal_torque
+from lab.trainer.config import TRAINING_PAYLOADS_KG, CurveConfig, CVConfig, ELMConfig
+from lab.trainer.curves import PAYLOAD_METHODS, EvalSet, training_curves
+from lab.trainer.cv import cv_fast, cv_reference, nested_cholesky
+from lab.trainer.fit import mse_per_output, noise_floor, train_fixed
+from lab.trainer.inertial import train_inertial_affine, train_inertial_identification, train_inertial_input_extension
+from lab.trainer.model_space import fit_specialists, train_model_space, train_model_space_pair
 from lab.trainer.main import main
 
 
@@ -22,8 +28,8 @@ def torque_data():
 
 def test_fast_cv_equals_reference(torque_data):
     q, tau = torque_data
-    cfg = core.CVConfig(hidden_sizes=(10, 40, 120, 300), lambdas=(1e-9, 1e-6, 1e-3, 1e-1, 10.0), n_folds=5)
-    fast, ref = core.cv_fast(q, tau, cfg), core.cv_reference(q, tau, cfg)
+    cfg = CVConfig(hidden_sizes=(10, 40, 120, 300), lambdas=(1e-9, 1e-6, 1e-3, 1e-1, 10.0), n_folds=5)
+    fast, ref = cv_fast(q, tau, cfg), cv_reference(q, tau, cfg)
     assert fast.best == ref.best
     np.testing.assert_allclose(fast.mse, ref.mse, rtol=1e-6)
     np.testing.assert_allclose(fast.euclid, ref.euclid, rtol=1e-6)
@@ -33,9 +39,9 @@ def test_fast_cv_equals_reference(torque_data):
 def test_fast_cv_fallback_path_agrees(torque_data):
     """Force pivot failures (lambda = 0 on a Gram with more units than rows): eigh fallback."""
     q, tau = torque_data
-    cfg = core.CVConfig(hidden_sizes=(20, 150), lambdas=(0.0, 1e-2), n_folds=3, weight_scale=0.05,
+    cfg = CVConfig(hidden_sizes=(20, 150), lambdas=(0.0, 1e-2), n_folds=3, weight_scale=0.05,
                         bias_scale=0.05)
-    fast, ref = core.cv_fast(q[:120], tau[:120], cfg), core.cv_reference(q[:120], tau[:120], cfg)
+    fast, ref = cv_fast(q[:120], tau[:120], cfg), cv_reference(q[:120], tau[:120], cfg)
     assert fast.fallbacks > 0
     np.testing.assert_allclose(fast.mse[:, 1], ref.mse[:, 1], rtol=1e-6)
     assert np.all(np.isfinite(fast.mse))
@@ -43,16 +49,16 @@ def test_fast_cv_fallback_path_agrees(torque_data):
 
 def test_nested_cholesky_reports_failing_pivot():
     a = np.diag([4.0, 1.0, -1.0, 2.0])
-    assert core.nested_cholesky(a.copy(), block=2) == 2
+    assert nested_cholesky(a.copy(), block=2) == 2
     rng = np.random.default_rng(0)
     m = rng.standard_normal((600, 600))
     g = m @ m.T + 600 * np.eye(600)
     lo = g.copy()
-    assert core.nested_cholesky(lo, block=256) == 600
+    assert nested_cholesky(lo, block=256) == 600
     np.testing.assert_allclose(np.tril(lo), np.linalg.cholesky(g), rtol=1e-9, atol=1e-9)
 
 
-def _per_payload(seed=0, n=400, noise=0.0, payloads=core.TRAINING_PAYLOADS_KG):
+def _per_payload(seed=0, n=400, noise=0.0, payloads=TRAINING_PAYLOADS_KG):
     out = {}
     for i, p in enumerate(payloads):
         q = uniform_postures(n, seed=seed + i)
@@ -65,9 +71,9 @@ def test_method_ii_reproduces_specialists_at_training_payloads():
     q = np.concatenate([v[0] for v in data.values()])
     tau = np.concatenate([v[1] for v in data.values()])
     p = np.concatenate([np.full(300, k) for k in data])
-    spec = core.ELMConfig(100, 1e-5)
-    m2, lin = core.train_model_space_pair(q, p, tau, spec, core.ELMConfig(20, 1e-9))
-    hidden, readouts = core.fit_specialists({k: v[0] for k, v in data.items()},
+    spec = ELMConfig(100, 1e-5)
+    m2, lin = train_model_space_pair(q, p, tau, spec, ELMConfig(20, 1e-9))
+    hidden, readouts = fit_specialists({k: v[0] for k, v in data.items()},
                                             {k: v[1] for k, v in data.items()}, spec)
     qt = uniform_postures(200, seed=99)
     for k in data:
@@ -89,12 +95,12 @@ def test_gravity_identification_exact_on_noise_free_data():
     q = np.concatenate([v[0] for v in data.values()])
     tau = np.concatenate([v[1] for v in data.values()])
     p = np.concatenate([np.full(60, k) for k in data])
-    ident = core.GravityIdentification.fit(q, tau, p)
+    ident = GravityIdentification.fit(q, tau, p)
     qt = uniform_postures(100, seed=50)
     np.testing.assert_allclose(ident.predict_torque(qt, 7.5), static_torque(qt, 7.5), atol=1e-8)
     np.testing.assert_allclose(ident.predict_payload(qt, static_torque(qt, 7.5)), 7.5, atol=1e-6)
-    np.testing.assert_allclose(core.nominal_torque(qt, 2.0), static_torque(qt, 2.0))
-    np.testing.assert_allclose(core.nominal_payload(qt, static_torque(qt, 4.0)), 4.0, atol=1e-9)
+    np.testing.assert_allclose(nominal_torque(qt, 2.0), static_torque(qt, 2.0))
+    np.testing.assert_allclose(nominal_payload(qt, static_torque(qt, 4.0)), 4.0, atol=1e-9)
 
 
 def test_end_to_end_dataset_to_model_below_noise_floor_bound(tmp_path):
@@ -102,12 +108,12 @@ def test_end_to_end_dataset_to_model_below_noise_floor_bound(tmp_path):
     make_synthetic_dataset(tmp_path / "d", uniform_postures(5000, seed=3), 1.0, noise, seed=2)
     data = ds.read_dataset(tmp_path / "d")
     tr, te = ds.select(data, data["split"] == "train"), ds.select(data, data["split"] == "test")
-    floor = core.noise_floor(ds.get_tau(te), ds.get_tau_static(te))
+    floor = noise_floor(ds.get_tau(te), ds.get_tau_static(te))
     np.testing.assert_allclose(floor, noise ** 2, rtol=0.1)
-    cfg = core.ELMConfig(600, 1e-6)
-    model = core.train_fixed(ds.get_q(tr), ds.get_tau(tr), 1.0, cfg,
+    cfg = ELMConfig(600, 1e-6)
+    model = train_fixed(ds.get_q(tr), ds.get_tau(tr), 1.0, cfg,
                              {"dataset_manifest_hash": ds.manifest_hash(tmp_path / "d")})
-    mse = core.mse_per_output(model.predict_torque(ds.get_q(te)), ds.get_tau(te))
+    mse = mse_per_output(model.predict_torque(ds.get_q(te)), ds.get_tau(te))
     # Bound: noise floor + estimation variance (about R / N_train of the floor) + a small model error:
     # within 2x the floor on every joint.
     assert np.all(mse <= 2.0 * floor), (mse, floor)
@@ -149,13 +155,13 @@ def test_cli_train_cv_and_artifact(tmp_path, capsys):
 
 def test_config_validation():
     with pytest.raises(ValueError, match="n_hidden"):
-        core.ELMConfig(0)
+        ELMConfig(0)
     with pytest.raises(ValueError, match="ridge_lambda"):
-        core.ELMConfig(10, -1.0)
+        ELMConfig(10, -1.0)
     with pytest.raises(ValueError, match="n_folds"):
-        core.CVConfig(n_folds=1)
+        CVConfig(n_folds=1)
     with pytest.raises(ValueError, match="n_trials"):
-        core.CurveConfig(n_trials=0)
+        CurveConfig(n_trials=0)
 
 
 def test_training_curves_small():
@@ -164,15 +170,15 @@ def test_training_curves_small():
     for name, lo, hi in (("in", 0.0, 5.0), ("out", 5.0, 10.0)):
         q = uniform_postures(200, seed=hash(name) % 1000)
         p = np.random.default_rng(1).uniform(lo, hi, 200)
-        evals.append(core.EvalSet(name, q, static_torque(q, p), p))
-    cfg = core.CurveConfig((50, 150), 2, core.ELMConfig(60, 1e-5), core.ELMConfig(60, 1e-4),
-                           core.ELMConfig(60, 1e-5), core.ELMConfig(20, 1e-9))
-    res = core.training_curves(data, evals, cfg)
+        evals.append(EvalSet(name, q, static_torque(q, p), p))
+    cfg = CurveConfig((50, 150), 2, ELMConfig(60, 1e-5), ELMConfig(60, 1e-4),
+                           ELMConfig(60, 1e-5), ELMConfig(20, 1e-9))
+    res = training_curves(data, evals, cfg)
     assert res.torque_mse["method_II"]["in"].shape == (2, 2, 6)
     assert np.all(np.isfinite(res.torque_mse["method_I"]["out"]))
     # the exact model class (baseline c) is near-perfect on noise-level data
     assert res.torque_mse["ls_identification"]["in"][-1].mean() < 0.01
-    assert set(res.payload_mse) == set(core.PAYLOAD_METHODS)
+    assert set(res.payload_mse) == set(PAYLOAD_METHODS)
     assert np.all(np.isfinite(res.payload_mse["affine_inversion"]["out"]))
     json.dumps(res.to_json())
 
@@ -184,7 +190,7 @@ def test_affine_inversion_recovers_payload_and_extrapolates():
     q = np.concatenate([data[p][0] for p in (0.0, 3.0)])
     tau = np.concatenate([data[p][1] for p in (0.0, 3.0)])
     p = np.repeat([0.0, 3.0], 1500)
-    lin = core.train_model_space(q, p, tau, core.ELMConfig(300, 1e-9), linear=True)
+    lin = train_model_space(q, p, tau, ELMConfig(300, 1e-9), linear=True)
     qt = uniform_postures(300, seed=77)
     for true_kg in (0.5, 2.0, 8.0):
         est = lin.predict_payload(qt, static_torque(qt, true_kg))
@@ -193,14 +199,16 @@ def test_affine_inversion_recovers_payload_and_extrapolates():
 
 def test_report_end_to_end_on_small_synthetic_presets(tmp_path):
     """The report command on SYNTHETIC stand-ins of the ten presets (3^6 postures each, tiny grids)."""
-    from lab import report
-    report.make_synthetic_presets(tmp_path / "data", noise_std_nm=0.01, seed=1, values_per_joint=3)
-    small = core.ELMConfig(40, 1e-6)
-    cfg = report.ReportConfig(
+    from lab.trainer.report.config import ReportConfig
+    from lab.trainer.report.generate import generate
+    from lab.trainer.report.synthetic import make_synthetic_presets
+    make_synthetic_presets(tmp_path / "data", noise_std_nm=0.01, seed=1, values_per_joint=3)
+    small = ELMConfig(40, 1e-6)
+    cfg = ReportConfig(
         table_ii_repeats=2, table_ii_train_samples=200, cv_sample_sizes=(100, 200),
-        cv=core.CVConfig(hidden_sizes=(10, 40), lambdas=(1e-6, 1e-3)),
-        curve=core.CurveConfig((50, 100), 1, small, small, small, core.ELMConfig(5, 1e-9)))
-    res = report.generate(tmp_path / "data", tmp_path / "docs" / "results.md", cfg, progress=lambda s: None)
+        cv=CVConfig(hidden_sizes=(10, 40), lambdas=(1e-6, 1e-3)),
+        curve=CurveConfig((50, 100), 1, small, small, small, ELMConfig(5, 1e-9)))
+    res = generate(tmp_path / "data", tmp_path / "docs" / "results.md", cfg, progress=lambda s: None)
     text = (tmp_path / "docs" / "results.md").read_text()
     assert "SYNTHETIC DATA" in text and "uniform postures" in text
     for fig in ("fig4_cv_fixed_0kg", "fig6_cv_parameterised", "fig7_cv_model_space",
@@ -224,17 +232,17 @@ def test_inertial_affine_interpolates_the_condition_specialists():
     condition's own ridge readout (5 unknown blocks, 5 readouts), and the Kronecker fit of the same
     rows agrees (the same function class; ridge aside)."""
     q, rows, tau = _conditions()
-    cfg = core.ELMConfig(60, 1e-8)
-    m = core.train_inertial_affine(q, rows, tau, cfg, method="conditions")
+    cfg = ELMConfig(60, 1e-8)
+    m = train_inertial_affine(q, rows, tau, cfg, method="conditions")
     assert m.metadata["theta_design"]["rank"] == 5 and m.metadata["method"] == "conditions"
     group = np.repeat(np.arange(5), 300)      # rows of condition i
-    hidden, readouts = core.fit_specialists({i: q[group == i] for i in range(5)},
+    hidden, readouts = fit_specialists({i: q[group == i] for i in range(5)},
                                             {i: tau[group == i] for i in range(5)}, cfg)
     qt = uniform_postures(50, seed=70)
     h = hidden.hidden(qt).numpy()
     for i, c in enumerate(CONDITIONS):
         np.testing.assert_allclose(m.predict_torque(qt, np.array([c])), h @ readouts[i].T, atol=1e-8)
-    k = core.train_inertial_affine(q, rows, tau, cfg, method="kronecker")
+    k = train_inertial_affine(q, rows, tau, cfg, method="kronecker")
     row = np.array([[2.5, 0.05, -0.05, 0.08]])
     pk, pc = k.predict_torque(qt, row), m.predict_torque(qt, row)
     assert np.sqrt(np.mean((pk - pc) ** 2)) < 0.1 * np.sqrt(np.mean(pc ** 2))
@@ -244,12 +252,12 @@ def test_inertial_affine_interpolates_the_condition_specialists():
 def test_inertial_affine_refuses_payloads_on_the_flange_axis_only():
     q, rows, tau = _conditions(n=50, conditions=CONDITIONS[:2] + ((3.0, 0.0, 0.0, 0.05),))
     with pytest.raises(ValueError, match="directions"):
-        core.train_inertial_affine(q, rows, tau, core.ELMConfig(20, 1e-8))
+        train_inertial_affine(q, rows, tau, ELMConfig(20, 1e-8))
 
 
 def test_inertial_identification_is_exact_and_estimates_mass_and_cog():
     q, rows, tau = _conditions(n=40)
-    ident = core.train_inertial_identification(q, rows, tau)
+    ident = train_inertial_identification(q, rows, tau)
     qt = uniform_postures(100, seed=51)
     true = np.array([[3.2, -0.06, 0.04, 0.12]])
     np.testing.assert_allclose(ident.predict_torque(qt, true), static_torque(qt, 3.2, true[0, 1:]), atol=1e-8)
@@ -260,7 +268,7 @@ def test_inertial_identification_is_exact_and_estimates_mass_and_cog():
     m, c, *_ = est.mass_cog()
     assert m == pytest.approx(3.2, abs=1e-8)
     np.testing.assert_allclose(c, true[0, 1:], atol=1e-8)
-    ext = core.train_inertial_input_extension(q, rows, tau, core.ELMConfig(80, 1e-6))
+    ext = train_inertial_input_extension(q, rows, tau, ELMConfig(80, 1e-6))
     assert ext.kind == "input_extension_inertial" and ext.predict_torque(qt, true).shape == (100, 6)
 
 

@@ -1,18 +1,19 @@
 """The payload estimation results (benchmarks.bench_payload's JSON) as markdown and a figure.
 
-    from lab.payload_report import render
+    from lab.trainer.report.payload import render
     text = render(json.loads(Path("runs/bench_payload.json").read_text()), Path("docs/figures"))
 
-Command: ``python -m lab.payload_report --json BENCH.json --results docs/results.md`` rewrites the
-payload section of a generated report (lab.report.splice_payload). ``render`` returns a markdown section (a table per profile and method, the goals, what was measured
+``render`` returns a markdown section (a table per profile and method, the goals, what was measured
 on which machine load) and writes ``payload_estimation.png`` (matplotlib, Agg) into fig_dir: the
-per-payload mass and CoG errors of every method and profile against the goals.
+per-payload mass and CoG errors of every method and profile against the goals. The report puts it
+between its payload-estimation markers (lab.trainer.report.splice).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
+
 
 METHOD_NAMES = {"inertial_affine": "learned (inertial_affine)", "inertial_identification": "LS identification",
                 "nominal": "nominal analytic", "input_extension_inertial": "Method I with CoG (torque only)"}
@@ -116,21 +117,3 @@ def render(results: dict, fig_dir: Path, fig_link: str = "figures") -> str:
         out.append("")
     out += [f"![payload estimation errors]({fig_link}/{FIGURE})", ""]
     return "\n".join(out)
-
-
-def main(argv=None) -> int:
-    """``python -m lab.payload_report --json BENCH.json --results docs/results.md``: write the payload
-    estimation section of a generated learning report anew from a bench_payload JSON."""
-    import argparse
-    from lab.report import splice_payload
-    ap = argparse.ArgumentParser(description=main.__doc__.splitlines()[0])
-    ap.add_argument("--json", required=True, help="benchmarks.bench_payload output")
-    ap.add_argument("--results", default="docs/results.md", help="report written by lab.trainer report")
-    a = ap.parse_args(argv)
-    splice_payload(a.results, a.json)
-    print(f"{a.results}: payload estimation from {a.json}")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
