@@ -30,8 +30,9 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from shared import codec, keys, models
+from shared import codec, keys, models, ports
 from shared.codec import Kind
+from shared.ports import INTERACTION
 from shared.trust import release_of
 from shared.ur5.params import TORQUE_LIMIT_NM
 
@@ -40,8 +41,11 @@ class ModelServerError(RuntimeError):
     """The server answered with an error reply, a malformed reply, or did not answer."""
 
 
-def _get_one(session: zenoh.Session, selector: str, payload=None, timeout_s: float = 5.0):
-    for reply in session.get(selector, payload=payload, timeout=timeout_s):
+def _get_one(session: zenoh.Session, port: ports.Port, payload=None, model: str = "", timeout_s: float = 5.0):
+    """The first reply to a query of one of the model server's ports (``?model=`` when given)."""
+    params = {"model": model} if model else None
+    selector = port.at().key + (f"?model={model}" if model else "")
+    for reply in ports.query(session, port.at(), payload, params, timeout=timeout_s):
         if reply.ok is None:
             raise ModelServerError(f"{selector}: {reply.err.payload.to_bytes().decode(errors='replace')}")
         return reply.ok
@@ -69,21 +73,17 @@ def parse_meta(raw: bytes) -> dict:
 
 
 def fetch_meta(session: zenoh.Session, timeout_s: float = 5.0) -> dict:
-    return parse_meta(_get_one(session, keys.model_meta(), timeout_s=timeout_s).payload.to_bytes())
+    return parse_meta(_get_one(session, INTERACTION["meta"], timeout_s=timeout_s).payload.to_bytes())
 
 
 # What loading bytes from the network may raise (a corrupt .npz is a zip error, not a ValueError).
 LOAD_ERRORS = (ValueError, KeyError, TypeError, OSError, EOFError, zipfile.BadZipFile)
 
 
-def _weights_selector(name: str) -> str:
-    return f"{keys.model_weights()}?model={name}" if name else keys.model_weights()
-
-
 def fetch_model(session: zenoh.Session, name: str = "", timeout_s: float = 5.0, device=None):
     """(model, metadata) of artifact `name` ('' = the server's default), to evaluate locally.
     Not authenticated: a consumer that acts on the model uses fetch_verified."""
-    sample = _get_one(session, _weights_selector(name), timeout_s=timeout_s)
+    sample = _get_one(session, INTERACTION["weights"], model=name, timeout_s=timeout_s)
     if sample.attachment is None:
         raise ModelServerError("weights reply without metadata attachment")
     meta = sample.attachment.to_bytes()
@@ -127,8 +127,8 @@ def fetch_verified(session: zenoh.Session, name: str, verifier, server_id: str |
     server's reply. Raises NoAcceptableReply, saying why each reply was refused, when none
     qualifies."""
     refused = []
-    replies = session.get(_weights_selector(name), target=zenoh.QueryTarget.ALL,
-                          consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
+    replies = ports.query(session, INTERACTION["weights"].at(), params={"model": name} if name else None,
+                          target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s)
     for reply in replies:
         who = replier_of(reply)
         if reply.ok is None:
@@ -172,9 +172,9 @@ def encode_request(q, payload_kg=None, seq: int = 0) -> bytes:
 
 def predict(session: zenoh.Session, q, payload_kg=None, model: str = "", timeout_s: float = 5.0) -> np.ndarray:
     """Predicted torque (N, 6) [Nm] from the server (one query)."""
-    sel = f"{keys.model_predict()}?model={model}" if model else keys.model_predict()
     q = np.asarray(q, dtype=float).reshape(-1, 6)
-    raw = _get_one(session, sel, payload=encode_request(q, payload_kg), timeout_s=timeout_s).payload.to_bytes()
+    raw = _get_one(session, INTERACTION["predict"], payload=encode_request(q, payload_kg), model=model,
+                   timeout_s=timeout_s).payload.to_bytes()
     return check_predict_reply(raw, q.shape[0])
 
 
@@ -202,8 +202,8 @@ class MetaWatch:
         self.foreign = 0
         # Set by the client once it uses one server: metadata naming another server_id is dropped.
         self.server_id: str | None = None
-        self._sub = session.declare_subscriber(keys.model_meta(), self._on_meta)
-        self._live = session.liveliness().declare_subscriber(keys.model_alive(), self._on_alive, history=True)
+        self._sub = ports.subscriber(session, INTERACTION["model_meta"].at(), self._on_meta)
+        self._live = ports.watch(session, INTERACTION["model_alive"].at(), self._on_alive)
 
     def _on_meta(self, sample) -> None:
         try:

@@ -166,15 +166,15 @@ class Service:
     #: name in the stats message and the logs
     name = "service"
 
-    def __init__(self, session: zenoh.Session, cfg, log: logging.Logger, alive_key: "str | ports.Bound | None",
-                 stats_key: "str | ports.Bound | None", stats_period_s: float = 1.0):
+    def __init__(self, session: zenoh.Session, cfg, log: logging.Logger, alive_key: "ports.Bound | None",
+                 stats_key: "ports.Bound | None", stats_period_s: float = 1.0):
         self.session, self.cfg, self.log = session, cfg, log
         self.rejections = Rejections(log)
         self.counters: dict = {}
         self._started = time.monotonic()
         self._declared: list = []
         self._stats_due = Periodic(stats_period_s)
-        self._pub_stats = self.declare(_publisher(session, stats_key)) if stats_key else None
+        self._pub_stats = self.declare(ports.publisher(session, stats_key)) if stats_key else None
         self._alive_key = alive_key
         self._token = None
         self._receivers: list = []      # receive(): subscribers drained by a thread, freed by the session
@@ -184,7 +184,7 @@ class Service:
         """Declare the liveliness token: the others may now talk to this service. Called by serve()
         once the service is built, so that every port exists before anyone sees the token."""
         if self._alive_key is not None and self._token is None:
-            self._token = _token(self.session, self._alive_key)
+            self._token = ports.token(self.session, self._alive_key)
 
     # declarations -----------------------------------------------------------------------------
     def declare(self, entity):
@@ -192,16 +192,16 @@ class Service:
         self._declared.append(entity)
         return entity
 
-    def inbox(self, key: "str | ports.Bound", stamp: bool = False) -> "queue.SimpleQueue":
+    def inbox(self, key: "ports.Bound", stamp: bool = False) -> "queue.SimpleQueue":
         """A subscriber whose callback only enqueues the payload bytes (with the arrival time, stamp=True)."""
         q = queue.SimpleQueue()
         if stamp:
-            self.declare(_subscriber(self.session, key, lambda s: q.put((time.monotonic(), s.payload.to_bytes()))))
+            self.declare(ports.subscriber(self.session, key, lambda s: q.put((time.monotonic(), s.payload.to_bytes()))))
         else:
-            self.declare(_subscriber(self.session, key, lambda s: q.put(s.payload.to_bytes())))
+            self.declare(ports.subscriber(self.session, key, lambda s: q.put(s.payload.to_bytes())))
         return q
 
-    def receive(self, key: "str | ports.Bound", handle, capacity: int = 4096) -> None:
+    def receive(self, key: "ports.Bound", handle, capacity: int = 4096) -> None:
         """A hot input: a subscriber drained by a thread of its own that blocks inside Zenoh (no Python
         callback on Zenoh's receive thread, no hand-over through a queue). handle(payloads) runs on that
         thread with every payload that arrived since the last call (oldest first, at least one); a FIFO
@@ -209,9 +209,9 @@ class Service:
         beyond it waits in Zenoh. Used where the latency of
         one exchange matters (the PID's states, the simulator's torques): what the handler touches is
         this thread's; the main thread only reads it (stats, watchdog)."""
-        sub = _subscriber(self.session, key, zenoh.handlers.FifoChannel(capacity))
+        sub = ports.subscriber(self.session, key, zenoh.handlers.FifoChannel(capacity))
         self._receivers.append(sub)
-        key = key.key if isinstance(key, ports.Bound) else key
+        key = key.key
 
         def drain():
             while True:
@@ -273,20 +273,6 @@ class Service:
                 except Exception as e:  # noqa: BLE001 - a session already closing: nothing left to free
                     self.log.debug("undeclare: %s", e)
             self._declared.clear()
-
-
-# A port of shared/ports.py is declared with its options; a plain key string with Zenoh's defaults.
-def _publisher(session: zenoh.Session, key):
-    return ports.publisher(session, key) if isinstance(key, ports.Bound) else session.declare_publisher(key)
-
-
-def _subscriber(session: zenoh.Session, key, handler):
-    return ports.subscriber(session, key, handler) if isinstance(key, ports.Bound) else \
-        session.declare_subscriber(key, handler)
-
-
-def _token(session: zenoh.Session, key):
-    return ports.token(session, key) if isinstance(key, ports.Bound) else session.liveliness().declare_token(key)
 
 
 def serve(conf: zenoh.Config, cfg, log: logging.Logger, name: str, make, stop, loop=None, nice: int = 0) -> dict:

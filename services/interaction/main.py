@@ -1,19 +1,9 @@
 """Interaction service (hand guiding, paper Fig. 3): STATE in, TARGET out, over an equilibrium model.
 
-Ports (docs/protocol.md, "Adaptive handling"):
-  subscriber  ahl/<sid>/sim/state            STATE, every tick
-  query       ahl/<sid>/sim/robot            the simulator's robot description: at start, whenever the
-                                             simulator's token or an arm's epoch changes, and every
-                                             robot_recheck_s while a model is refused for the robot
-  liveliness  ahl/<sid>/alive/sim            (subscribed: a new or lost simulator is asked again)
-  publisher   ahl/<sid>/pid/target           TARGET (seq = the STATE it answers), when a target moves
-                                             and once when the service starts holding
-  publisher   ahl/<sid>/interaction/status   INTERACTION every status_every ticks
-  publisher   ahl/<sid>/interaction/stats    JSON once per stats_period_s
-  publisher   ahl/<sid>/interaction/payload  payload mode estimated: JSON estimate per arm, on change and
-  + queryable                                once per stats_period_s (docs/handling.md, "Payload estimation")
-  liveliness  ahl/<sid>/alive/interaction
-  uses        ahl/model/meta, ahl/model/weights, ahl/model/alive (model_source server)
+Ports: shared/ports.py INTERACTION (docs/protocol.md, "Ports of each service"). The robot description
+is asked at start, whenever the simulator's token or an arm's epoch changes, and every
+ROBOT_RECHECK_S while a model is refused for the robot; a TARGET (seq = the STATE it answers) goes
+out when a target moves and once when the service starts holding.
 
 The model is evaluated locally every tick; where it comes from is a model source (sources.py): the
 model server (weights fetched at start and when a new version is announced) or this process (the
@@ -37,9 +27,10 @@ import zenoh
 from services.interaction.core import InteractionConfig, InteractionCore, model_problem
 from services.interaction.modes import NO_PREDICTION, Arrival, Facts, Mode, ModeMachine, StateTracker, Transition
 from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource, verified_file
-from shared import codec, keys, models
+from shared import codec, models, ports
 from shared.codec import STATUS_EPOCH, Kind, braked
 from shared.models import ModelCallError, inertial_terms, recorded_torque_error_nm
+from shared.ports import INTERACTION
 from shared.service import Periodic, Service, parse, serve
 from shared.trust import TrustConfig, Verifier
 from shared.ur5.description import compatibility
@@ -97,7 +88,7 @@ class InteractionService(Service):
 
     def __init__(self, session: zenoh.Session, cfg: InteractionConfig, log: logging.Logger, source=None, trust=None):
         sid = cfg.sampler_id
-        super().__init__(session, cfg, log, keys.interaction_alive(sid), keys.interaction_stats(sid), cfg.stats_period_s)
+        super().__init__(session, cfg, log, INTERACTION["alive"].at(sid), INTERACTION["stats"].at(sid), cfg.stats_period_s)
         self.thresholds = load_thresholds(cfg.thresholds_file) if cfg.thresholds_file else np.asarray(cfg.thresholds_nm)
         self.source = source or make_source(session, cfg, log, trust)
         self.band, self.band_trust = (load_band_model(cfg.band_model, Verifier(trust or TrustConfig()))
@@ -122,19 +113,17 @@ class InteractionService(Service):
         self.modes = ModeMachine(SETTLE_S)
         self.tracker = StateTracker(cfg.state_timeout_s)
         self._tick_us = []
-        self.states = self.inbox(keys.sim_state(sid))
-        self.pub_target = self.declare(session.declare_publisher(
-            keys.pid_target(sid), congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME, express=True))
-        self.pub_status = self.declare(session.declare_publisher(keys.interaction_status(sid)))
+        self.states = self.inbox(INTERACTION["state"].at(sid))
+        self.pub_target = self.declare(ports.publisher(session, INTERACTION["target"].at(sid)))
+        self.pub_status = self.declare(ports.publisher(session, INTERACTION["status"].at(sid)))
         self.estimated = cfg.payload_mode == "estimated"
         self._payload_json = b"{}"
         self._payload_version = -1
         self._payload_due = Periodic(cfg.stats_period_s)
         if self.estimated:
-            self.pub_payload = self.declare(session.declare_publisher(keys.interaction_payload(sid)))
-            self.declare(session.declare_queryable(keys.interaction_payload(sid), self._on_payload_query))
-        self.declare(session.liveliness().declare_subscriber(keys.alive(sid, "sim"), self._on_sim_token, history=True))
+            self.pub_payload = self.declare(ports.publisher(session, INTERACTION["payload"].at(sid)))
+            self.declare(ports.queryable(session, INTERACTION["payload_query"].at(sid), self._on_payload_query))
+        self.declare(ports.watch(session, INTERACTION["sim_alive"].at(sid), self._on_sim_token))
 
     def _on_sim_token(self, sample) -> None:
         self._sim_token_changes += 1     # Zenoh's thread: count only; the loop asks again
@@ -145,8 +134,8 @@ class InteractionService(Service):
         thread: the loop never waits); the loop takes the answers (take_sim_robot)."""
         generation = self._robot_generation
         answers = {}
-        for reply in self.session.get(keys.sim_robot(self.cfg.sampler_id), target=zenoh.QueryTarget.ALL,
-                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0):
+        for reply in ports.query(self.session, INTERACTION["sim_robot"].at(self.cfg.sampler_id),
+                                 target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE, timeout=2.0):
             if reply.ok is None:
                 continue
             try:
@@ -257,7 +246,7 @@ class InteractionService(Service):
     # --- the payload estimate ----------------------------------------------------------------
     def _on_payload_query(self, query: zenoh.Query) -> None:
         # the newest JSON, prepared by the loop: replied from Zenoh's thread, no work here
-        query.reply(query.key_expr, self._payload_json)
+        ports.reply(query, INTERACTION["payload_query"], self._payload_json)
         query.drop()
 
     def publish_payload_if_due(self, sim_time_s: float | None) -> None:

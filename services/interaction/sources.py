@@ -36,8 +36,9 @@ from dataclasses import dataclass
 
 import zenoh
 
-from shared import keys, models
+from shared import models, ports
 from shared.model_client import MetaWatch, ModelServerError, NoAcceptableReply, fetch_model, fetch_verified, replier_of
+from shared.ports import INTERACTION
 from shared.service import Rejections
 from shared.trust import UntrustedModel, new_nonce, release_of
 
@@ -194,8 +195,9 @@ class ServerSource:
         """The Zenoh id of a model server that proves it holds a server key (trust.server_key_file):
         every identity queryable is asked with a fresh nonce; the proof must name the replier."""
         nonce, why = new_nonce(), []
-        for reply in self.session.get(f"{keys.model_identity()}?nonce={nonce}", target=zenoh.QueryTarget.ALL,
-                                      consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s):
+        for reply in ports.query(self.session, INTERACTION["identity"].at(), params={"nonce": nonce},
+                                 target=zenoh.QueryTarget.ALL, consolidation=zenoh.ConsolidationMode.NONE,
+                                 timeout=timeout_s):
             who = replier_of(reply)
             if reply.ok is None:
                 problem = "error reply: " + reply.err.payload.to_bytes().decode(errors="replace")[:200]

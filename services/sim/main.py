@@ -35,9 +35,10 @@ import zenoh
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampler_ports import SamplerPorts
 from services.sim.static_query import StaticWorker
-from shared import codec, keys
+from shared import codec, ports
 from shared.codec import CodecError, Kind
 from shared.limits import joint_torque_problem, payload_problem, rows_in_joint_limits, wrench_problem
+from shared.ports import SIM
 from shared.service import Service, parse, serve
 
 SERVICE = "sim"
@@ -52,7 +53,7 @@ class SimService(Service):
 
     def __init__(self, session: zenoh.Session, cfg: SimConfig, log: logging.Logger):
         sid = cfg.sampler_id
-        super().__init__(session, cfg, log, keys.alive(sid, SERVICE), keys.sim_stats(sid), cfg.stats_period_s)
+        super().__init__(session, cfg, log, SIM["alive"].at(sid), SIM["stats"].at(sid), cfg.stats_period_s)
         self.sim = Simulator(cfg)
         self.robot_json = json.dumps(cfg.robot_description(), sort_keys=True).encode()
         self.counters.update(stale_torque=0, late_commands=0, waited_commands=0, missed_deadlines=0, brake_events=0,
@@ -80,19 +81,17 @@ class SimService(Service):
 
     def _declare_ports(self, session: zenoh.Session, sid: str) -> None:
         """The simulator's own ports (the sampler's: services/sim/sampler_ports.py)."""
-        self.pub_state = self.declare(session.declare_publisher(
-            keys.sim_state(sid), congestion_control=zenoh.CongestionControl.BLOCK,
-            priority=zenoh.Priority.REAL_TIME, express=True))
+        self.pub_state = self.declare(ports.publisher(session, SIM["state"].at(sid)))
         # Callbacks only enqueue: decoding and acting happen on the loop's thread.
         # Torques come in on a receive thread of their own (no Python callback on Zenoh's thread),
         # stamped on arrival.
-        self.receive(keys.pid_torque(sid), self._on_torques)
-        for port, key in (("teleport", keys.sim_teleport(sid)), ("payload", keys.sim_payload(sid)),
-                          ("wrench", keys.sim_wrench(sid))):
-            self.declare(session.declare_subscriber(key, lambda s, p=port: self.commands.put((p, s.payload.to_bytes()))))
+        self.receive(SIM["torque"].at(sid), self._on_torques)
+        for port in (SIM["teleport"], SIM["payload"], SIM["wrench"]):
+            self.declare(ports.subscriber(session, port.at(sid),
+                                          lambda s, p=port.name: self.commands.put((p, s.payload.to_bytes()))))
         self.static = StaticWorker(self.sim.make_static(), self.cfg, self.rejections, self.counters, self.log)
-        self.declare(session.declare_queryable(keys.sim_static_torque(sid), self.static.submit))
-        self.declare(session.declare_queryable(keys.sim_robot(sid), self._on_robot))
+        self.declare(ports.queryable(session, SIM["static_torque"].at(sid), self.static.submit))
+        self.declare(ports.queryable(session, SIM["robot"].at(sid), self._on_robot))
 
     def announce(self) -> None:
         super().announce()
@@ -102,7 +101,7 @@ class SimService(Service):
     def _on_robot(self, query: zenoh.Query) -> None:
         # A constant answer: replied from Zenoh's thread.
         self.counters["robot_queries"] += 1
-        query.reply(query.key_expr, self.robot_json)
+        ports.reply(query, SIM["robot"], self.robot_json)
         query.drop()
 
     # --- ports ------------------------------------------------------------------------------

@@ -1,15 +1,16 @@
 """The sampler's ports of a lockstep simulator, wired to its episodes (services/sim/sampling.py).
 
-Ports (all declared in ``SamplerPorts.__init__``, the token in ``announce``):
+Ports (shared/ports.py SIM, the lockstep ones; all declared in ``SamplerPorts.__init__``, the token
+in ``announce``):
 
-* queryable ``keys.sampler_job``: a collector's job, JSON {"token": int in 1..2^52, "settle_rule":
+* queryable ``job``: a collector's job, JSON {"token": int in 1..2^52, "settle_rule":
   {...}, "samples_key": hex | absent} -> acknowledgement JSON {token, arms, capacity,
   control_period_s, robot_hash, attachment}, or an error reply;
-* subscriber ``keys.sampler_assign``: ASSIGN, postures to sample under the job's token;
-* publisher ``keys.sampler_samples``: SAMPLES, the finished postures with their exact static torque
+* subscriber ``assign``: ASSIGN, postures to sample under the job's token;
+* publisher ``samples``: SAMPLES, the finished postures with their exact static torque
   (with the job's samples_key: its HMAC as the attachment, shared.codec);
-* liveliness subscriber ``keys.collector_alive``: the collector gone drops every assigned posture;
-* liveliness token ``keys.sampler_alive``: this stack takes jobs.
+* liveliness subscriber ``collector``: the collector gone drops every assigned posture;
+* liveliness token ``sampler_alive``: this stack takes jobs.
 
 Callbacks only enqueue on the service's command queue; the handlers below run on its loop's thread,
 at a tick boundary.
@@ -23,10 +24,12 @@ import zenoh
 
 from services.sim.core import SimConfig, Simulator
 from services.sim.sampling import Assignment, Episodes, start_due
-from shared import codec, keys
+from shared import codec, ports
 from shared.codec import CodecError, Kind
 from shared.limits import payload_problem, rows_in_joint_limits
+from shared.ports import SIM
 from shared.sampling import SettleRule
+
 
 
 def parse_job(raw: bytes | None) -> tuple[int, SettleRule, bytes | None]:
@@ -58,18 +61,16 @@ class SamplerPorts:
         self.episodes = Episodes(cfg.arms, cfg.control_period_s, cfg.sampling_queue_depth,
                                  friction=cfg.robot.has_friction)
         sid = cfg.sampler_id
-        declare(session.declare_queryable(keys.sampler_job(sid), lambda q: commands.put(("job", q))))
-        declare(session.declare_subscriber(keys.sampler_assign(sid),
-                                           lambda s: commands.put(("assign", s.payload.to_bytes()))))
-        self.pub_samples = declare(session.declare_publisher(
-            keys.sampler_samples(sid), congestion_control=zenoh.CongestionControl.BLOCK))
-        declare(session.liveliness().declare_subscriber(
-            keys.collector_alive(), lambda s: commands.put(("collector", s.kind == zenoh.SampleKind.PUT))))
+        declare(ports.queryable(session, SIM["job"].at(sid), lambda q: commands.put(("job", q))))
+        declare(ports.subscriber(session, SIM["assign"].at(sid), lambda s: commands.put(("assign", s.payload.to_bytes()))))
+        self.pub_samples = declare(ports.publisher(session, SIM["samples"].at(sid)))
+        declare(ports.watch(session, SIM["collector"].at(),
+                            lambda s: commands.put(("collector", s.kind == zenoh.SampleKind.PUT))))
         self.samples_seq = 0
         self.samples_key: bytes | None = None   # the job's key: SAMPLES carry its HMAC (shared.codec)
 
     def announce(self) -> None:
-        self.declare(self.session.liveliness().declare_token(keys.sampler_alive(self.cfg.sampler_id)))
+        self.declare(ports.token(self.session, SIM["sampler_alive"].at(self.cfg.sampler_id)))
 
     @property
     def busy(self) -> np.ndarray:
@@ -87,7 +88,7 @@ class SamplerPorts:
             ack = {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
                    "control_period_s": self.cfg.control_period_s, "robot_hash": self.robot_hash,
                    "attachment": self.cfg.scenario}
-            query.reply(query.key_expr, json.dumps(ack).encode())
+            ports.reply(query, SIM["job"], json.dumps(ack).encode())
         except (ValueError, TypeError) as e:
             self.rejections.reject("job", e)
             query.reply_err(str(e).encode())

@@ -1,4 +1,4 @@
-"""The simulator's static-torque queries (queryable ``keys.sim_static_torque``, declared by the service):
+"""The simulator's static-torque queries (queryable SIM["static_torque"] of shared/ports.py, declared by the service):
 STATIC_REQUEST (postures, payload rows) -> STATIC_REPLY (the exact static torque of each, attachment
 included), answered on a worker thread of its own."""
 import queue
@@ -9,7 +9,8 @@ import numpy as np
 import zenoh
 
 from services.sim.core import SimConfig
-from shared import codec
+from shared import codec, ports
+from shared.ports import SIM
 from shared.codec import CodecError, Kind
 from shared.limits import payload_problem, rows_in_joint_limits
 
@@ -58,7 +59,7 @@ class StaticWorker:
                 if (problem := payload_problem(msg["payload"][:, :4])) is not None:
                     raise CodecError(problem)
                 tau = self._static_yielding(msg["q"], msg["payload"])
-                query.reply(query.key_expr, codec.encode(Kind.STATIC_REPLY, msg.seq, msg.sim_time_s, tau))
+                ports.reply(query, SIM["static_torque"], codec.encode(Kind.STATIC_REPLY, msg.seq, msg.sim_time_s, tau))
                 self.counters["static_queries"] += 1
             except CodecError as e:
                 self.rejections.reject("static_torque", e)

@@ -21,14 +21,13 @@ from shared.codec import Kind
 ROOT = Path(__file__).resolve().parents[2]
 DOC = (ROOT / "docs" / "protocol.md").read_text()
 
-# Mains being rewritten by others and not yet declared through shared/ports.py: remove an entry
-# once that main declares its ports from its table (SIM, INTERACTION).
-NOT_YET_WIRED = ("services/interaction/", "services/sim/")
-# Client libraries (the OPERATOR and INTERACTION tables describe their ports) and the helpers;
-# shared/service.py declares plain key strings only for the NOT_YET_WIRED mains.
-DECLARE_OK = ("shared/ports.py", "shared/service.py", "shared/stack_client.py", "shared/model_client.py")
+# The helpers, and the operator's client library (the OPERATOR table describes its ports).
+DECLARE_OK = ("shared/ports.py", "shared/stack_client.py")
 WIRED = {"pid": "PID", "collector": "COLLECTOR", "model_server": "MODEL_SERVER", "virtual_human": "VIRTUAL_HUMAN",
-         "router": "ROUTER", "recorder/main.py": "RECORDER", "recorder/replay.py": "REPLAY"}
+         "router": "ROUTER", "recorder/main.py": "RECORDER", "recorder/replay.py": "REPLAY", "sim": "SIM",
+         "interaction": "INTERACTION"}
+# Where a service's ports are declared besides services/<name>: its client library.
+ALSO = {"interaction": ("shared/model_client.py",)}
 
 
 def _profile():
@@ -182,7 +181,7 @@ def _direct_zenoh_calls(tree) -> list[str]:
 def test_every_declaration_goes_through_the_ports_helpers():
     bad = {}
     for rel, tree in _sources():
-        if rel.startswith(NOT_YET_WIRED) or rel in DECLARE_OK:
+        if rel in DECLARE_OK:
             continue
         if calls := _direct_zenoh_calls(tree):
             bad[rel] = calls
@@ -192,7 +191,7 @@ def test_every_declaration_goes_through_the_ports_helpers():
 def test_wired_services_give_the_base_ports_not_key_strings():
     bad = []
     for rel, tree in _sources():
-        if not rel.startswith("services/") or rel.startswith(NOT_YET_WIRED):
+        if not rel.startswith("services/"):
             continue
         for node in ast.walk(tree):
             if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) and \
@@ -222,7 +221,7 @@ def _table_uses(tree) -> dict[str, set]:
 def test_a_wired_main_names_ports_of_its_table_and_uses_them_all(where, table):
     used = set()
     for rel, tree in _sources():
-        if rel.startswith(f"services/{where}"):
+        if rel.startswith(f"services/{where}") or rel in ALSO.get(where, ()):
             used |= _table_uses(tree).get(table, set())
     names = {p.name for p in getattr(ports, table)}
     assert used <= names, f"no such port in {table}: {used - names}"
