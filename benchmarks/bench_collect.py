@@ -22,7 +22,7 @@ import numpy as np
 
 from lab.datacheck import check
 from lab.sampling_reference import sample_in_process
-from services.collector.core import CollectorConfig
+from services.collector.core import SETTLE_MODES, CollectorConfig
 from services.sim.core import SimConfig
 from shared import dataset as ds
 from shared import keys
@@ -74,11 +74,11 @@ def _equal(rows: dict, out: str) -> tuple[int, int]:
 
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--values-per-joint", type=int, default=5)
+    p.add_argument("--values-per-joint", type=int, default=CollectorConfig.values_per_joint)
     p.add_argument("--arms", default="64", help="arms per sampler; comma-separated: one run per value")
     p.add_argument("--samplers", type=int, default=1)
     p.add_argument("--preset", default="fixed_0kg")
-    p.add_argument("--settle-mode", default="detect")
+    p.add_argument("--settle-mode", choices=SETTLE_MODES, default=CollectorConfig.settle_mode)
     p.add_argument("--profiles", nargs="+", default=["ideal"], help="robot profiles, each in turn")
     p.add_argument("--json", default="", help="write the figures to this file")
     args = p.parse_args()

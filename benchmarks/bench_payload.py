@@ -278,7 +278,7 @@ def main(argv=None) -> int:
     ap.add_argument("--hidden", type=int, default=0, help="R of inertial_affine (0: the profile's, HIDDEN_BY_PROFILE)")
     ap.add_argument("--ridge-lambda", type=float, default=1e-8)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--approach-rad", type=float, default=0.02, help="two-sided rests: arrival from this far below "
+    ap.add_argument("--approach-rad", type=float, default=pe.EstimateConfig.approach_rad, help="two-sided rests: arrival from this far below "
                                                                       "and above (lab.payload_estimate)")
     ap.add_argument("--no-teleported", dest="teleported", action="store_false",
                     help="skip the teleported rests (entered as the collector enters its postures)")

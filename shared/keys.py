@@ -222,6 +222,12 @@ def interaction_payload(sampler_id: str) -> str:
     return _k(sampler_id, "interaction", "payload")
 
 
+def interaction_identify(sampler_id: str) -> str:
+    """Queryable, payload mode estimated: JSON request to identify the payload by two-sided rests
+    (docs/handling.md, "Payload identification"); the reply says whether it started."""
+    return _k(sampler_id, "interaction", "identify")
+
+
 def interaction_alive(sampler_id: str) -> str:
     """Liveliness token of the interaction service of one sampler stack."""
     return alive(sampler_id, "interaction")

@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import enum
 import inspect
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -229,6 +230,7 @@ OPERATOR = Table(
     Port("static_torque", keys.sim_static_torque, QUERY, Kind.STATIC_REQUEST, Kind.STATIC_REPLY),
     Port("robot", keys.sim_robot, QUERY, EMPTY, JSON),
     Port("payload_estimate", keys.interaction_payload, QUERY, EMPTY, JSON),
+    Port("identify", keys.interaction_identify, QUERY, JSON, JSON),
 )
 
 MODEL_SERVER = Table(
@@ -249,6 +251,7 @@ INTERACTION = Table(
     Port("stats", keys.interaction_stats, PUBLISH, JSON),
     Port("payload", keys.interaction_payload, PUBLISH, JSON, when="payload mode estimated"),
     Port("payload_query", keys.interaction_payload, QUERYABLE, EMPTY, JSON, when="payload mode estimated"),
+    Port("identify", keys.interaction_identify, QUERYABLE, JSON, JSON, when="payload mode estimated"),
     Port("state", keys.sim_state, SUBSCRIBE, Kind.STATE),
     Port("model_meta", keys.model_meta, SUBSCRIBE, JSON),
     Port("sim_alive", keys.sim_alive, WATCH, ALIVE, history=True),
@@ -340,6 +343,22 @@ def reply(query: zenoh.Query, port: Port, payload, **kw) -> None:
     """Answer a query of a queryable port on the query's key, with the reply kind's encoding."""
     _expect(Bound(port, ""), QUERYABLE)
     query.reply(query.key_expr, payload, **_given(encoding=encoding_of(port.reply)), **kw)
+
+
+def answer(query: zenoh.Query, port: Port, compute, rejections, what: str, errors=(ValueError,), **kw) -> bool:
+    """Reply to a query of a queryable port with compute()'s payload (bytes, or a dict: JSON) or,
+    where compute raises one of errors, refuse it: counted and logged in rejections under what, and
+    an error reply saying why. The query is dropped either way; True when answered."""
+    try:
+        payload = compute()
+        reply(query, port, json.dumps(payload).encode() if isinstance(payload, dict) else payload, **kw)
+        return True
+    except errors as e:
+        rejections.reject(what, e)
+        query.reply_err(str(e).encode())
+        return False
+    finally:
+        query.drop()
 
 
 def query(session: zenoh.Session, bound: Bound, payload=None, params: dict | None = None, **kw):

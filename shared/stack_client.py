@@ -87,6 +87,18 @@ class StackClient:
             return json.loads(reply.ok.payload.to_bytes())
         raise TimeoutError(f"no robot description from sampler {self.sampler_id!r}")
 
+    def identify(self, request: dict | None = None, timeout_s: float = 5.0) -> dict:
+        """Ask the interaction service to identify the payload (payload mode estimated; request JSON:
+        docs/handling.md, "Payload identification"). Its reply: {"started": true, ...} or an error
+        (RuntimeError). The result comes on the payload key."""
+        import json
+        for reply in self.session.get(keys.interaction_identify(self.sampler_id),
+                                      payload=json.dumps(request or {}).encode(), timeout=timeout_s):
+            if reply.ok is None:
+                raise RuntimeError(f"identify refused: {reply.err.payload.to_bytes().decode()}")
+            return json.loads(reply.ok.payload.to_bytes())
+        raise TimeoutError(f"no interaction service answers identify for {self.sampler_id!r}")
+
     def close(self) -> None:
         self._sub.undeclare()
         for p in self._pubs.values():

@@ -39,6 +39,7 @@ import numpy as np
 from services.interaction.admittance import AdmittanceRule, AdmittanceSettings
 from services.interaction.estimator import PayloadEstimator
 from services.interaction.friction import FrictionAwareRule, FrictionSettings
+from services.interaction.identify import Identification, IdentifySettings, identify_postures
 from shared.config import require
 from shared.payload import INERTIAL_TERM_KINDS
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M, JOINT_LIMIT_RAD, N_JOINTS
@@ -230,6 +231,8 @@ class InteractionCore:
         self.friction: FrictionAwareRule | AdmittanceRule | None = None   # aware / admittance, once the robot is known
         self.robot = None                                   # the arm's RobotProfile, once known
         self.thresholds_per_posture = False                 # set_thresholds: they hold the friction band
+        self.identification: Identification | None = None  # estimated mode: a payload identification running
+        self.identify_result: dict | None = None            # what the last one did
 
     def set_thresholds(self, thresholds_nm) -> None:
         """Thresholds per arm (K, 6) or for all (6,) [Nm] for the next ticks, threshold_scale applied:
@@ -305,7 +308,56 @@ class InteractionCore:
         self.idle_ticks[:] = 0
         if self.friction is not None:
             self.friction.reset()
+        if self.identification is not None:   # a teleport, the brakes, a stale stream: it ends here
+            self.identify_result = {"arms": np.flatnonzero(self.identification.arms).tolist(), "taken": [],
+                                    "aborted": True}
+            self.identification = None
         return self.target.copy()
+
+    # --- payload identification (identify.py) -------------------------------------------------------
+    @property
+    def identifying(self) -> bool:
+        return self.identification is not None
+
+    def start_identification(self, settings: IdentifySettings, terms, arms=None) -> np.ndarray:
+        """Identify the payload of arms (indices; None: all) by two-sided rests from the current
+        target (identify.py); the arms outside the workspace are left out. Returns the arms taken
+        (K,) bool; ValueError when none can be (or not in payload mode estimated)."""
+        if self.online is None or self.target is None:
+            raise ValueError("payload identification needs payload mode estimated and a posture")
+        mask = self.workspace_ok.copy()
+        if arms is not None:
+            wanted = np.zeros(self.arms, bool)
+            wanted[np.asarray(arms, int)] = True
+            mask &= wanted
+        if not mask.any():
+            raise ValueError("no arm to identify inside the Table I workspace")
+        postures = identify_postures(self.target, terms, settings.postures, self.online.sigma)
+        self.identification = Identification(settings, self.target, postures, mask)
+        if self.friction is not None:
+            self.friction.reset()
+        return mask
+
+    def _identify_tick(self, q, qd, tau_meas, tau_hat, error, dt, terms) -> TickResult:
+        """A tick of the identification: its targets, no guiding, no payload decisions."""
+        ident = self.identification
+        new = ident.step(q, qd, tau_meas, dt)
+        if ident.done:
+            self.identification = None
+            expected = None if self.robot is None or not self.robot.has_friction else self.robot.coulomb_nm
+            taken = [int(k) for k in np.flatnonzero(ident.arms)
+                     if self.online.take_identification(k, ident.rows(k), terms, expected)]
+            self.payload_kg[:] = self.online.theta_use[:, 0]
+            self.identify_result = {"arms": np.flatnonzero(ident.arms).tolist(), "taken": taken, "aborted": False,
+                                    "postures": ident.n, "unsettled_rests": int((~ident.settled[ident.arms]).sum())}
+            if self.friction is not None:
+                self.friction.reset()
+        changed = bool(np.any(new != self.target))
+        self.target = new
+        self.idle_s[:] = 0.0
+        self.idle_ticks[:] = 0
+        return TickResult(self.target.copy(), tau_hat, error, np.zeros_like(error, bool), changed,
+                          np.zeros(self.arms, bool))
 
     def undecided(self, fresh, over, qd, dt: float) -> np.ndarray:
         """Payload or push? An error that appears while the arm is not being guided (fresh, per arm)
@@ -385,6 +437,8 @@ class InteractionCore:
             self.reset(q)
         dt = float(np.clip(dt_s, 0.0, self.cfg.max_dt_s))
         error = tau_hat - tau_meas
+        if self.identification is not None and terms is not None:
+            return self._identify_tick(q, qd, tau_meas, tau_hat, error, dt, terms)
         over = np.abs(error) > self.threshold
         absorbed = np.zeros(self.arms, bool)
         decided_before = np.isinf(self.pending_s)

@@ -80,6 +80,7 @@ SIGMA_FLOOR_NM = 0.02                          # least torque error assumed per 
 COG_MIN_MASS_KG = 0.2
 MASS_SLACK_KG = 0.5                            # an estimate of a light payload may fall this far below 0
 UNCERTAINTY_SIGMAS = 3.0                       # guiding ignores error within this many std of the payload in use
+BAND_TRUST = 0.7                               # identification: a two-sided band under this share of the expected one is suspect
 
 
 def plausible(theta, cfg) -> bool:
@@ -153,6 +154,10 @@ class PayloadEstimator:
         self.switches = np.zeros(arms, np.int64)
         self.absorbed = np.zeros(arms, np.int64)
         self.absorbed_moving = np.zeros(arms, np.int64)   # of them: while guided (absorb_in_motion)
+        self.identified = np.zeros(arms, np.int64)        # identifications taken (identify.py)
+        # rows of an identification in use: no rest row is added to them (on an arm with friction a
+        # rest's row is off by where in its band it stopped) until the next payload change
+        self.rows_identified = np.zeros(arms, bool)
         self.version = 0                                # counts changes of what report() says
         self._win = [_Window() for _ in range(arms)]
 
@@ -171,6 +176,7 @@ class PayloadEstimator:
             self.estimate[k] = None
             self._win[k].clear()
         self.confident[:] = False
+        self.rows_identified[:] = False
         self.in_use[:] = False
         self.version += 1
 
@@ -280,7 +286,7 @@ class PayloadEstimator:
 
     def _take_rows(self, qp, q, qd, tau_meas, still, dt, terms, u: EstimatorUpdate) -> None:
         """One row per rest (module docstring, "Rows"), and the switch to a confident estimate."""
-        take = (np.abs(qd).max(axis=1) < self.cfg.estimate_rest_velocity_radps) & still
+        take = (np.abs(qd).max(axis=1) < self.cfg.estimate_rest_velocity_radps) & still & ~self.rows_identified
         for k in range(self.arms):
             w = self._win[k]
             if not take[k] or (w.n and np.abs(q[k] - w.q).max() > self.cfg.estimate_distinct_rad / 2):
@@ -323,6 +329,7 @@ class PayloadEstimator:
         """A payload change: est becomes the payload in use, not confident until the rule holds."""
         self._use(k, est.theta, a, b, u, in_use=False, cov=est.cov)
         self.estimate[k], self.confident[k] = est, False
+        self.rows_identified[k] = False
         self.absorbed[k] += 1
         u.absorbed[k] = True
 
@@ -333,6 +340,41 @@ class PayloadEstimator:
         u.tau_hat[k] = a + b @ theta
         u.explained[k] = True                # explained by the payload: nothing to follow
         self.version += 1
+
+    # --- identification (identify.py) ---------------------------------------------------------
+    def take_identification(self, k: int, rows, terms, expected_band_nm=None) -> bool:
+        """Arm k's two-sided rows (q, tau, band, settled) of an identification: they replace the rows
+        held (a rest's row is off by where in its band it stopped; these are not), and a plausible
+        fit becomes the payload in use, in use as confident where the confidence rule holds. False
+        (nothing changes) when no plausible payload fits them.
+
+        expected_band_nm (6,): the half-width a joint with friction shows between its two rests (its
+        Coulomb friction). A joint whose two rests lie closer than BAND_TRUST of it stopped on the
+        same side twice (a wrist's stick-slip hop), and its mean is off by up to the band: that
+        joint of that row tells nothing (its equation is dropped)."""
+        q = np.array([r[0] for r in rows])
+        a, b = terms(q)
+        tau = np.array([np.asarray(r[1], float) for r in rows])
+        if expected_band_nm is not None:
+            band = np.array([np.asarray(r[2], float) for r in rows])
+            expected = np.asarray(expected_band_nm, float)
+            untrusted = (expected > 0) & (band < BAND_TRUST * expected)
+            b = np.where(untrusted[..., None], 0.0, b)
+            tau = np.where(untrusted, a, tau)       # 0 = 0: no information from that equation
+        held = [(q[i].copy(), a[i], b[i], tau[i].copy()) for i in range(len(rows))]
+        stacked = (a, b, tau)
+        est = estimate_theta(*stacked, self.sigma, prior_theta=self.theta_use[k], prior_std=PRIOR_STD)
+        if not plausible(est.theta, self.cfg):
+            return False
+        distinct = {tuple(np.round(r[0], 3)) for r in held}
+        self.rows[k], self.rows_identified[k] = held, True
+        self.estimate[k] = est
+        self.confident[k] = confident(est, len(distinct), self.cfg)
+        self.theta_use[k], self.cov_use[k], self.in_use[k] = est.theta, est.cov, bool(self.confident[k])
+        self.switches[k] += int(self.confident[k])
+        self.identified[k] += 1
+        self.version += 1
+        return True
 
     # --- what the service publishes -------------------------------------------------------------
     def report(self) -> list[dict]:
@@ -345,7 +387,7 @@ class PayloadEstimator:
             d = {"arm": k, "postures": len(self.rows[k]), "confident": bool(self.confident[k]),
                  "in_use": bool(self.in_use[k]), "in_use_mass_kg": float(use[k, 0]),
                  "in_use_cog_m": use[k, 1:].tolist(), "switches": int(self.switches[k]),
-                 "absorbed": int(self.absorbed[k])}
+                 "absorbed": int(self.absorbed[k]), "identified": int(self.identified[k])}
             if est is None:
                 d.update(mass_kg=None, cog_m=None, mass_std_kg=None, cog_std_m=None, condition=None)
             else:

@@ -18,6 +18,7 @@ mode's transitions (a hold republishes the target once).
 """
 import json
 import logging
+import queue
 import time
 from pathlib import Path
 
@@ -25,6 +26,7 @@ import numpy as np
 import zenoh
 
 from services.interaction.core import InteractionConfig, InteractionCore, model_problem
+from services.interaction.identify import IdentifySettings, parse_identify_request
 from services.interaction.modes import NO_PREDICTION, Arrival, Facts, Mode, ModeMachine, StateTracker, Transition
 from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource, verified_file
 from shared import codec, models, ports
@@ -120,9 +122,12 @@ class InteractionService(Service):
         self._payload_json = b"{}"
         self._payload_version = -1
         self._payload_due = Periodic(cfg.stats_period_s)
+        self._identify_requests = queue.SimpleQueue()   # identify queries, answered by the loop
+        self._identify_seen = None
         if self.estimated:
             self.pub_payload = self.declare(ports.publisher(session, INTERACTION["payload"].at(sid)))
             self.declare(ports.queryable(session, INTERACTION["payload_query"].at(sid), self._on_payload_query))
+            self.declare(ports.queryable(session, INTERACTION["identify"].at(sid), self._identify_requests.put))
         self.declare(ports.watch(session, INTERACTION["sim_alive"].at(sid), self._on_sim_token))
 
     def _on_sim_token(self, sample) -> None:
@@ -249,17 +254,45 @@ class InteractionService(Service):
         ports.reply(query, INTERACTION["payload_query"], self._payload_json)
         query.drop()
 
+    def take_identify_requests(self) -> None:
+        """The identify queries that came (on the loop's thread): each starts an identification, or
+        is refused with an error reply saying why (counted)."""
+        if self.core is not None and self.core.identify_result is not self._identify_seen:
+            self._identify_seen = self.core.identify_result
+            self.log.info("payload identification ended: %s", self._identify_seen)
+        while True:
+            try:
+                query = self._identify_requests.get_nowait()
+            except queue.Empty:
+                return
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            ports.answer(query, INTERACTION["identify"], lambda: self._start_identification(raw), self.rejections,
+                         "identify")
+
+    def _start_identification(self, raw: bytes) -> dict:
+        """Validate an identify request (docs/handling.md, "Payload identification") and start it."""
+        request = parse_identify_request(raw, self.core.arms if self.core is not None else 0)
+        if self.modes.mode is not Mode.GUIDING:
+            raise ValueError(f"not guiding now ({self.modes.mode.value}: {self.modes.reason})")
+        settings = IdentifySettings(**request["settings"])
+        arms = self.core.start_identification(settings, self._terms, request["arms"])
+        self.log.info("identifying the payload of arms %s at %d postures", np.flatnonzero(arms).tolist(),
+                      settings.postures)
+        return {"started": True, "arms": np.flatnonzero(arms).tolist(), "postures": settings.postures}
+
     def publish_payload_if_due(self, sim_time_s: float | None) -> None:
         """Estimated mode: the estimate per arm on change, and once per stats_period_s."""
         online = self.core.online if self.core is not None else None
         if online is None:
             return
-        changed = online.version != self._payload_version
+        version = (online.version, self.core.identifying)   # an identification's start is news too
+        changed = version != self._payload_version
         if not (changed or self._payload_due.due()):
             return
-        self._payload_version = online.version
+        self._payload_version = version
         self._payload_json = json.dumps({"sampler_id": self.cfg.sampler_id, "sim_time_s": sim_time_s,
-                                         "model_version": self.model_version, "arms": online.report()},
+                                         "model_version": self.model_version, "identifying": self.core.identifying,
+                                         "identification": self.core.identify_result, "arms": online.report()},
                                         default=float).encode()
         self.pub_payload.put(self._payload_json)
 
@@ -309,7 +342,8 @@ class InteractionService(Service):
         if self.models is None:
             return Facts(has_model=False, refused=self.refused)
         return Facts(has_model=True, source_problem=self.source.hold_reason(), robot_known=self.sim_robot is not None,
-                     robot_problem=self._robot_problem(), braked=braked_now, settling=self.modes.settling(now))
+                     robot_problem=self._robot_problem(), braked=braked_now, identifying=self.core.identifying,
+                     settling=self.modes.settling(now))
 
     # --- the tick ----------------------------------------------------------------------------
     def handle_state(self, msg: codec.Message) -> None:
@@ -427,6 +461,7 @@ class InteractionService(Service):
                     sim_robot_hash=None if self.sim_robot is None else self.sim_robot.get("hash"),
                     friction_mode=self.cfg.friction_mode,
                     friction_aware=bool(core is not None and core.friction is not None),
+                    identifying=bool(core is not None and core.identifying),
                     guided_arms=0 if core is None or core.friction is None else int(core.friction.guided.sum()),
                     tick_p50_us=None if lat is None else float(np.percentile(lat, 50)),
                     tick_p99_us=None if lat is None else float(np.percentile(lat, 99)),
@@ -450,6 +485,8 @@ class InteractionService(Service):
             if offered is not None:
                 self.take_models(offered)
             self.take_sim_robot()
+            if self.estimated:
+                self.take_identify_requests()
             self.publish_stats_if_due()
             self.publish_payload_if_due(self.tracker.last_sim_time_s)
 

@@ -1,7 +1,8 @@
 """The interaction service's mode, pure: no Zenoh, no clock (time passed in).
 
-The service is in exactly one mode; every mode but GUIDING holds the posture (the target frozen).
-What the service knows each tick (``Facts``) decides the mode (``decide_mode``), first match wins:
+The service is in exactly one mode; every mode but GUIDING and IDENTIFYING holds the posture (the
+target frozen). What the service knows each tick (``Facts``) decides the mode (``decide_mode``),
+first match wins:
 
     NO_MODEL        no model yet (none offered, or the server unreachable)
     MODEL_REFUSED   the newest model offered does not fit this configuration (and none is in use)
@@ -9,6 +10,7 @@ What the service knows each tick (``Facts``) decides the mode (``decide_mode``),
     WAITING_ROBOT   the simulator's robot description is not known yet
     ROBOT_REFUSED   the model (or the band model) was made for another robot
     BRAKED          the simulator's brakes hold the arm
+    IDENTIFYING     a payload identification drives the arms (identify.py): no push is followed
     SETTLING        SETTLE_S after the first state, a teleport, a stale-state recovery or the brakes:
                     the PID's integrator is still settling
     GUIDING         none of the above: the target follows the push
@@ -18,7 +20,7 @@ Two modes are entered by events rather than facts: STALE (no valid state for sta
 the next state's facts decide again. ``Transition`` says what the service does about a change:
 entering a hold from GUIDING is a hold event (counted, logged, the current target published once
 so the PID holds it); STALE is always one (it starts a recovery); leaving a hold for GUIDING is
-logged; a change between holds only updates the reason.
+logged; a change between holds, or between GUIDING and IDENTIFYING, only updates the reason.
 """
 from __future__ import annotations
 
@@ -34,6 +36,7 @@ class Mode(enum.Enum):
     WAITING_ROBOT = "waiting for the robot"
     ROBOT_REFUSED = "robot refused"
     BRAKED = "braked"
+    IDENTIFYING = "identifying"
     SETTLING = "settling"
     STALE = "stale state"
     PREDICT_FAILED = "model cannot predict"
@@ -42,6 +45,7 @@ class Mode(enum.Enum):
 
 # Modes in which the model cannot be evaluated for this robot: the tick neither predicts nor reports.
 NO_PREDICTION = frozenset({Mode.STARTING, Mode.NO_MODEL, Mode.MODEL_REFUSED, Mode.WAITING_ROBOT, Mode.ROBOT_REFUSED})
+MOVING = frozenset({Mode.GUIDING, Mode.IDENTIFYING})   # the modes that move the target
 NO_MODEL_REASON = "no model yet (model server unreachable?)"
 WAITING_ROBOT_REASON = "waiting for the simulator's robot description"
 BRAKED_REASON = "the simulator's brakes hold the arm"
@@ -56,6 +60,7 @@ class Facts:
     robot_known: bool = True            # the simulator's robot description is known
     robot_problem: str | None = None    # why the model does not fit that robot
     braked: bool = False
+    identifying: bool = False           # a payload identification is running
     settling: bool = False
 
 
@@ -71,6 +76,8 @@ def decide_mode(f: Facts) -> tuple[Mode, str]:
         return Mode.ROBOT_REFUSED, f"model refused: {f.robot_problem}"
     if f.braked:
         return Mode.BRAKED, BRAKED_REASON
+    if f.identifying:
+        return Mode.IDENTIFYING, "identifying the payload"
     if f.settling:
         return Mode.SETTLING, "settling"
     return Mode.GUIDING, ""
@@ -96,7 +103,7 @@ class ModeMachine:
 
     @property
     def holding(self) -> bool:
-        return self.mode is not Mode.GUIDING
+        return self.mode not in MOVING
 
     def settle(self, now_s: float) -> None:
         """The PID latched a new posture (start, teleport, recovery, brakes): settle from now."""
@@ -125,7 +132,7 @@ class ModeMachine:
         if mode is self.mode and reason == self.reason:
             return None
         was_holding = self.holding
-        t = Transition(self.mode, mode, reason, self.reason, hold_event=mode is not Mode.GUIDING and not was_holding,
+        t = Transition(self.mode, mode, reason, self.reason, hold_event=mode not in MOVING and not was_holding,
                        resumed=mode is Mode.GUIDING and was_holding)
         self.mode, self.reason = mode, reason
         return t

@@ -85,16 +85,12 @@ class ModelServer(Service):
 
     def _on_identity(self, query: zenoh.Query) -> None:
         self.counters["identity_queries"] += 1
-        try:
-            if not self.server_keys:
-                raise ValueError("this model server has no server key (server_key_file)")
-            reply = identity_reply(self.server_keys, query.parameters.get("nonce") or "", self.server_id)
-            ports.reply(query, PORTS["identity"], json.dumps(reply).encode())
-        except ValueError as e:
-            self.rejections.reject("identity", e)
-            query.reply_err(str(e).encode())
-        finally:
-            query.drop()
+        ports.answer(query, PORTS["identity"], lambda: self._identity(query), self.rejections, "identity")
+
+    def _identity(self, query: zenoh.Query) -> dict:
+        if not self.server_keys:
+            raise ValueError("this model server has no server key (server_key_file)")
+        return identity_reply(self.server_keys, query.parameters.get("nonce") or "", self.server_id)
 
     def _on_meta(self, query: zenoh.Query) -> None:
         self.counters["meta_queries"] += 1

@@ -80,20 +80,17 @@ class SamplerPorts:
     # --- the loop's thread: commands at a tick boundary --------------------------------------------
     def answer_job(self, query: zenoh.Query, tick: int) -> None:
         """A collector's job -> acknowledgement JSON (see the module docstring)."""
-        try:
-            token, rule, self.samples_key = parse_job(query.payload.to_bytes() if query.payload is not None else None)
-            if self.episodes.set_job(token, rule):
-                self.counters["jobs"] += 1
-                self.log.info("sampling job %d at tick %d: %s", token, tick, rule)
-            ack = {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
-                   "control_period_s": self.cfg.control_period_s, "robot_hash": self.robot_hash,
-                   "attachment": self.cfg.scenario}
-            ports.reply(query, SIM["job"], json.dumps(ack).encode())
-        except (ValueError, TypeError) as e:
-            self.rejections.reject("job", e)
-            query.reply_err(str(e).encode())
-        finally:
-            query.drop()
+        ports.answer(query, SIM["job"], lambda: self._take_job(query, tick), self.rejections, "job",
+                     errors=(ValueError, TypeError))
+
+    def _take_job(self, query: zenoh.Query, tick: int) -> dict:
+        token, rule, self.samples_key = parse_job(query.payload.to_bytes() if query.payload is not None else None)
+        if self.episodes.set_job(token, rule):
+            self.counters["jobs"] += 1
+            self.log.info("sampling job %d at tick %d: %s", token, tick, rule)
+        return {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
+                "control_period_s": self.cfg.control_period_s, "robot_hash": self.robot_hash,
+                "attachment": self.cfg.scenario}
 
     def take_assignments(self, raw: bytes) -> None:
         msg = codec.decode(raw, Kind.ASSIGN)

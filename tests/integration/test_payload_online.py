@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from lab.harness import StatsWatch
+from lab.identify import IdentifyConfig, identify
 from shared import codec, keys
 from shared.stack_client import StackClient, wait_alive
 
@@ -40,6 +41,20 @@ class PayloadKey:
         raise TimeoutError(f"no matching payload estimate; last: {msg}")
 
 
+def _estimated_stack(services, session, sid):
+    """A real-time ideal stack with the interaction service in payload mode estimated (nominal
+    model, declared 0 kg): its client, stats watch and payload key."""
+    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", name=f"sim-{sid}")
+    services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
+    services("services.interaction", "--sampler-id", sid, "--thresholds-nm", THRESHOLDS, "--model-source", "nominal",
+             "--payload-mode", "estimated", "--declared-payload-kg", "0", name=f"interaction-{sid}")
+    for key in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.interaction_alive(sid)):
+        wait_alive(session, key, 90)
+    client = StackClient(session, sid)
+    client.wait_state(timeout_s=30)
+    return client, StatsWatch(session, keys.interaction_stats(sid)), PayloadKey(session, sid)
+
+
 def _teleport_and_settle(client, stats, q):
     before = stats.wait(fresh=True, timeout_s=30)["teleport_resets"]
     epoch = client.newest()["status"][0, codec.STATUS_EPOCH]
@@ -50,16 +65,7 @@ def _teleport_and_settle(client, stats, q):
 
 def test_payload_estimated_online_and_switched_without_moving_the_arm(services, session):
     sid = "po"
-    services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", name=f"sim-{sid}")
-    services("services.pid", "--sampler-id", sid, name=f"pid-{sid}")
-    services("services.interaction", "--sampler-id", sid, "--thresholds-nm", THRESHOLDS, "--model-source", "nominal",
-             "--payload-mode", "estimated", "--declared-payload-kg", "0", name=f"interaction-{sid}")
-    for key in (keys.alive(sid, "sim"), keys.alive(sid, "pid"), keys.interaction_alive(sid)):
-        wait_alive(session, key, 90)
-    client = StackClient(session, sid)
-    client.wait_state(timeout_s=30)
-    stats = StatsWatch(session, keys.interaction_stats(sid))
-    payload = PayloadKey(session, sid)
+    client, stats, payload = _estimated_stack(services, session, sid)
     _teleport_and_settle(client, stats, Q0)
     assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0
     # Put the payload on, telling nobody: the arm sags, the PID recovers, the service absorbs it.
@@ -93,3 +99,36 @@ def test_payload_estimated_online_and_switched_without_moving_the_arm(services, 
     # the arm did not move by itself: still at Q1 (within the PID's hold), no target ever sent
     assert np.abs(client.newest()["q"][0] - Q1).max() < 5e-3
     assert stats.wait(fresh=True, timeout_s=30)["target_updates"] == 0
+
+
+def test_a_payload_is_identified_on_request_by_two_sided_rests(services, session):
+    # The payload wizard over Zenoh: an unannounced 2 kg is absorbed (no target moves), then an
+    # identify query drives the arm through two-sided rests at 2 postures and back; the payload
+    # key reports the identification and the payload in use is the payload put on.
+    sid = "pi"
+    client, stats, payload = _estimated_stack(services, session, sid)
+    _teleport_and_settle(client, stats, Q0)
+    client.payload(TRUE[None])
+    stats.wait(lambda s: s["absorbed"] >= 1 and s["target_updates"] == 0, timeout_s=60)
+    with pytest.raises(RuntimeError, match="unknown identify request fields"):
+        client.identify({"arm": [0]})
+    assert stats.wait(fresh=True, timeout_s=30)["rejected"].get("identify", 0) == 1
+    result = {}
+    wizard = threading.Thread(target=lambda: result.update(identify(session, IdentifyConfig(sampler_id=sid, postures=2,
+                                                                                             timeout_s=90))))
+    wizard.start()                                       # python -m lab.identify, as a user runs it
+    stats.wait(lambda s: s["mode"] == "identifying", timeout_s=30)
+    with pytest.raises(RuntimeError, match="not guiding now"):
+        client.identify()                                # one at a time
+    wizard.join(timeout=120)
+    assert result["identification"]["taken"] == [0] and not result["identification"]["aborted"], result
+    assert result["arms"][0]["in_use_mass_kg"] == pytest.approx(2.0, abs=0.01)
+    msg = payload.wait(lambda m: m["identification"] is not None and not m["identifying"], timeout_s=30)
+    arm = msg["arms"][0]
+    assert arm["identified"] == 1 and arm["in_use"] and arm["confident"] and arm["postures"] == 2
+    assert arm["in_use_mass_kg"] == pytest.approx(2.0, abs=0.01)
+    np.testing.assert_allclose(arm["in_use_cog_m"], TRUE[1:], atol=3e-3)
+    s = stats.wait(lambda s: s["mode"] == "guiding", timeout_s=30)
+    assert s["target_updates"] > 0                        # the identification moved the arm, and back:
+    rest = client.wait_state(timeout_s=30, predicate=lambda m: np.abs(m["qd"]).max() < 1e-4)
+    assert np.abs(rest["q"][0] - Q0).max() < 1e-3

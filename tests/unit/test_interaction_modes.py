@@ -113,3 +113,17 @@ def test_state_tracker_tells_first_teleport_recovery_and_a_new_simulator():
     assert a.recovered and not a.teleported
     a = tr.arrive(0.702, 0.0, np.array([0.0, 1.0]))
     assert a.new_simulator and a.dt_s == pytest.approx(-1.006)
+
+
+def test_an_identification_moves_the_arm_without_a_hold_event_and_the_brakes_end_it():
+    m = ModeMachine(settle_s=0.6)
+    m.update(OK)
+    t = m.update(Facts(has_model=True, identifying=True))
+    assert t.after is Mode.IDENTIFYING and not t.hold_event and not t.resumed and not m.holding
+    # the brakes outrank it (and a hold from it is a hold event); settling does not
+    assert decide_mode(Facts(has_model=True, identifying=True, braked=True))[0] is Mode.BRAKED
+    assert decide_mode(Facts(has_model=True, identifying=True, settling=True))[0] is Mode.IDENTIFYING
+    assert m.update(Facts(has_model=True, braked=True)).hold_event
+    m.update(Facts(has_model=True, identifying=True))
+    t = m.update(OK)                                      # done: guiding again, nothing to log as a resume
+    assert t.after is Mode.GUIDING and not t.resumed and not t.hold_event
