@@ -358,7 +358,7 @@ class RogueSampleReplier(_Closing):
                 meta[:, codec.META_POSTURE_ID] = msg["meta"][:, codec.META_POSTURE_ID]
                 meta[:, codec.META_TOKEN] = msg["meta"][:, codec.META_TOKEN]
                 meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = 100, 1
-                meta[:, codec.META_SAMPLE_APPROACH] = msg["meta"][:, codec.META_ASSIGN_APPROACH]
+                meta[:, codec.META_APPROACH] = msg["meta"][:, codec.META_APPROACH]
                 static = tau if self._value is None else np.full((n, 6), self._value)
                 self._pub.put(codec.encode(Kind.SAMPLES, 1, 0.0, msg["q"], tau + self._offset, static, pay, meta,
                                            np.full((n, 6), -1.0)))

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 MAGIC = b"AH"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2      # 2: SAMPLES.meta has ASSIGN.meta's first three columns (1: approach in column 4)
 HEADER = struct.Struct("<2sBBQdHH")
 HEADER_SIZE = HEADER.size  # 24
 MAX_ARMS = 4096
@@ -71,7 +71,7 @@ FIELDS = {
     # approach mask (-1: at rest; bit j: joint j arrives moving +, else -), 0 x 3).
     Kind.ASSIGN: (("q", "payload", "meta"), 6),
     # SAMPLES: q [rad] and tau [Nm] at equilibrium, the exact static torque of q [Nm], the payload as
-    # assigned, meta (posture id, job token, settle ticks, settled 0/1, approach mask, 0), band (the
+    # assigned, meta (posture id, job token, approach mask, settle ticks, settled 0/1, 0), band (the
     # friction band's half-width of a two-sided rest [Nm]; -1: one-sided). K = samples.
     Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta", "band"), 6),
 }
@@ -83,9 +83,9 @@ STATUS_PAYLOAD = slice(1, 5)      # the payload row: mass kg, CoG xyz m
 # estimate of the last inference [kg] (NaN-free: -1 when none), ticks since the last target update, 0.
 PARAM_PAYLOAD_KG, PARAM_HAS_PAYLOAD = 0, 1
 INFO_PAYLOAD_KG, INFO_HOLDING, INFO_MODEL_VERSION, INFO_PAYLOAD_ESTIMATE, INFO_IDLE_TICKS = 0, 1, 2, 3, 4
-# ASSIGN.meta and SAMPLES.meta columns.
-META_POSTURE_ID, META_TOKEN, META_SETTLE_TICKS, META_SETTLED = 0, 1, 2, 3
-META_ASSIGN_APPROACH, META_SAMPLE_APPROACH = 2, 4
+# ASSIGN.meta and SAMPLES.meta columns: a sample's first three are its assignment's.
+META_POSTURE_ID, META_TOKEN, META_APPROACH = 0, 1, 2
+META_SETTLE_TICKS, META_SETTLED = 3, 4          # SAMPLES only
 
 # SAMPLES are authenticated: the collector hands each sampler a random key in its job query (a
 # query reaches only the queryables it asks, never a subscriber), and the sampler attaches

@@ -279,7 +279,7 @@ class Collector(Service):
             pay[:, :4] = self.payload_plan[ids]
             meta = np.zeros((len(ids), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = ids, self.token
-            meta[:, codec.META_ASSIGN_APPROACH] = self.approach_plan[ids]
+            meta[:, codec.META_APPROACH] = self.approach_plan[ids]
             smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], pay, meta))
 
     def on_samples(self, sid: str, message: tuple[bytes, bytes | None]) -> None:
@@ -304,7 +304,7 @@ class Collector(Service):
                 self.rejections.reject(f"samples/{sid}", "a sample of another job")
                 continue
             settled = bool(meta[i, codec.META_SETTLED])
-            if not sample_matches_plan(pid_f, msg["q"][i], msg["payload"][i], meta[i, codec.META_SAMPLE_APPROACH],
+            if not sample_matches_plan(pid_f, msg["q"][i], msg["payload"][i], meta[i, codec.META_APPROACH],
                                        msg["band"][i], settled, self.q_plan, self.payload_plan, self.approach_plan,
                                        self.cfg.sides):
                 self.counters["refused"] += 1

@@ -95,7 +95,7 @@ class SamplerPorts:
     def take_assignments(self, raw: bytes) -> None:
         msg = codec.decode(raw, Kind.ASSIGN)
         meta = msg["meta"]
-        pid, token, appr = meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN], meta[:, codec.META_ASSIGN_APPROACH]
+        pid, token, appr = meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN], meta[:, codec.META_APPROACH]
         if not (np.all(pid == np.round(pid)) and np.all(pid >= 0) and np.all(pid < 2 ** 52)):
             raise CodecError("posture ids must be integers in 0..2^52")
         if not (np.all(appr == np.round(appr)) and np.all(appr >= -1) and np.all(appr <= 63)):
@@ -138,7 +138,7 @@ class SamplerPorts:
             meta = np.zeros((len(fin), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = fin.posture_id, fin.token
             meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
-            meta[:, codec.META_SAMPLE_APPROACH] = fin.approach
+            meta[:, codec.META_APPROACH] = fin.approach
             self.samples_seq += 1
             raw = codec.encode(Kind.SAMPLES, self.samples_seq, self.sim.sim_time_s, fin.q, fin.tau, static, pay,
                                meta, fin.band)

@@ -26,7 +26,7 @@ def test_round_trip_every_kind():
 def test_header_layout_is_little_endian_and_24_bytes():
     raw = codec.encode(Kind.TORQUE, 5, 0.5, np.arange(6.0))
     assert len(raw) == 24 + 48
-    assert raw[:4] == b"AH\x01\x02"
+    assert raw[:4] == b"AH\x02\x02"
     assert struct.unpack_from("<Q", raw, 4)[0] == 5
     assert struct.unpack_from("<d", raw, 12)[0] == 0.5
     assert struct.unpack_from("<H", raw, 20)[0] == 1
@@ -92,3 +92,19 @@ def test_random_bytes_never_escape_as_other_errors():
             codec.decode(bytes(raw), Kind.STATE)
         except CodecError:
             pass
+
+
+def test_a_sample_keeps_its_assignments_meta_columns():
+    # posture id, job token and approach mask are the same columns in ASSIGN and SAMPLES: what the
+    # collector assigned is read back where it was written
+    assert (codec.META_POSTURE_ID, codec.META_TOKEN, codec.META_APPROACH) == (0, 1, 2)
+    assert len({codec.META_POSTURE_ID, codec.META_TOKEN, codec.META_APPROACH, codec.META_SETTLE_TICKS,
+                codec.META_SETTLED}) == 5
+    meta = np.array([[7.0, 3.0, 0b101001, 0, 0, 0]])
+    assign = codec.decode(codec.encode(codec.Kind.ASSIGN, 0, 0.0, np.zeros((1, 6)), np.zeros((1, 6)), meta),
+                          codec.Kind.ASSIGN)
+    back = assign["meta"].copy()
+    back[:, codec.META_SETTLE_TICKS], back[:, codec.META_SETTLED] = 120, 1
+    z = np.zeros((1, 6))
+    sample = codec.decode(codec.encode(codec.Kind.SAMPLES, 0, 0.0, z, z, z, z, back, z), codec.Kind.SAMPLES)
+    np.testing.assert_array_equal(sample["meta"][:, :3], meta[:, :3])

@@ -258,6 +258,6 @@ def test_ports_bind_to_their_keys_and_refuse_misuse():
 
 
 def test_encodings_follow_the_message_kind():
-    assert str(ports.encoding_of(Kind.STATE)) == "application/octet-stream;ahl-codec/1"
+    assert str(ports.encoding_of(Kind.STATE)) == "application/octet-stream;ahl-codec/2"
     assert str(ports.encoding_of(ports.JSON)) == "application/json"
     assert ports.encoding_of(ports.EMPTY) is None and ports.encoding_of(ports.ALIVE) is None
