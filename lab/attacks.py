@@ -37,11 +37,19 @@ HUGE_REJECTED = {Kind.TARGET: "beyond the joint limits", Kind.PAYLOAD: "negative
 
 
 def _valid(kind: Kind, arms: int, rng) -> bytearray:
-    names, width = codec.FIELDS[kind]
-    fields = [rng.uniform(-1, 1, (arms, width)) for _ in names]
+    fields = [rng.uniform(-1, 1, (arms, w)) for w in codec.widths(kind)]
     if kind in (Kind.PAYLOAD, Kind.STATIC_REQUEST):
         fields[-1][:, 0] = np.abs(fields[-1][:, 0])  # a mass is >= 0
     return bytearray(codec.encode(kind, int(rng.integers(0, 2 ** 32)), float(rng.uniform(0, 100)), *fields))
+
+
+def _fields_of(buf: bytearray, kind: Kind, arms: int) -> list[np.ndarray]:
+    """Writable (arms, width) views of each field of a well-formed message in buf."""
+    body, out, at = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE), [], 0
+    for w in codec.widths(kind):
+        out.append(body[at:at + arms * w].reshape(arms, w))
+        at += arms * w
+    return out
 
 
 def categories_for(kind: Kind, any_k: bool) -> tuple[str, ...]:
@@ -55,7 +63,6 @@ def malformed(kind: Kind, arms: int, rng, category: str, any_k: bool = False) ->
 
     any_k: the receiver accepts any K (static-torque requests, a collector's first state), so only
     K outside 1..MAX_ARMS is wrong."""
-    names, width = codec.FIELDS[kind]
     good = _valid(kind, arms, rng)
     if category == "random":
         return rng.integers(0, 256, int(rng.integers(0, 400)), dtype=np.uint8).tobytes()
@@ -67,7 +74,7 @@ def malformed(kind: Kind, arms: int, rng, category: str, any_k: bool = False) ->
         good[0:2] = rng.choice([b"HA", b"\x00\x00", b"ah", b"AI"])
         return bytes(good)
     if category == "version":
-        good[2] = int(rng.choice([0, *range(2, 256)]))
+        good[2] = int(rng.choice([v for v in range(256) if v != codec.SCHEMA_VERSION]))
         return bytes(good)
     if category == "kind":
         other = Kind(int(rng.choice([k for k in Kind if k != kind])))
@@ -82,12 +89,11 @@ def malformed(kind: Kind, arms: int, rng, category: str, any_k: bool = False) ->
             return bytes(_valid(kind, k, rng))
         HEADER.pack_into(good, 0, codec.MAGIC, codec.SCHEMA_VERSION, int(kind), 1, 0.0, k, 0)
         return bytes(good)
-    body = np.frombuffer(good, dtype="<f8", offset=HEADER_SIZE).reshape(len(names), arms, width)
-    if category == "nan":  # one NaN in a finite row: NaN where none may be, or a partly NaN row
-        body[int(rng.integers(len(names))), int(rng.integers(arms)), int(rng.integers(width))] = np.nan
-        return bytes(good)
-    if category == "inf":
-        body[int(rng.integers(len(names))), int(rng.integers(arms)), int(rng.integers(width))] = rng.choice([np.inf, -np.inf])
+    body = _fields_of(good, kind, arms)
+    if category in ("nan", "inf"):  # one NaN in a finite row (NaN where none may be, or a partly NaN row), or an inf
+        f = body[int(rng.integers(len(body)))]
+        f[int(rng.integers(arms)), int(rng.integers(f.shape[1]))] = np.nan if category == "nan" else \
+            rng.choice([np.inf, -np.inf])
         return bytes(good)
     if category == "bad_time":
         HEADER.pack_into(good, 0, codec.MAGIC, codec.SCHEMA_VERSION, int(kind), 1,
@@ -96,9 +102,9 @@ def malformed(kind: Kind, arms: int, rng, category: str, any_k: bool = False) ->
     if category == "huge":
         a = int(rng.integers(arms))
         if kind == Kind.TARGET:
-            body[0, a, int(rng.integers(width))] = rng.choice([1.0, -1.0]) * 10 ** rng.uniform(1, 308)
+            body[0][a, int(rng.integers(body[0].shape[1]))] = rng.choice([1.0, -1.0]) * 10 ** rng.uniform(1, 308)
         else:  # PAYLOAD / STATIC_REQUEST: negative mass
-            body[-1, a, 0] = -(10 ** rng.uniform(-3, 308))
+            body[-1][a, 0] = -(10 ** rng.uniform(-3, 308))
         return bytes(good)
     if category == "oversized":
         size = 1 << 20 if rng.random() < 0.01 else int(rng.integers(4096, 65536))
@@ -420,7 +426,7 @@ def static_requests(n: int, postures: int, seed: int) -> list[bytes]:
     out = []
     for i in range(n):
         q = uniform_postures(postures, seed=int(rng.integers(1 << 30)))
-        pay = np.zeros((postures, 6))
+        pay = np.zeros((postures, 4))
         pay[:, 0], pay[:, 3] = 1.0, 0.05
         out.append(codec.encode(Kind.STATIC_REQUEST, i, 0.0, q, pay))
     return out

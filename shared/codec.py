@@ -10,9 +10,9 @@ Layout (little-endian)::
     12     8     simulator time [s], float64
     20     2     number of arms K, uint16 (>= 1)
     22     2     reserved, 0
-    24     ...   fields: for each field of the kind, K x width float64, row-major
+    24     ...   fields: for each field of the kind in turn, K x its width float64, row-major
 
-Each kind fixes its fields and their widths (FIELDS). The decoder rejects a wrong magic, version,
+Each kind fixes its fields and their widths (FIELDS: one width for every field, or one per field). The decoder rejects a wrong magic, version,
 kind, K or length, infinities, and NaN except where a kind allows a whole NaN row ("leave this arm
 alone" / "hold the current posture"). It raises CodecError with a message that says which.
 """
@@ -25,7 +25,9 @@ from dataclasses import dataclass
 import numpy as np
 
 MAGIC = b"AH"
-SCHEMA_VERSION = 2      # 2: SAMPLES.meta has ASSIGN.meta's first three columns (1: approach in column 4)
+# 2: SAMPLES.meta has ASSIGN.meta's first three columns (1: approach in column 4), and a payload row
+# is 4 wide everywhere (1: 6 in STATIC_REQUEST, ASSIGN and SAMPLES, padded with zeros)
+SCHEMA_VERSION = 2
 HEADER = struct.Struct("<2sBBQdHH")
 HEADER_SIZE = HEADER.size  # 24
 MAX_ARMS = 4096
@@ -49,7 +51,8 @@ class Kind(enum.IntEnum):
     SAMPLES = 13          # sampler stack -> collector: finished samples (one row per posture)
 
 
-# Per kind: (field names, width of one arm's row). STATE.status is
+# Per kind: (field names, width of one arm's row: one for all fields, or one per field). A payload
+# row is (mass kg, CoG xyz m in the flange frame) wherever it appears. STATE.status is
 # (teleport_epoch, payload_kg, cog_x_m, cog_y_m, cog_z_m, wrench_norm_n); the last is -1 while the
 # simulator's brakes hold the arm (no torque command in real time): use braked() / wrench_norm().
 FIELDS = {
@@ -59,7 +62,7 @@ FIELDS = {
     Kind.TELEPORT: (("q",), 6),
     Kind.PAYLOAD: (("payload",), 4),
     Kind.WRENCH: (("wrench",), 6),
-    Kind.STATIC_REQUEST: (("q", "payload"), 6),  # payload row: mass, cog xyz, 0, 0
+    Kind.STATIC_REQUEST: (("q", "payload"), (6, 4)),
     Kind.STATIC_REPLY: (("tau",), 6),
     # PREDICT_REQUEST.param row: payload mass [kg], payload given (1) or not (0), 0, 0, 0, 0.
     Kind.PREDICT_REQUEST: (("q", "param"), 6),
@@ -67,13 +70,13 @@ FIELDS = {
     # INTERACTION: tau_hat [Nm], error = tau_hat - tau_measured [Nm], threshold [Nm], active (0/1),
     # target [rad] after this tick, info (INFO_* below).
     Kind.INTERACTION: (("tau_hat", "error", "threshold", "active", "target", "info"), 6),
-    # ASSIGN: the posture [rad], its payload (mass kg, CoG xyz m, 0, 0), meta (posture id, job token,
-    # approach mask (-1: at rest; bit j: joint j arrives moving +, else -), 0 x 3).
-    Kind.ASSIGN: (("q", "payload", "meta"), 6),
+    # ASSIGN: the posture [rad], its payload, meta (posture id, job token, approach mask (-1: at rest;
+    # bit j: joint j arrives moving +, else -), 0 x 3).
+    Kind.ASSIGN: (("q", "payload", "meta"), (6, 4, 6)),
     # SAMPLES: q [rad] and tau [Nm] at equilibrium, the exact static torque of q [Nm], the payload as
     # assigned, meta (posture id, job token, approach mask, settle ticks, settled 0/1, 0), band (the
     # friction band's half-width of a two-sided rest [Nm]; -1: one-sided). K = samples.
-    Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta", "band"), 6),
+    Kind.SAMPLES: (("q", "tau", "tau_static", "payload", "meta", "band"), (6, 6, 6, 4, 6, 6)),
 }
 NAN_ROWS_ALLOWED = frozenset({Kind.TARGET, Kind.TELEPORT, Kind.PAYLOAD})
 STATUS_EPOCH, STATUS_PAYLOAD_KG, STATUS_COG, STATUS_WRENCH_N = 0, 1, slice(2, 5), 5
@@ -128,26 +131,32 @@ class Message:
         return self.fields[name]
 
 
+def widths(kind: Kind) -> tuple[int, ...]:
+    """The width of one arm's row of each field of kind, in order."""
+    names, width = FIELDS[Kind(kind)]
+    return tuple(width) if isinstance(width, tuple) else (width,) * len(names)
+
+
 def message_size(kind: Kind, arms: int) -> int:
-    names, width = FIELDS[kind]
-    return HEADER_SIZE + len(names) * arms * width * 8
+    return HEADER_SIZE + sum(widths(kind)) * arms * 8
 
 
 def encode(kind: Kind, seq: int, sim_time_s: float, *arrays) -> bytes:
     """Encode one message; arrays are the kind's fields in order, each (K, width) or (width,)."""
     kind = Kind(kind)
-    names, width = FIELDS[kind]
+    names, ws = FIELDS[kind][0], widths(kind)
     if len(arrays) != len(names):
         raise CodecError(f"{kind.name} takes {len(names)} fields {names}, got {len(arrays)}")
-    first = np.asarray(arrays[0])
-    arms = first.size // width
-    if not 1 <= arms <= MAX_ARMS or any(np.size(a) != arms * width for a in arrays):
-        raise CodecError(f"{kind.name}: every field needs the same K in 1..{MAX_ARMS} rows of {width}")
-    buf = bytearray(HEADER_SIZE + len(names) * arms * width * 8)
+    arms = np.size(arrays[0]) // ws[0]
+    if not 1 <= arms <= MAX_ARMS or any(np.size(a) != arms * w for a, w in zip(arrays, ws)):
+        raise CodecError(f"{kind.name}: every field needs the same K in 1..{MAX_ARMS} rows of {ws}")
+    buf = bytearray(message_size(kind, arms))
     HEADER.pack_into(buf, 0, MAGIC, SCHEMA_VERSION, int(kind), int(seq), float(sim_time_s), arms, 0)
-    body = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE).reshape(len(names), arms * width)
-    for i, a in enumerate(arrays):
-        body[i] = np.ravel(a)
+    body = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE)
+    at = 0
+    for a, w in zip(arrays, ws):
+        body[at:at + arms * w] = np.ravel(a)
+        at += arms * w
     return bytes(buf)
 
 
@@ -176,15 +185,17 @@ def decode(buf, expected_kind: Kind | None = None, expected_arms: int | None = N
     size = message_size(kind, arms)
     if len(buf) != size:
         raise CodecError(f"{kind.name} with K = {arms} is {size} bytes, got {len(buf)}")
-    names, width = FIELDS[kind]
-    data = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE).reshape(len(names), arms, width)
-    finite = np.isfinite(data)
-    if not finite.all():
+    body = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE)
+    if not np.isfinite(body).all():
         if kind not in NAN_ROWS_ALLOWED:
             raise CodecError(f"{kind.name} holds NaN or inf")
-        if np.isinf(data).any():
+        if np.isinf(body).any():
             raise CodecError(f"{kind.name} holds inf")
-        nan_rows = ~finite.any(axis=-1)
-        if (nan_rows != ~finite.all(axis=-1)).any():
+    fields, at = {}, 0
+    for name, w in zip(FIELDS[kind][0], widths(kind)):
+        fields[name] = body[at:at + arms * w].reshape(arms, w)
+        at += arms * w
+        finite = np.isfinite(fields[name])
+        if (~finite.any(axis=-1) != ~finite.all(axis=-1)).any():
             raise CodecError(f"{kind.name} holds a partly NaN row (a row is all NaN or all finite)")
-    return Message(kind, seq, sim_time_s, arms, {n: data[i] for i, n in enumerate(names)})
+    return Message(kind, seq, sim_time_s, arms, fields)

@@ -69,9 +69,7 @@ class StackClient:
 
     def static_torque(self, q, payload_rows, timeout_s: float = 5.0) -> np.ndarray:
         q = np.asarray(q, dtype=float).reshape(-1, 6)
-        pay = np.zeros((q.shape[0], 6))
-        pay[:, :4] = np.asarray(payload_rows, dtype=float).reshape(q.shape[0], 4)
-        request = codec.encode(Kind.STATIC_REQUEST, 0, 0.0, q, pay)
+        request = codec.encode(Kind.STATIC_REQUEST, 0, 0.0, q, np.asarray(payload_rows, dtype=float).reshape(-1, 4))
         for reply in self.session.get(keys.sim_static_torque(self.sampler_id), payload=request, timeout=timeout_s):
             if reply.ok is None:
                 raise RuntimeError(f"static torque query refused: {reply.err.payload.to_bytes().decode()}")

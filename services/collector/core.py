@@ -189,7 +189,7 @@ def sample_matches_plan(pid_f: float, q, payload, approach: float, band, settled
         return False
     if settled and not np.abs(q - q_plan[pid]).max() <= POSTURE_TOL_RAD:
         return False
-    return bool(np.array_equal(np.asarray(payload, float)[:4], payload_plan[pid])
+    return bool(np.array_equal(np.asarray(payload, float), payload_plan[pid])
                 and approach == approach_plan[pid] and band_ok(band, sides))
 
 

@@ -275,12 +275,10 @@ class Collector(Service):
             if not ids:
                 continue
             ids = np.array(ids)
-            pay = np.zeros((len(ids), 6))
-            pay[:, :4] = self.payload_plan[ids]
             meta = np.zeros((len(ids), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = ids, self.token
             meta[:, codec.META_APPROACH] = self.approach_plan[ids]
-            smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], pay, meta))
+            smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], self.payload_plan[ids], meta))
 
     def on_samples(self, sid: str, message: tuple[bytes, bytes | None]) -> None:
         smp = self.samplers.get(sid)

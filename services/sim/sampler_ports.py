@@ -102,11 +102,11 @@ class SamplerPorts:
             raise CodecError("approach masks must be integers in -1..63")
         if not rows_in_joint_limits(msg["q"]).all() or np.isnan(msg["q"]).any():
             raise CodecError("assigned posture outside the joint limits")
-        if (problem := payload_problem(msg["payload"][:, :4])) is not None:
+        if (problem := payload_problem(msg["payload"])) is not None:
             raise CodecError(problem)
         taken = 0
         for i in range(msg.arms):
-            taken += self.episodes.add(Assignment(int(pid[i]), msg["q"][i].copy(), msg["payload"][i, :4].copy(),
+            taken += self.episodes.add(Assignment(int(pid[i]), msg["q"][i].copy(), msg["payload"][i].copy(),
                                                   int(token[i]), int(appr[i])))
         self.counters["assigned"] += taken
         if taken < msg.arms:
@@ -133,15 +133,13 @@ class SamplerPorts:
         fin = self.episodes.observe(q_meas, self.sim.qd, tau_meas, self.sim.applied_tau)
         if len(fin):
             static = self.sim.static_torque(fin.q, fin.payload)
-            pay = np.zeros((len(fin), 6))
-            pay[:, :4] = fin.payload
             meta = np.zeros((len(fin), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = fin.posture_id, fin.token
             meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
             meta[:, codec.META_APPROACH] = fin.approach
             self.samples_seq += 1
-            raw = codec.encode(Kind.SAMPLES, self.samples_seq, self.sim.sim_time_s, fin.q, fin.tau, static, pay,
-                               meta, fin.band)
+            raw = codec.encode(Kind.SAMPLES, self.samples_seq, self.sim.sim_time_s, fin.q, fin.tau, static,
+                               fin.payload, meta, fin.band)
             key = self.samples_key
             self.pub_samples.put(raw, attachment=None if key is None else codec.samples_mac(key, raw))
             self.counters["samples"] += len(fin)

@@ -56,7 +56,7 @@ class StaticWorker:
                     raise CodecError(f"{msg.arms} postures: at most {self.cfg.static_query_max_postures} per query")
                 if not rows_in_joint_limits(msg["q"]).all():
                     raise CodecError("posture outside the joint limits")
-                if (problem := payload_problem(msg["payload"][:, :4])) is not None:
+                if (problem := payload_problem(msg["payload"])) is not None:
                     raise CodecError(problem)
                 tau = self._static_yielding(msg["q"], msg["payload"])
                 ports.reply(query, SIM["static_torque"], codec.encode(Kind.STATIC_REPLY, msg.seq, msg.sim_time_s, tau))

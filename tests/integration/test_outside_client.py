@@ -21,25 +21,28 @@ import zenoh
 pytestmark = pytest.mark.integration
 
 # --- from docs/protocol.md ---------------------------------------------------------------------------
-HEADER = struct.Struct("<2sBBQdHH")      # magic "AH", version 1, kind, seq u64, sim time f64, K u16, 0
+HEADER = struct.Struct("<2sBBQdHH")      # magic "AH", version 2, kind, seq u64, sim time f64, K u16, 0
 STATE, TELEPORT, STATIC_REQUEST, STATIC_REPLY = 1, 4, 7, 8
-FIELDS = {STATE: 4, TELEPORT: 1, STATIC_REQUEST: 2, STATIC_REPLY: 1}   # fields of 6 float64 per arm
+# the widths of each field's row (float64 per arm): a payload row is 4 wide, the rest 6
+WIDTHS = {STATE: (6, 6, 6, 6), TELEPORT: (6,), STATIC_REQUEST: (6, 4), STATIC_REPLY: (6,)}
 EPOCH = 0                                # STATE.status column 0: teleport epoch
 SID = "oc"
 Q_NEW = np.array([1.0, -1.2, 1.9, -1.5, 0.3, 0.2])        # inside Table I
 
 
 def encode(kind: int, seq: int, sim_time_s: float, *fields) -> bytes:
-    """Header, then each field as one block of K rows x 6 float64, little-endian."""
-    k = np.asarray(fields[0]).reshape(-1, 6).shape[0]
-    body = b"".join(np.ascontiguousarray(np.asarray(f, dtype="<f8").reshape(k, 6)).tobytes() for f in fields)
-    return HEADER.pack(b"AH", 1, kind, seq, sim_time_s, k, 0) + body
+    """Header, then each field as one block of K rows x its width float64, little-endian."""
+    k = np.asarray(fields[0]).reshape(-1, WIDTHS[kind][0]).shape[0]
+    body = b"".join(np.ascontiguousarray(np.asarray(f, dtype="<f8").reshape(k, w)).tobytes()
+                    for f, w in zip(fields, WIDTHS[kind]))
+    return HEADER.pack(b"AH", 2, kind, seq, sim_time_s, k, 0) + body
 
 
 def decode(buf: bytes):
     magic, version, kind, seq, t, k, _ = HEADER.unpack_from(buf, 0)
-    assert magic == b"AH" and version == 1
-    n = FIELDS[kind]
+    assert magic == b"AH" and version == 2
+    assert set(WIDTHS[kind]) == {6}                     # the kinds read here: every field 6 wide
+    n = len(WIDTHS[kind])
     assert len(buf) == HEADER.size + n * k * 6 * 8
     fields = np.frombuffer(buf, dtype="<f8", offset=HEADER.size).reshape(n, k, 6)
     return kind, seq, t, fields
@@ -137,7 +140,7 @@ def test_a_client_from_the_protocol_document(deployed):
         _, _, _, settled = decode(states.wait(lambda raw: True))
         # Static torque of 3 postures: the request is the query payload, the reply has K = 3 rows, same seq.
         q3 = np.stack([settled[0][0], Q_NEW + 0.1, Q_NEW - 0.1])
-        payload = np.zeros((3, 6))                      # mass 0 kg, CoG (0, 0, 0.05) m, 0, 0
+        payload = np.zeros((3, 4))                      # mass 0 kg, CoG (0, 0, 0.05) m
         payload[:, 3] = 0.05
         replies = list(s.get(f"ahl/{SID}/sim/static_torque", payload=encode(STATIC_REQUEST, 77, 0.0, q3, payload),
                              timeout=10.0))

@@ -60,8 +60,8 @@ def test_realtime_clock_tracks_wall_clock(services, session):
 
 def _garbage(kind: Kind, n: int, rng) -> list[bytes]:
     """Malformed messages of every sort, none of which a service may act on."""
-    names, width = codec.FIELDS[kind]
-    good = codec.encode(kind, 1, 0.0, *[np.zeros((1, width))] * len(names))
+    ws = codec.widths(kind)
+    good = codec.encode(kind, 1, 0.0, *[np.zeros((1, w)) for w in ws])
     out = []
     for i in range(n):
         r = i % 5
@@ -72,7 +72,7 @@ def _garbage(kind: Kind, n: int, rng) -> list[bytes]:
         elif r == 2:
             out.append(good[:2] + bytes([7]) + good[3:])  # wrong schema version
         elif r == 3 and kind != Kind.STATIC_REQUEST:
-            out.append(codec.encode(kind, 1, 0.0, *[np.zeros((2, width))] * len(names)))  # wrong K
+            out.append(codec.encode(kind, 1, 0.0, *[np.zeros((2, w)) for w in ws]))  # wrong K
         elif r == 3:
             out.append(good[:3] + bytes([Kind.TORQUE]) + good[4:])  # wrong kind
         else:

@@ -14,9 +14,9 @@ def _state(k=3, seq=7, t=1.25):
 
 def test_round_trip_every_kind():
     rng = np.random.default_rng(1)
-    for kind, (names, width) in codec.FIELDS.items():
+    for kind, (names, _) in codec.FIELDS.items():
         for k in (1, 4, 64):
-            arrays = [rng.normal(size=(k, width)) for _ in names]
+            arrays = [rng.normal(size=(k, width)) for width in codec.widths(kind)]
             msg = codec.decode(codec.encode(kind, 2**40 + 3, 12.5, *arrays), kind, k)
             assert (msg.kind, msg.seq, msg.sim_time_s, msg.arms) == (kind, 2**40 + 3, 12.5, k)
             for name, a in zip(names, arrays):
@@ -101,10 +101,15 @@ def test_a_sample_keeps_its_assignments_meta_columns():
     assert len({codec.META_POSTURE_ID, codec.META_TOKEN, codec.META_APPROACH, codec.META_SETTLE_TICKS,
                 codec.META_SETTLED}) == 5
     meta = np.array([[7.0, 3.0, 0b101001, 0, 0, 0]])
-    assign = codec.decode(codec.encode(codec.Kind.ASSIGN, 0, 0.0, np.zeros((1, 6)), np.zeros((1, 6)), meta),
-                          codec.Kind.ASSIGN)
+    payload = np.array([[2.0, 0.05, 0.0, 0.08]])          # a payload row is (mass, CoG xyz): 4 wide
+    assign = codec.decode(codec.encode(codec.Kind.ASSIGN, 0, 0.0, np.zeros((1, 6)), payload, meta), codec.Kind.ASSIGN)
     back = assign["meta"].copy()
     back[:, codec.META_SETTLE_TICKS], back[:, codec.META_SETTLED] = 120, 1
     z = np.zeros((1, 6))
-    sample = codec.decode(codec.encode(codec.Kind.SAMPLES, 0, 0.0, z, z, z, z, back, z), codec.Kind.SAMPLES)
+    sample = codec.decode(codec.encode(codec.Kind.SAMPLES, 0, 0.0, z, z, z, assign["payload"], back, z),
+                          codec.Kind.SAMPLES)
     np.testing.assert_array_equal(sample["meta"][:, :3], meta[:, :3])
+    np.testing.assert_array_equal(sample["payload"], payload)
+    for kind in (codec.Kind.PAYLOAD, codec.Kind.STATIC_REQUEST, codec.Kind.ASSIGN, codec.Kind.SAMPLES):
+        names, _ = codec.FIELDS[kind]
+        assert codec.widths(kind)[names.index("payload")] == 4, kind

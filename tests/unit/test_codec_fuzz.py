@@ -10,9 +10,9 @@ from shared.codec import CodecError, Kind
 
 # --- in-process: the decoder never raises anything but CodecError, never returns a bad message ---
 def _check_decoded(m: codec.Message) -> None:
-    names, width = codec.FIELDS[m.kind]
+    names, ws = codec.FIELDS[m.kind][0], codec.widths(m.kind)
     assert 1 <= m.arms <= codec.MAX_ARMS and np.isfinite(m.sim_time_s)
-    for n in names:
+    for n, width in zip(names, ws):
         a = m[n]
         assert a.shape == (m.arms, width) and not np.isinf(a).any()
         nan = np.isnan(a)
@@ -35,10 +35,9 @@ def test_decoder_on_random_bytes(raw, kind, arms):
 @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.sampled_from(list(Kind)), st.integers(1, 3), st.data())
 def test_decoder_on_mutated_valid_messages(kind, arms, data):
-    names, width = codec.FIELDS[kind]
     floats = st.floats(allow_nan=True, allow_infinity=True, width=64)
     fields = [np.array(data.draw(st.lists(floats, min_size=arms * width, max_size=arms * width))).reshape(arms, width)
-              for _ in names]
+              for width in codec.widths(kind)]
     raw = bytearray(codec.encode(kind, 1, 0.0, *fields))
     for _ in range(data.draw(st.integers(0, 4))):
         raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))

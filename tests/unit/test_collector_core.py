@@ -152,7 +152,7 @@ def test_a_settled_sample_off_its_posture_is_refused_an_unsettled_one_is_kept():
     approach_plan = np.array([0.0, 5.0])
     one = -np.ones(6)
 
-    def ok(pid=1.0, dq=0.0, settled=True, payload=(9.0, 0.0, 0.0, 0.05, 0.0, 0.0), approach=5.0, band=one, sides=1):
+    def ok(pid=1.0, dq=0.0, settled=True, payload=(9.0, 0.0, 0.0, 0.05), approach=5.0, band=one, sides=1):
         return sample_matches_plan(pid, q_plan[1] + dq, np.array(payload), approach, band, settled,
                                    q_plan, payload_plan, approach_plan, sides)
 
@@ -161,5 +161,5 @@ def test_a_settled_sample_off_its_posture_is_refused_an_unsettled_one_is_kept():
     assert ok(dq=0.2, settled=False)                             # 9 kg sagged 0.2 rad: the arm's measurement
     assert not ok(dq=np.nan, settled=False)
     assert not ok(pid=1.5) and not ok(pid=2.0) and not ok(pid=-1.0) and not ok(pid=np.nan)
-    assert not ok(payload=(7.0, 0.0, 0.0, 0.05, 0.0, 0.0)) and not ok(approach=0.0)
+    assert not ok(payload=(7.0, 0.0, 0.0, 0.05)) and not ok(approach=0.0)
     assert not ok(band=np.zeros(6)) and ok(band=np.zeros(6), sides=2) and not ok(band=one, sides=2)
