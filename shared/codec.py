@@ -131,20 +131,25 @@ class Message:
         return self.fields[name]
 
 
+# Per kind: the width of each field's row, in order, and their sum (computed once: every message
+# is encoded or decoded with them).
+_WIDTHS = {k: tuple(w) if isinstance(w, tuple) else (w,) * len(names) for k, (names, w) in FIELDS.items()}
+_ROW = {k: sum(w) for k, w in _WIDTHS.items()}
+
+
 def widths(kind: Kind) -> tuple[int, ...]:
     """The width of one arm's row of each field of kind, in order."""
-    names, width = FIELDS[Kind(kind)]
-    return tuple(width) if isinstance(width, tuple) else (width,) * len(names)
+    return _WIDTHS[kind]
 
 
 def message_size(kind: Kind, arms: int) -> int:
-    return HEADER_SIZE + sum(widths(kind)) * arms * 8
+    return HEADER_SIZE + _ROW[kind] * arms * 8
 
 
 def encode(kind: Kind, seq: int, sim_time_s: float, *arrays) -> bytes:
     """Encode one message; arrays are the kind's fields in order, each (K, width) or (width,)."""
     kind = Kind(kind)
-    names, ws = FIELDS[kind][0], widths(kind)
+    names, ws = FIELDS[kind][0], _WIDTHS[kind]
     if len(arrays) != len(names):
         raise CodecError(f"{kind.name} takes {len(names)} fields {names}, got {len(arrays)}")
     arms = np.size(arrays[0]) // ws[0]
@@ -186,16 +191,17 @@ def decode(buf, expected_kind: Kind | None = None, expected_arms: int | None = N
     if len(buf) != size:
         raise CodecError(f"{kind.name} with K = {arms} is {size} bytes, got {len(buf)}")
     body = np.frombuffer(buf, dtype="<f8", offset=HEADER_SIZE)
+    fields, at = {}, 0
+    for name, w in zip(FIELDS[kind][0], _WIDTHS[kind]):
+        fields[name] = body[at:at + arms * w].reshape(arms, w)
+        at += arms * w
     if not np.isfinite(body).all():
         if kind not in NAN_ROWS_ALLOWED:
             raise CodecError(f"{kind.name} holds NaN or inf")
         if np.isinf(body).any():
             raise CodecError(f"{kind.name} holds inf")
-    fields, at = {}, 0
-    for name, w in zip(FIELDS[kind][0], widths(kind)):
-        fields[name] = body[at:at + arms * w].reshape(arms, w)
-        at += arms * w
-        finite = np.isfinite(fields[name])
-        if (~finite.any(axis=-1) != ~finite.all(axis=-1)).any():
-            raise CodecError(f"{kind.name} holds a partly NaN row (a row is all NaN or all finite)")
+        for f in fields.values():
+            finite = np.isfinite(f)
+            if (~finite.any(axis=-1) != ~finite.all(axis=-1)).any():
+                raise CodecError(f"{kind.name} holds a partly NaN row (a row is all NaN or all finite)")
     return Message(kind, seq, sim_time_s, arms, fields)
