@@ -30,7 +30,7 @@ from shared.payload import select_postures
 from shared.workspace import in_workspace
 
 # Candidate turns about the arm's posture: the wrist joints, where a CoG shows most per radian.
-WRIST_TURNS_RAD = 0.5
+WRIST_TURNS_RAD = 0.8
 
 
 @dataclass(frozen=True)
