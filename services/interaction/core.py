@@ -41,6 +41,7 @@ from services.interaction.estimator import PayloadEstimator
 from services.interaction.friction import FrictionAwareRule, FrictionSettings
 from services.interaction.identify import Identification, IdentifySettings, identify_postures
 from shared.config import require
+from shared.models import inertial_terms
 from shared.payload import INERTIAL_TERM_KINDS
 from shared.ur5.params import DEFAULT_PAYLOAD_COG_M, JOINT_LIMIT_RAD, N_JOINTS
 from shared.workspace import clamp_to_workspace, in_workspace
@@ -231,6 +232,8 @@ class InteractionCore:
         self.friction: FrictionAwareRule | AdmittanceRule | None = None   # aware / admittance, once the robot is known
         self.robot = None                                   # the arm's RobotProfile, once known
         self.thresholds_per_posture = False                 # set_thresholds: they hold the friction band
+        self.model = None            # the torque model in use (use_model), and the payload predictor of the
+        self.payload_model = None    # inferred mode (or None: a fit in the model space)
         self.identification: Identification | None = None  # estimated mode: a payload identification running
         self.identify_result: dict | None = None            # what the last one did
 
@@ -410,13 +413,41 @@ class InteractionCore:
         """The posture the model is evaluated at this tick (cfg.predict_at)."""
         return np.asarray(q, float) if self.cfg.predict_at == "measured" or self.target is None else self.target
 
-    def use_model(self, error_nm=None, payload_range_kg=None) -> None:
-        """A new torque model is in use: its recorded error (6,) [Nm] or None, its payload range.
-        The estimator's rows and estimates were of the other model's a(q), B(q): forgotten."""
+    def use_model(self, model=None, payload_model=None, error_nm=None, payload_range_kg=None) -> None:
+        """A new torque model is in use (shared.models; predict and tick evaluate it), with the
+        payload predictor of the inferred mode (or None), its recorded error (6,) [Nm] or None, its
+        payload range. The estimator's rows and estimates were of the other model's a(q), B(q):
+        forgotten."""
+        self.model, self.payload_model = model, payload_model
         self.payload_range_kg = tuple(self.cfg.payload_range_kg or payload_range_kg or (0.0, 0.0))
         if self.online is not None:
             self.online.reset()
             self.online.set_model_error(error_nm)
+
+    def predict(self, q) -> np.ndarray:
+        """tau_hat (K, 6): the model in use at prediction_posture(q) and the payload in use (estimated
+        mode: each arm's mass and CoG; fixed: the model's own; else payload_kg). The model's
+        ValueError (a ModelCallError) when it cannot predict."""
+        return self._predict_at(self.prediction_posture(q), self.payload_kg)
+
+    def _predict_at(self, q, payload_kg) -> np.ndarray:
+        if self.online is not None:
+            return self.model.predict_torque(q, self.online.rows_in_use())
+        return self.model.predict_torque(q, None if self.cfg.payload_mode == "fixed" else payload_kg)
+
+    def _model_calls(self) -> tuple:
+        """(predict, estimate, terms) of the model in use, as tick takes them, for this payload mode."""
+        if self.cfg.payload_mode == "inferred":
+            pm = self.payload_model
+            estimate = None if pm is None else (lambda q, tau: float(pm.predict_payload(q[None], tau[None])[0]))
+            return self._predict_at, estimate, None
+        if self.online is not None:
+            return None, None, self.terms
+        return None, None, None
+
+    def terms(self, q):
+        """(a (N, 6), B (N, 6, 4)) of the model in use at q (N, 6): estimated mode."""
+        return inertial_terms(self.model, q)
 
     def payload_rows(self) -> np.ndarray:
         """(K, 4) the payload (mass, CoG) each arm's torque is to be predicted at, estimated mode."""
@@ -428,13 +459,16 @@ class InteractionCore:
 
         Inferred payload mode needs predict(q_p (N,6), p (N,)) -> tau (N,6) and estimate(q_p (6,),
         tau (6,)) -> payload kg (or None to fit in the model space with fit_payload_grid). Estimated
-        mode needs terms(q (N,6)) -> (a (N,6), B (N,6,4)) of the model (shared.models.inertial_terms)."""
+        mode needs terms(q (N,6)) -> (a (N,6), B (N,6,4)) of the model (shared.models.inertial_terms).
+        Given none of the three, those of the model in use (use_model) are taken."""
         q = np.asarray(q, float).reshape(self.arms, N_JOINTS)
         qd = np.asarray(qd, float).reshape(self.arms, N_JOINTS)
         tau_meas = np.asarray(tau_meas, float).reshape(self.arms, N_JOINTS)
         tau_hat = np.array(tau_hat, float).reshape(self.arms, N_JOINTS)
         if self.target is None:
             self.reset(q)
+        if predict is None and estimate is None and terms is None and self.model is not None:
+            predict, estimate, terms = self._model_calls()
         dt = float(np.clip(dt_s, 0.0, self.cfg.max_dt_s))
         error = tau_hat - tau_meas
         if self.identification is not None and terms is not None:

@@ -31,7 +31,7 @@ from services.interaction.modes import NO_PREDICTION, Arrival, Facts, Mode, Mode
 from services.interaction.sources import BackgroundTask, LocalSource, ModelSet, ServerSource, verified_file
 from shared import codec, models, ports
 from shared.codec import STATUS_EPOCH, Kind, braked
-from shared.models import ModelCallError, inertial_terms, recorded_torque_error_nm
+from shared.models import ModelCallError, recorded_torque_error_nm
 from shared.ports import INTERACTION
 from shared.service import Periodic, Service, parse, serve
 from shared.trust import TrustConfig, Verifier
@@ -212,7 +212,7 @@ class InteractionService(Service):
         self.model_version += 1
         self.counters["model_loads"] += 1
         if self.core is not None:
-            self.core.use_model(recorded_torque_error_nm(t), t.payload_range_kg)
+            self.core.use_model(t, offered.payload, recorded_torque_error_nm(t), t.payload_range_kg)
         self.log.info("model %s (%s) in use, version %d%s", offered.label, t.kind, self.model_version,
                       f", payload predictor {offered.payload.kind}" if offered.payload is not None else "")
         return True
@@ -230,12 +230,6 @@ class InteractionService(Service):
                 return f"band model {self.cfg.band_model}: {band_problem}"
         return problem
 
-    def _predict(self, q, payload_kg) -> np.ndarray:
-        m = self.models.torque
-        if self.estimated and self.core is not None:   # the estimator's payload in use, mass and CoG
-            return m.predict_torque(q, self.core.payload_rows())
-        return m.predict_torque(q, None if self.cfg.payload_mode == "fixed" else payload_kg)
-
     def _band_payload_kg(self):
         """The payload mass the band is evaluated at: the estimator's in use, the fixed model's own,
         or the declared / inferred one."""
@@ -244,9 +238,6 @@ class InteractionService(Service):
         if self.cfg.payload_mode == "fixed":
             return float(getattr(self.models.torque, "payload_kg", 0.0))
         return self.core.payload_kg
-
-    def _terms(self, q):
-        return inertial_terms(self.models.torque, q)
 
     # --- the payload estimate ----------------------------------------------------------------
     def _on_payload_query(self, query: zenoh.Query) -> None:
@@ -275,7 +266,7 @@ class InteractionService(Service):
         if self.modes.mode is not Mode.GUIDING:
             raise ValueError(f"not guiding now ({self.modes.mode.value}: {self.modes.reason})")
         settings = IdentifySettings(**request["settings"])
-        arms = self.core.start_identification(settings, self._terms, request["arms"])
+        arms = self.core.start_identification(settings, self.core.terms, request["arms"])
         self.log.info("identifying the payload of arms %s at %d postures", np.flatnonzero(arms).tolist(),
                       settings.postures)
         return {"started": True, "arms": np.flatnonzero(arms).tolist(), "postures": settings.postures}
@@ -309,12 +300,6 @@ class InteractionService(Service):
                 "payload_est_postures": r["postures"], "payload_est_confident": float(r["confident"]),
                 "payload_est_in_use": float(r["in_use"]), "payload_switches": r["switches"],
                 "payload_in_use_mass_kg": r["in_use_mass_kg"]}
-
-    def _estimate_fn(self):
-        pm = self.models.payload if self.models is not None else None
-        if pm is None:
-            return None
-        return lambda q, tau: float(pm.predict_payload(q[None], tau[None])[0])
 
     # --- holding -----------------------------------------------------------------------------
     @property
@@ -398,7 +383,8 @@ class InteractionService(Service):
         rng = self.models.torque.payload_range_kg if self.models is not None else None
         self.core = InteractionCore(self.cfg, arms, self.thresholds, rng)
         if self.models is not None:
-            self.core.use_model(recorded_torque_error_nm(self.models.torque), rng)
+            self.core.use_model(self.models.torque, self.models.payload, recorded_torque_error_nm(self.models.torque),
+                                rng)
         self.core.reset(q)
         if not self.core.workspace_ok.all():
             self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
@@ -417,16 +403,13 @@ class InteractionService(Service):
     def _predict_now(self, q) -> np.ndarray:
         """tau_hat at this state (ValueError: the model cannot predict); the band's thresholds."""
         core = self.core
-        tau_hat = self._predict(core.prediction_posture(q), core.payload_kg)
+        tau_hat = core.predict(q)
         if self.band is not None:
             core.set_thresholds(self.band.predict_band(q, self._band_payload_kg()) + self.band_margin)
         return tau_hat
 
     def _guide(self, msg: codec.Message, tau_hat, dt_s: float):
-        inferred = self.cfg.payload_mode == "inferred"
-        r = self.core.tick(msg["q"], msg["qd"], msg["tau"], tau_hat, dt_s, predict=self._predict if inferred else None,
-                           estimate=self._estimate_fn() if inferred else None,
-                           terms=self._terms if self.estimated else None)
+        r = self.core.tick(msg["q"], msg["qd"], msg["tau"], tau_hat, dt_s)   # with the model in use
         if r.changed:
             self.pub_target.put(codec.encode(Kind.TARGET, msg.seq, msg.sim_time_s, r.target))
             self.counters["target_updates"] += 1
