@@ -44,7 +44,7 @@ class ModelServerError(RuntimeError):
 def _get_one(session: zenoh.Session, port: ports.Port, payload=None, model: str = "", timeout_s: float = 5.0):
     """The first reply to a query of one of the model server's ports (``?model=`` when given)."""
     params = {"model": model} if model else None
-    selector = port.at().key + (f"?model={model}" if model else "")
+    selector = ports.selector_of(port.at(), params)
     for reply in ports.query(session, port.at(), payload, params, timeout=timeout_s):
         if reply.ok is None:
             raise ModelServerError(f"{selector}: {reply.err.payload.to_bytes().decode(errors='replace')}")

@@ -361,11 +361,16 @@ def answer(query: zenoh.Query, port: Port, compute, rejections, what: str, error
         query.drop()
 
 
+def selector_of(bound: Bound, params: dict | None = None) -> str:
+    """The port's key with ``?k=v&...`` of params (none: the key)."""
+    return bound.key + ("?" + "&".join(f"{k}={v}" for k, v in params.items()) if params else "")
+
+
 def query(session: zenoh.Session, bound: Bound, payload=None, params: dict | None = None, **kw):
     """session.get on the port's key (``?k=v&...`` from params), the payload with its kind's
     encoding; kw: Zenoh's get options (target, consolidation, timeout). Returns the replies."""
     p = _expect(bound, QUERY)
-    selector = bound.key + ("?" + "&".join(f"{k}={v}" for k, v in params.items()) if params else "")
+    selector = selector_of(bound, params)
     if payload is not None:
         kw.update(payload=payload, **_given(encoding=encoding_of(p.kind)))
     return session.get(selector, **kw)

@@ -160,8 +160,7 @@ class Service:
     """Base of every service object (see the module docstring).
 
     alive_key, stats_key and the key of inbox() and receive(): a port of shared/ports.py bound to
-    its key (``PID["stats"].at(sid)``), declared with the port's options; or a plain key string
-    (declared with Zenoh's defaults), for mains not yet declared through shared/ports.py."""
+    its key (``PID["stats"].at(sid)``), declared with the port's options."""
 
     #: name in the stats message and the logs
     name = "service"

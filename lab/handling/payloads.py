@@ -108,7 +108,7 @@ def identification(g: GuidedArms, payloads, max_s: float = 200.0) -> dict:
     postures) on every arm, the payload in use before (what the rests absorbed) and after."""
     before = _payload_errors(g, payloads, "absorbed")
     q_start, updates = g.sim.measured_q().copy(), g.target_updates.copy()
-    g.core.start_identification(IdentifySettings(), lambda x: inertial_terms(g.model, x))
+    g.core.start_identification(IdentifySettings(), terms=lambda x: inertial_terms(g.model, x))
     ticks = 0
     while g.core.identifying and ticks * g.period < max_s:
         g.tick()

@@ -234,6 +234,7 @@ class InteractionCore:
         self.thresholds_per_posture = False                 # set_thresholds: they hold the friction band
         self.model = None            # the torque model in use (use_model), and the payload predictor of the
         self.payload_model = None    # inferred mode (or None: a fit in the model space)
+        self._calls = (None, None, None)   # (predict, estimate, terms) of the model in use, for tick
         self.identification: Identification | None = None  # estimated mode: a payload identification running
         self.identify_result: dict | None = None            # what the last one did
 
@@ -322,10 +323,12 @@ class InteractionCore:
     def identifying(self) -> bool:
         return self.identification is not None
 
-    def start_identification(self, settings: IdentifySettings, terms, arms=None) -> np.ndarray:
+    def start_identification(self, settings: IdentifySettings, arms=None, terms=None) -> np.ndarray:
         """Identify the payload of arms (indices; None: all) by two-sided rests from the current
-        target (identify.py); the arms outside the workspace are left out. Returns the arms taken
-        (K,) bool; ValueError when none can be (or not in payload mode estimated)."""
+        target (identify.py); the arms outside the workspace are left out. terms: the model's
+        (a, B), by default the model in use's. Returns the arms taken (K,) bool; ValueError when
+        none can be (or not in payload mode estimated)."""
+        terms = terms or self.terms
         if self.online is None or self.target is None:
             raise ValueError("payload identification needs payload mode estimated and a posture")
         mask = self.workspace_ok.copy()
@@ -419,6 +422,7 @@ class InteractionCore:
         payload range. The estimator's rows and estimates were of the other model's a(q), B(q):
         forgotten."""
         self.model, self.payload_model = model, payload_model
+        self._calls = self._model_calls()           # what tick evaluates the model with
         self.payload_range_kg = tuple(self.cfg.payload_range_kg or payload_range_kg or (0.0, 0.0))
         if self.online is not None:
             self.online.reset()
@@ -468,7 +472,7 @@ class InteractionCore:
         if self.target is None:
             self.reset(q)
         if predict is None and estimate is None and terms is None and self.model is not None:
-            predict, estimate, terms = self._model_calls()
+            predict, estimate, terms = self._calls
         dt = float(np.clip(dt_s, 0.0, self.cfg.max_dt_s))
         error = tau_hat - tau_meas
         if self.identification is not None and terms is not None:

@@ -123,6 +123,7 @@ class Identification:
         self.segments = self._plan()
         self.i, self.t_s = 0, 0.0
         self.start_target = self.q_start.copy()
+        self.ramp_s = self._ramp_s()
         self.sides = np.zeros((self.k, self.n, 2, 12))   # per arm, posture, side: mean q (6), mean tau (6)
         self.settled = np.ones((self.k, self.n), bool)
         self._rest_reset()
@@ -151,26 +152,34 @@ class Identification:
         """The target of every arm now (K, 6)."""
         if self.done:
             return self.q_start.copy()
-        kind, _, _, goal, speed = self.segments[self.i]
+        kind, _, _, goal, _ = self.segments[self.i]
         if kind != "ramp":
             return goal.copy()
-        dist = np.abs(goal - self.start_target)[self.arms].max(initial=0.0)
-        f = 1.0 if dist == 0 else min(1.0, self.t_s * speed / dist)
+        f = 1.0 if self.ramp_s == 0 else min(1.0, self.t_s / self.ramp_s)
         return self.start_target + f * (goal - self.start_target)
+
+    def _ramp_s(self) -> float:
+        """How long the current segment's ramp lasts: its longest joint move of an identified arm at
+        the segment's speed (0 for a rest)."""
+        kind, _, _, goal, speed = self.segments[self.i]
+        if kind != "ramp":
+            return 0.0
+        return float(np.abs(goal - self.start_target)[self.arms].max(initial=0.0)) / speed
+
+    def _track_still(self, qd, dt_s) -> None:
+        self.still_s = np.where(np.abs(qd).max(axis=1) < self.s.rest_qd_radps, self.still_s + dt_s, 0.0)
 
     def step(self, q, qd, tau, dt_s: float) -> np.ndarray:
         """Advance by dt_s with the measured q, qd, tau (K, 6); the target for the next tick (K, 6)."""
         if self.done:
             return self.q_start.copy()
-        kind, i, side, goal, speed = self.segments[self.i]
+        kind, i, side, goal, _ = self.segments[self.i]
         self.t_s += dt_s
         if kind == "ramp":
-            dist = np.abs(goal - self.start_target)[self.arms].max(initial=0.0)
-            if self.t_s * speed >= dist:
+            if self.t_s >= self.ramp_s:
                 self._next(goal)
         elif kind == "settle":
-            still = np.abs(qd).max(axis=1) < self.s.rest_qd_radps
-            self.still_s = np.where(still, self.still_s + dt_s, 0.0)
+            self._track_still(qd, dt_s)
             if ((self.still_s >= self.s.rest_s) | ~self.arms).all() or self.t_s >= self.s.settle_max_s:
                 self._next(goal)
         elif self._rest(q, qd, tau, dt_s, i, side):
@@ -180,8 +189,7 @@ class Identification:
     def _rest(self, q, qd, tau, dt_s, i, side) -> bool:
         """One tick of a rest segment; True once every identified arm has averaged average_s."""
         s = self.s
-        still = np.abs(qd).max(axis=1) < s.rest_qd_radps
-        self.still_s = np.where(still, self.still_s + dt_s, 0.0)
+        self._track_still(qd, dt_s)
         late = self.t_s >= s.settle_max_s
         take = self.arms & ((self.still_s >= s.rest_s) | late) & (self.avg_n * dt_s < s.average_s)
         self.avg_n[take] += 1
@@ -200,6 +208,7 @@ class Identification:
         self.i += 1
         self.t_s = 0.0
         self.done = self.i >= len(self.segments)
+        self.ramp_s = 0.0 if self.done else self._ramp_s()
 
     def rows(self, k: int) -> list[tuple]:
         """Arm k's rows: (q (6,), tau (6,) the mean of the two sides, band (6,) half their difference,

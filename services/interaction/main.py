@@ -266,7 +266,7 @@ class InteractionService(Service):
         if self.modes.mode is not Mode.GUIDING:
             raise ValueError(f"not guiding now ({self.modes.mode.value}: {self.modes.reason})")
         settings = IdentifySettings(**request["settings"])
-        arms = self.core.start_identification(settings, self.core.terms, request["arms"])
+        arms = self.core.start_identification(settings, request["arms"])
         self.log.info("identifying the payload of arms %s at %d postures", np.flatnonzero(arms).tolist(),
                       settings.postures)
         return {"started": True, "arms": np.flatnonzero(arms).tolist(), "postures": settings.postures}
@@ -366,7 +366,7 @@ class InteractionService(Service):
         q, epochs = msg["q"], msg["status"][:, STATUS_EPOCH]
         a = self.tracker.arrive(now, msg.sim_time_s, epochs)
         if a.first:
-            self._make_core(msg.arms, q)
+            self._make_core(msg.arms)
         if a.new_simulator:
             self._use_sim_robot(None)
             self._robot_wanted = True
@@ -377,18 +377,17 @@ class InteractionService(Service):
         if a.first or a.teleported or a.recovered or braked_now:
             self.core.reset(q)
             self.modes.settle(now)
+        if a.first and not self.core.workspace_ok.all():
+            self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
+                             np.flatnonzero(~self.core.workspace_ok).tolist())
         return a
 
-    def _make_core(self, arms: int, q) -> None:
+    def _make_core(self, arms: int) -> None:
         rng = self.models.torque.payload_range_kg if self.models is not None else None
         self.core = InteractionCore(self.cfg, arms, self.thresholds, rng)
         if self.models is not None:
             self.core.use_model(self.models.torque, self.models.payload, recorded_torque_error_nm(self.models.torque),
                                 rng)
-        self.core.reset(q)
-        if not self.core.workspace_ok.all():
-            self.log.warning("arms %s start outside the Table I workspace: they are held, not guided",
-                             np.flatnonzero(~self.core.workspace_ok).tolist())
 
     def _take_robot_profile(self) -> None:
         if self.core.robot is not None or self.sim_robot is None:

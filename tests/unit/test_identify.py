@@ -97,7 +97,7 @@ def test_identification_finds_an_unannounced_payload_on_the_simulated_arm(profil
     arms.sim.set_payload(truth)
     arms.run(4.0)
     q_start = arms.sim.measured_q().copy()
-    started = arms.core.start_identification(IdentifySettings(), lambda x: inertial_terms(model, x))
+    started = arms.core.start_identification(IdentifySettings(), terms=lambda x: inertial_terms(model, x))
     assert started.all() and arms.core.identifying
     for _ in range(60_000):
         if not arms.core.identifying:
