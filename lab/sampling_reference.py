@@ -16,7 +16,8 @@ import numpy as np
 
 from services.collector.core import CollectorConfig, plan, settle_rule
 from services.pid.core import PidConfig, PidCore
-from services.sim.core import SimConfig, Simulator
+from services.sim.core import SimConfig
+from services.sim.parts import simulator
 from services.sim.sampling import Assignment, Episodes, start_due
 from shared.codec import STATUS_PAYLOAD
 
@@ -24,24 +25,26 @@ TOKEN = 1
 
 
 def sample_in_process(cfg: CollectorConfig, sim_cfg: SimConfig = SimConfig(), arms: int = 64,
-                      pid_cfg: PidConfig | None = None, ids=None) -> tuple[dict, float]:
+                      pid_cfg: PidConfig | None = None, ids=None, timing: dict | None = None) -> tuple[dict, float]:
     """(rows, wall s of the loop, models built): rows maps posture id -> dict(q, tau, tau_static,
     settle_ticks, settled, payload, approach) for every posture of cfg's plan (or the ids given),
-    sampled by `arms` arms of one simulator."""
+    sampled by `arms` arms of one simulator (in models of SimConfig.arms_per_model arms, as the
+    simulator service holds them)."""
     q_plan, pay_plan, approach = plan(cfg)
     todo = list(range(len(q_plan)) if ids is None else ids)
-    return sample_assignments(q_plan, pay_plan, approach, settle_rule(cfg), sim_cfg, arms, pid_cfg, todo)
+    return sample_assignments(q_plan, pay_plan, approach, settle_rule(cfg), sim_cfg, arms, pid_cfg, todo, timing)
 
 
 def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig = SimConfig(), arms: int = 64,
-                       pid_cfg: PidConfig | None = None, ids=None) -> tuple[dict, float]:
+                       pid_cfg: PidConfig | None = None, ids=None, timing: dict | None = None) -> tuple[dict, float]:
     """As sample_in_process, for explicit rows: posture id i is (q_rows[i], payload_rows[i],
-    approach[i]) under the settle rule (shared.sampling.SettleRule); its id is also its noise key."""
+    approach[i]) under the settle rule (shared.sampling.SettleRule); its id is also its noise key.
+    timing, when given, gets the loop's wall_s and cpu_s (the models built before are not in them)."""
     sim_cfg = replace(sim_cfg, arms=arms, clock_mode="lockstep")
     pid_cfg = pid_cfg or PidConfig(profile=sim_cfg.profile)
     q_plan, pay_plan = np.asarray(q_rows, float), np.asarray(payload_rows, float)
     todo = list(range(len(q_plan)) if ids is None else ids)
-    sim, pid = Simulator(sim_cfg), PidCore(pid_cfg, arms)
+    sim, pid = simulator(sim_cfg), PidCore(pid_cfg, arms)
     ep = Episodes(arms, sim_cfg.control_period_s, sim_cfg.sampling_queue_depth, friction=sim_cfg.robot.has_friction)
     ep.set_job(TOKEN, rule)
     period = sim_cfg.control_period_s
@@ -58,7 +61,7 @@ def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig 
     epochs = sim.teleport_epoch.copy()
     tau_meas = sim.measured_tau()   # the state of tick 0, as the service publishes it
     tau = pid.on_state(sim.measured_q(), sim.qd.copy(), np.zeros(arms, bool), 0.0, sim.status()[:, STATUS_PAYLOAD])
-    t0 = time.perf_counter()        # the loop only (the models are built)
+    t0, c0 = time.perf_counter(), time.process_time()      # the loop only (the models are built)
     while len(rows) < len(todo):
         sim.step(tau)
         tau_meas = sim.measured_tau()
@@ -77,4 +80,7 @@ def sample_assignments(q_rows, payload_rows, approach, rule, sim_cfg: SimConfig 
                                                     settle_ticks=int(fin.ticks[j]), settled=bool(fin.settled[j]),
                                                     payload=fin.payload[j], approach=int(fin.approach[j]), band=fin.band[j])
         refill()
-    return rows, time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    if timing is not None:
+        timing.update(wall_s=wall, cpu_s=time.process_time() - c0)
+    return rows, wall

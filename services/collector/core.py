@@ -193,6 +193,26 @@ def sample_matches_plan(pid_f: float, q, payload, approach: float, band, settled
                 and approach == approach_plan[pid] and band_ok(band, sides))
 
 
+ASSIGN_CHUNK_DIVISOR = 8
+
+
+def assignments_due(held: int, arms: int, capacity: int, pending: int, samplers: int, running: bool) -> int:
+    """How many postures to hand a sampler now that holds `held` of at most `capacity` (arms that
+    run them + its queue), with `pending` left for `samplers` samplers. Two rounds: running (up to
+    its arms), then queued (up to its capacity); each time at most an even share of what is left, so
+    a small dataset is split between the samplers instead of held by the first one's arms and queue.
+    In chunks of an eighth of the capacity, the last of the work as it comes: each message carries
+    many postures, and a sampler that holds up to twice its arms does not run dry meanwhile."""
+    arms = arms if 0 < arms <= capacity else capacity
+    share = -(-pending // max(samplers, 1))
+    room = (arms if running else capacity) - held           # what the sampler can take
+    want = min(share, pending) if running else min(max(held, arms) + share - held, pending)
+    free = min(room, want)
+    if free <= 0 or (room < want and free < max(1, capacity // ASSIGN_CHUNK_DIVISOR)):
+        return 0                     # only room for a small chunk: wait until there is room for more
+    return free
+
+
 class WorkQueue:
     """Posture ids to hand out. An id is pending, out (assigned to samplers: at least one), or done.
 

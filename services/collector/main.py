@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import zenoh
 
-from services.collector.core import CollectorConfig, WorkQueue, plan, sample_matches_plan, settle_rule
+from services.collector.core import (CollectorConfig, WorkQueue, assignments_due, plan, sample_matches_plan,
+                                     settle_rule)
 from shared import codec, keys, ports
 from shared.codec import CodecError, Kind
 from shared.ports import COLLECTOR
@@ -262,23 +263,33 @@ class Collector(Service):
     # --- work ---------------------------------------------------------------------------------
     def feed(self) -> None:
         """Fill every sampler up to its capacity (once min_samplers have joined: from then on, work
-        goes out whoever is left)."""
+        goes out whoever is left): first up to its arms, then its queue, each time no more than an
+        even share of what is left (a small dataset is split between the samplers, not held by the
+        first one's arms and queue while another's arms are idle)."""
         if not self._working:
             if len(self.samplers) < self.cfg.min_samplers:
                 return
             self._working = True
         now = time.monotonic()
-        for smp in self.samplers.values():
-            ids = []
-            while self.work.held(smp.sid) < smp.capacity and (pid := self.work.take(smp.sid, now)) is not None:
-                ids.append(pid)
+        out: dict[str, list[int]] = {}
+        for running in (True, False):
+            pending = len(self.work.pending)
+            for smp in self.samplers.values():
+                n = assignments_due(self.work.held(smp.sid), smp.arms, smp.capacity, pending, len(self.samplers),
+                                    running)
+                ids = out.setdefault(smp.sid, [])
+                for _ in range(n):
+                    if (pid := self.work.take(smp.sid, now)) is None:
+                        break
+                    ids.append(pid)
+        for sid, ids in out.items():
             if not ids:
                 continue
             ids = np.array(ids)
             meta = np.zeros((len(ids), 6))
             meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = ids, self.token
             meta[:, codec.META_APPROACH] = self.approach_plan[ids]
-            smp.pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], self.payload_plan[ids], meta))
+            self.samplers[sid].pub.put(codec.encode(Kind.ASSIGN, 0, 0.0, self.q_plan[ids], self.payload_plan[ids], meta))
 
     def on_samples(self, sid: str, message: tuple[bytes, bytes | None]) -> None:
         smp = self.samplers.get(sid)

@@ -78,12 +78,14 @@ class SimConfig:
                                              metadata={"help": "initial payload CoG x,y,z in the flange frame"})
     initial_q_rad: tuple[float, ...] = field(default=tuple(Q_UPRIGHT), metadata={"help": "initial posture"})
     lockstep_timeout_s: float = field(default=1.0, metadata={"help": "lockstep: republish state if no torque by then"})
+    idle_wait_s: float = field(default=0.001, metadata={"help": "lockstep: a sampler with a job but no posture left to sample waits this long for an assignment before each tick (idle ticks leave the CPU to the machine's other stacks; 0: never waits)"})
     command_timeout_s: float = field(default=0.1, metadata={"help": "realtime: no torque for this long -> hold alarm"})
     command_wait_s: float = field(default=0.05, metadata={"help": "realtime: a tick waits this long past its deadline for the command of its own state before it holds the last one (0: never waits)"})
     stats_period_s: float = field(default=1.0, metadata={"help": "period of the stats message"})
     overload_factor: float = field(default=0.95, metadata={"help": "realtime mode: below this real-time factor over a stats period the stack is overloaded (reported, logged)"})
     realtime_nice: int = field(default=-10, metadata={"help": "realtime mode: nice increment of the process (0: leave)"})
     scenario: str = field(default="", metadata={"help": f"unmodelled attachment on every arm: {', '.join(SCENARIOS) or 'none yet'}"})
+    arms_per_model: int = field(default=256, metadata={"help": "the arms are split into MuJoCo models of at most this many, stepped one after the other (bit-identical to one model; a model's compile time grows with the square of its arms)"})
     sampling_queue_depth: int = field(default=0, metadata={"help": "lockstep sampling: assignments queued beyond one per arm (0: as many as arms)"})
     static_query_max_postures: int = field(default=1024, metadata={"help": "static-torque query: most postures answered per query"})
     static_query_queue: int = field(default=8, metadata={"help": "static-torque queries waiting at most (more get an error reply)"})
@@ -105,11 +107,13 @@ class SimConfig:
         require(0 < self.overload_factor <= 1, f"overload_factor must be in (0, 1], got {self.overload_factor}")
         require(self.scenario == "" or self.scenario in SCENARIOS,
                 f"scenario must be one of {sorted(SCENARIOS)} (or empty), got {self.scenario!r}")
+        require(0 <= self.idle_wait_s <= 1, f"idle_wait_s must be in [0, 1], got {self.idle_wait_s}")
         require(self.lockstep_timeout_s > 0 and self.command_timeout_s > 0 and self.stats_period_s > 0,
                 "timeouts and stats_period_s must be > 0")
         require(0 <= self.command_wait_s < self.command_timeout_s,
                 f"command_wait_s must be in [0, command_timeout_s), got {self.command_wait_s}")
         require(self.sampling_queue_depth >= 0, "sampling_queue_depth must be >= 0")
+        require(1 <= self.arms_per_model <= 4096, f"arms_per_model must be in 1..4096, got {self.arms_per_model}")
         require(1 <= self.static_query_max_postures <= 4096 and 1 <= self.static_query_queue <= 1024,
                 "static_query_max_postures must be in 1..4096 and static_query_queue in 1..1024")
 
@@ -117,6 +121,10 @@ class SimConfig:
     def robot(self) -> RobotProfile:
         """The robot profile this simulator runs (the named profile with the overrides)."""
         return self._robot
+
+    def parts(self) -> int:
+        """How many MuJoCo models hold the arms (services/sim/parts.py)."""
+        return -(-self.arms // self.arms_per_model)
 
     @property
     def substeps(self) -> int:
@@ -141,9 +149,13 @@ def build_model(cfg: SimConfig, arms: int | None = None) -> mujoco.MjModel:
 
 
 class Simulator:
-    """K arms stepped together. Arrays are (K, 6) float64; rows are arms."""
+    """K arms stepped together in one model (whatever cfg.arms_per_model says: services/sim/parts.py
+    splits). Arrays are (K, 6) float64; rows are arms.
 
-    def __init__(self, cfg: SimConfig):
+    first_arm: the global index of arm 0 when this model holds a part of a larger set of arms: it
+    keys the arms' sensor noise outside sampling episodes."""
+
+    def __init__(self, cfg: SimConfig, first_arm: int = 0):
         self.cfg = cfg
         self.attachment = attachment_for(cfg.scenario)
         self._has_forces = type(self.attachment).joint_forces is not Attachment.joint_forces
@@ -157,7 +169,7 @@ class Simulator:
                                       for i in range(k)])
         # Sensor noise streams, one per arm: (key, count). Outside sampling episodes an arm's key is
         # -(arm + 1); an episode makes it its posture id, counted from its start (see keyed_normal).
-        self.noise_key = -(np.arange(k, dtype=np.int64) + 1)
+        self.noise_key = -(np.arange(first_arm, first_arm + k, dtype=np.int64) + 1)
         self.noise_count = np.zeros(k, dtype=np.int64)
         self.tick = 0
         self.teleport_epoch = np.zeros(k)
@@ -185,6 +197,9 @@ class Simulator:
         self._fifo = np.zeros((max(self._latency, 1), k, N_JOINTS))
         self._fifo_at = 0
         self._nominal_static = None     # the plain arm's static torque (entry hold), built on first use
+
+    def close(self) -> None:
+        """Nothing to end (the same call as a parted simulator's)."""
 
     def _init_friction(self, r: RobotProfile, k: int) -> None:
         """Friction (per joint, broadcast over arms) and the work arrays of _apply_friction."""

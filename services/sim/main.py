@@ -32,7 +32,8 @@ import time
 import numpy as np
 import zenoh
 
-from services.sim.core import SimConfig, Simulator
+from services.sim.core import SimConfig
+from services.sim.parts import simulator
 from services.sim.sampler_ports import SamplerPorts
 from services.sim.static_query import StaticWorker
 from shared import codec, ports
@@ -54,7 +55,7 @@ class SimService(Service):
     def __init__(self, session: zenoh.Session, cfg: SimConfig, log: logging.Logger):
         sid = cfg.sampler_id
         super().__init__(session, cfg, log, SIM["alive"].at(sid), SIM["stats"].at(sid), cfg.stats_period_s)
-        self.sim = Simulator(cfg)
+        self.sim = simulator(cfg)
         self.robot_json = json.dumps(cfg.robot_description(), sort_keys=True).encode()
         self.counters.update(stale_torque=0, late_commands=0, waited_commands=0, missed_deadlines=0, brake_events=0,
                              teleports=0, payload_changes=0, wrench_changes=0, static_queries=0, republished=0,
@@ -92,6 +93,12 @@ class SimService(Service):
         self.static = StaticWorker(self.sim.make_static(), self.cfg, self.rejections, self.counters, self.log)
         self.declare(ports.queryable(session, SIM["static_torque"].at(sid), self.static.submit))
         self.declare(ports.queryable(session, SIM["robot"].at(sid), self._on_robot))
+
+    def close(self) -> None:
+        try:
+            super().close()
+        finally:
+            self.sim.close()
 
     def announce(self) -> None:
         super().announce()
@@ -156,11 +163,15 @@ class SimService(Service):
         """Commands that came since the last tick take effect now, at this tick boundary; one whose
         header seq names a later tick waits for it (at most COMMAND_HORIZON_TICKS ahead)."""
         k = self.sim.arms
+        # A sampler out of work yields the CPU until its next assignment (or idle_wait_s): the
+        # tick after it is the same whenever it comes (lockstep).
+        wait_s = self.cfg.idle_wait_s if self.sampler is not None and self.sampler.out_of_work else 0.0
         while True:
             try:
-                port, item = self.commands.get_nowait()
+                port, item = self.commands.get(timeout=wait_s) if wait_s else self.commands.get_nowait()
             except queue.Empty:
                 break
+            wait_s = 0.0
             try:
                 if port == "job":
                     self.sampler.answer_job(item, self.seq)
@@ -251,7 +262,7 @@ class SimService(Service):
                 self.apply_commands()
                 self.publish_state(tau_meas)
                 self.sim.prepare()  # overlaps the physics with the round trip to the PID
-                self.sampler.observe(self._q_meas, tau_meas)
+                self.sampler.observe(self._q_meas, tau_meas, self.seq)
             self.publish_stats_if_due()
 
     def run_realtime(self, stop) -> None:

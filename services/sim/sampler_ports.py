@@ -30,6 +30,7 @@ from shared.limits import payload_problem, rows_in_joint_limits
 from shared.ports import SIM
 from shared.sampling import SettleRule
 
+SAMPLES_WAIT_TICKS = 25     # a finished sample waits at most this long to go out with others (50 ms at 500 Hz)
 
 
 def parse_job(raw: bytes | None) -> tuple[int, SettleRule, bytes | None]:
@@ -68,6 +69,9 @@ class SamplerPorts:
                             lambda s: commands.put(("collector", s.kind == zenoh.SampleKind.PUT))))
         self.samples_seq = 0
         self.samples_key: bytes | None = None   # the job's key: SAMPLES carry its HMAC (shared.codec)
+        self._finished: list = []                # episodes' Finished not yet published (publish_due)
+        self._finished_rows, self._finished_since = 0, 0
+        self._batch_rows = max(1, cfg.arms // 8)
 
     def announce(self) -> None:
         self.declare(ports.token(self.session, SIM["sampler_alive"].at(self.cfg.sampler_id)))
@@ -76,6 +80,10 @@ class SamplerPorts:
     def busy(self) -> np.ndarray:
         """Per arm: in a sampling episode (commands must not change that arm's sample)."""
         return self.episodes.busy
+
+    @property
+    def out_of_work(self) -> bool:
+        return self.episodes.out_of_work
 
     # --- the loop's thread: commands at a tick boundary --------------------------------------------
     def answer_job(self, query: zenoh.Query, tick: int) -> None:
@@ -86,6 +94,7 @@ class SamplerPorts:
     def _take_job(self, query: zenoh.Query, tick: int) -> dict:
         token, rule, self.samples_key = parse_job(query.payload.to_bytes() if query.payload is not None else None)
         if self.episodes.set_job(token, rule):
+            self.drop_finished()
             self.counters["jobs"] += 1
             self.log.info("sampling job %d at tick %d: %s", token, tick, rule)
         return {"token": token, "arms": self.sim.arms, "capacity": self.episodes.capacity,
@@ -117,6 +126,7 @@ class SamplerPorts:
         """The collector's liveliness: gone, every assigned posture is dropped and the job with it."""
         if not alive:
             n = self.episodes.abort()
+            self.drop_finished()
             self.episodes.token = 0
             self.samples_key = None
             self.counters["aborted"] += n
@@ -127,19 +137,38 @@ class SamplerPorts:
         """At a tick boundary, before its state is published: start the assignments due on idle arms."""
         start_due(self.sim, self.episodes)
 
-    def observe(self, q_meas: np.ndarray, tau_meas: np.ndarray) -> None:
+    def observe(self, q_meas: np.ndarray, tau_meas: np.ndarray, tick: int) -> None:
         """After the boundary's state (encoders' q_meas, measured tau_meas) is published (the PID is
-        computing): observe it, and publish the samples that end with it."""
+        computing): observe it; the samples that end with it go out with others (publish_due)."""
         fin = self.episodes.observe(q_meas, self.sim.qd, tau_meas, self.sim.applied_tau)
         if len(fin):
-            static = self.sim.static_torque(fin.q, fin.payload)
-            meta = np.zeros((len(fin), 6))
-            meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = fin.posture_id, fin.token
-            meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = fin.ticks, fin.settled
-            meta[:, codec.META_APPROACH] = fin.approach
-            self.samples_seq += 1
-            raw = codec.encode(Kind.SAMPLES, self.samples_seq, self.sim.sim_time_s, fin.q, fin.tau, static,
-                               fin.payload, meta, fin.band)
-            key = self.samples_key
-            self.pub_samples.put(raw, attachment=None if key is None else codec.samples_mac(key, raw))
-            self.counters["samples"] += len(fin)
+            if not self._finished:
+                self._finished_since = tick
+            self._finished.append(fin)
+            self._finished_rows += len(fin)
+        self.publish_due(tick)
+
+    def publish_due(self, tick: int) -> None:
+        """Publish the finished samples as one SAMPLES message once there are an eighth of the arms'
+        worth, or the oldest has waited SAMPLES_WAIT_TICKS, or nothing is left to sample: fewer,
+        larger messages (each costs both ends a fixed time) at a bounded delay."""
+        if not self._finished_rows or (self._finished_rows < self._batch_rows and not self.episodes.out_of_work
+                                       and tick - self._finished_since < SAMPLES_WAIT_TICKS):
+            return
+        parts, self._finished, self._finished_rows = self._finished, [], 0
+        join = lambda name: np.concatenate([getattr(f, name) for f in parts])   # noqa: E731
+        q, tau, payload, band = join("q"), join("tau"), join("payload"), join("band")
+        static = self.sim.static_torque(q, payload)
+        meta = np.zeros((len(q), 6))
+        meta[:, codec.META_POSTURE_ID], meta[:, codec.META_TOKEN] = join("posture_id"), join("token")
+        meta[:, codec.META_SETTLE_TICKS], meta[:, codec.META_SETTLED] = join("ticks"), join("settled")
+        meta[:, codec.META_APPROACH] = join("approach")
+        self.samples_seq += 1
+        raw = codec.encode(Kind.SAMPLES, self.samples_seq, self.sim.sim_time_s, q, tau, static, payload, meta, band)
+        key = self.samples_key
+        self.pub_samples.put(raw, attachment=None if key is None else codec.samples_mac(key, raw))
+        self.counters["samples"] += len(q)
+
+    def drop_finished(self) -> None:
+        """Finished samples not yet published are of a job that ended: dropped."""
+        self._finished, self._finished_rows = [], 0

@@ -150,6 +150,11 @@ class Episodes:
         self.posture_id[:] = -1
         return n
 
+    @property
+    def out_of_work(self) -> bool:
+        """A job in hand and nothing of it left here: no episode running, none queued."""
+        return self.token != 0 and not self.pending and not self.again and not self.busy.any()
+
     def free_slots(self) -> int:
         return self.capacity - len(self.pending) - int(self.busy.sum())
 

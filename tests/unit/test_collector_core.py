@@ -163,3 +163,20 @@ def test_a_settled_sample_off_its_posture_is_refused_an_unsettled_one_is_kept():
     assert not ok(pid=1.5) and not ok(pid=2.0) and not ok(pid=-1.0) and not ok(pid=np.nan)
     assert not ok(payload=(7.0, 0.0, 0.0, 0.05)) and not ok(approach=0.0)
     assert not ok(band=np.zeros(6)) and ok(band=np.zeros(6), sides=2) and not ok(band=one, sides=2)
+
+
+def test_assignments_fill_arms_then_queues_in_even_shares_and_chunks():
+    from services.collector.core import assignments_due
+    # A big dataset: each of two samplers (512 arms, capacity 1024) gets its arms, then its queue.
+    assert assignments_due(0, 512, 1024, 15625, 2, running=True) == 512
+    assert assignments_due(512, 512, 1024, 15000, 2, running=False) == 512
+    # A small one is split: 729 postures, two samplers -> 365 each (not 512 and 217).
+    assert assignments_due(0, 512, 1024, 729, 2, running=True) == 365
+    assert assignments_due(0, 512, 1024, 364, 2, running=True) == 182
+    assert assignments_due(365, 512, 1024, 0, 2, running=False) == 0
+    # Refills come in chunks of an eighth of the capacity, except the last of the work.
+    assert assignments_due(1000, 512, 1024, 5000, 2, running=False) == 0          # 24 free < 128
+    assert assignments_due(896, 512, 1024, 5000, 2, running=False) == 128
+    assert assignments_due(1000, 512, 1024, 10, 2, running=False) == 5            # the last postures, shared
+    # A sampler that gave no arm count is filled to its capacity.
+    assert assignments_due(0, 0, 8, 100, 1, running=True) == 8
