@@ -1,12 +1,13 @@
 """Foundation benchmarks B1 (lockstep throughput) and B2 (real-time 500 Hz), see docs/benchmarks.md.
 
-    python -m benchmarks.bench_foundation            # both, B2 for 60 s
-    python -m benchmarks.bench_foundation --b1 --arms 1 64
+    python -m benchmarks.bench_foundation            # both, B2 for 60 s; B1 at the deploy layout
+    python -m benchmarks.bench_foundation --b1 --arms 64 512 --stacks 1 2
     python -m benchmarks.bench_foundation --b2 --seconds 60
     python -m benchmarks.bench_foundation --profiles ideal ur5   # each profile, and ur5 / ideal
 
-B1: robot-steps/s of separate sim and PID processes over Zenoh (lockstep) against the same PID core
-and physics stepped in one process without Zenoh, in the same run; prints the ratio.
+B1: robot-steps/s of N stacks of separate sim and PID processes over Zenoh (lockstep, all at once)
+against the same PID core and physics (N x K arms) stepped in one process on one thread without
+Zenoh, in the same run; prints the ratio. Default: the deploy layout (deploy/config/collect.toml).
 B2: a real-time stack at 500 Hz: achieved rate, state-to-torque latency p50/p99 and missed
 deadlines, beside a raw Zenoh ping-pong round trip of the same message size (and their ratio).
 With several robot profiles each runs in turn; the cost of one profile's physics and sensing is the
@@ -19,7 +20,9 @@ import time
 import zenoh
 
 from services.pid.core import PidConfig, PidCore
-from services.sim.core import SimConfig, Simulator
+from services.sim.core import SimConfig
+from services.sim.parts import simulator
+from shared.deploy_defaults import collect_layout
 from shared import codec, keys
 from shared.ur5.profiles import profile as profile_of
 from lab.harness import ServiceProcess, free_port, wait_port
@@ -34,9 +37,10 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def in_process_steps_per_s(arms: int, seconds: float, profile: str = "ideal") -> float:
-    """What the services do per tick, in one process: measure (encoders, torque sensing), control, step."""
-    sim = Simulator(SimConfig(arms=arms, profile=profile))
+def in_process_steps_per_s(arms: int, seconds: float, profile: str = "ideal") -> tuple[float, float]:
+    """What the services do per tick, in one process: measure (encoders, torque sensing), control,
+    step. (robot-steps/s, CPU us per tick of the loop: the models built before are not in it)."""
+    sim = simulator(SimConfig(arms=arms, profile=profile))
     pid = PidCore(PidConfig(profile=profile), arms)
     dt = sim.cfg.control_period_s
 
@@ -46,12 +50,12 @@ def in_process_steps_per_s(arms: int, seconds: float, profile: str = "ideal") ->
 
     for _ in range(50):
         tick()
-    n, t0 = 0, time.perf_counter()
+    n, t0, c0 = 0, time.perf_counter(), time.process_time()
     while time.perf_counter() - t0 < seconds:
         for _ in range(100):
             tick()
         n += 100
-    return arms * n / (time.perf_counter() - t0)
+    return arms * n / (time.perf_counter() - t0), 1e6 * (time.process_time() - c0) / n
 
 
 class Stack:
@@ -82,34 +86,44 @@ class Stack:
             p.stop()
 
 
-def zenoh_steps_per_s(arms: int, seconds: float, profile: str = "ideal") -> tuple[float, float, float]:
-    """(robot-steps/s, sim CPU us per tick, PID CPU us per tick)."""
-    stack = Stack("b1", "--arms", str(arms), "--stats-period-s", "0.25", profile=profile)
-    sim, pid = stack.procs[1].pid, stack.procs[2].pid
+def zenoh_steps_per_s(arms: int, seconds: float, profile: str = "ideal", stacks: int = 1) -> tuple[float, float, float]:
+    """(robot-steps/s of all stacks together, sim CPU us per tick, PID CPU us per tick: the mean of
+    the stacks')."""
+    started = []
     try:
-        a = stack.stats.wait(lambda s: s["tick"] > 200)
-        cpu_a = cpu_s(sim), cpu_s(pid)
-        b = stack.stats.wait(lambda s: s["wall_s"] > a["wall_s"] + seconds, timeout_s=seconds + 30)
-        cpu_b = cpu_s(sim), cpu_s(pid)
-        ticks = b["tick"] - a["tick"]
-        return (arms * ticks / (b["wall_s"] - a["wall_s"]), 1e6 * (cpu_b[0] - cpu_a[0]) / ticks,
-                1e6 * (cpu_b[1] - cpu_a[1]) / ticks)
+        for n in range(stacks):
+            started.append(Stack(f"b{n}", "--arms", str(arms), "--stats-period-s", "0.25", profile=profile))
+        a = [st.stats.wait(lambda s: s["tick"] > 200) for st in started]
+        a = [st.stats.wait(fresh=True) for st in started]       # all stacks running: the window starts
+        cpu_a = [(cpu_s(st.procs[1].pid), cpu_s(st.procs[2].pid)) for st in started]
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            time.sleep(0.05)
+        b = [st.stats.wait(fresh=True, timeout_s=30) for st in started]
+        cpu_b = [(cpu_s(st.procs[1].pid), cpu_s(st.procs[2].pid)) for st in started]
+        rate = sum(arms * (y["tick"] - x["tick"]) / (y["wall_s"] - x["wall_s"]) for x, y in zip(a, b))
+        ticks = [y["tick"] - x["tick"] for x, y in zip(a, b)]
+        sim_us = sum(1e6 * (cb[0] - ca[0]) / t for ca, cb, t in zip(cpu_a, cpu_b, ticks)) / stacks
+        pid_us = sum(1e6 * (cb[1] - ca[1]) / t for ca, cb, t in zip(cpu_a, cpu_b, ticks)) / stacks
+        return rate, sim_us, pid_us
     finally:
-        stack.close()
+        for st in started:
+            st.close()
 
 
-def b1(arm_counts, seconds, profile="ideal"):
-    print(f"B1 lockstep, profile {profile}: robot-steps/s (K arms x ticks/s); load average {os.getloadavg()[0]:.1f}")
-    print(f"{'K':>4} {'in-process':>12} {'over Zenoh':>12} {'ratio':>7}   CPU us/tick: {'in-proc':>8} {'sim':>7} {'PID':>7}")
+def b1(arm_counts, seconds, profile="ideal", stack_counts=(1,)):
+    print(f"B1 lockstep, profile {profile}: robot-steps/s (K arms x ticks/s, all stacks); load average "
+          f"{os.getloadavg()[0]:.1f}")
+    print(f"{'stacks':>6} {'K':>5} {'in-process':>12} {'over Zenoh':>12} {'ratio':>7}   CPU us/tick: {'in-proc':>8} "
+          f"{'sim':>7} {'PID':>7}")
     rows = []
-    for k in arm_counts:
-        t0 = time.process_time()
-        base = in_process_steps_per_s(k, seconds, profile)
-        base_cpu = 1e6 * (time.process_time() - t0) / (base / k * seconds)
-        over, sim_cpu, pid_cpu = zenoh_steps_per_s(k, seconds, profile)
-        rows.append((k, base, over, over / base))
-        print(f"{k:>4} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}   {'':>12} {base_cpu:>8.0f} {sim_cpu:>7.0f} {pid_cpu:>7.0f}",
-              flush=True)
+    for stacks in stack_counts:
+        for k in arm_counts:
+            base, base_cpu = in_process_steps_per_s(stacks * k, seconds, profile)
+            over, sim_cpu, pid_cpu = zenoh_steps_per_s(k, seconds, profile, stacks)
+            rows.append((k, base, over, over / base))
+            print(f"{stacks:>6} {k:>5} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}   {'':>12} {base_cpu:>8.0f} "
+                  f"{sim_cpu:>7.0f} {pid_cpu:>7.0f}", flush=True)
     return rows
 
 
@@ -160,7 +174,10 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--b1", action="store_true")
     p.add_argument("--b2", action="store_true")
-    p.add_argument("--arms", type=int, nargs="+", default=[1, 64])
+    samplers0, arms0 = collect_layout()
+    p.add_argument("--arms", type=int, nargs="+", default=[arms0], help="B1: arms per stack (default: the deploy layout)")
+    p.add_argument("--stacks", type=int, nargs="+", default=[samplers0],
+                   help="B1: stacks run at once (default: the deploy layout, deploy/config/collect.toml)")
     p.add_argument("--b1-seconds", type=float, default=5.0)
     p.add_argument("--seconds", type=float, default=60.0, help="B2 duration")
     p.add_argument("--profiles", nargs="+", default=["ideal"], help="robot profiles, each in turn (shared/ur5/profiles.py)")
@@ -169,7 +186,7 @@ def main():
     rows, rt = {}, {}
     for profile in args.profiles:
         if args.b1 or both:
-            rows[profile] = b1(args.arms, args.b1_seconds, profile)
+            rows[profile] = b1(args.arms, args.b1_seconds, profile, args.stacks)
         if args.b2 or both:
             rt[profile] = b2(args.seconds, profile=profile)
     if len(args.profiles) > 1:

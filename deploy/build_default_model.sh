@@ -25,9 +25,9 @@ mkdir -p "$OUT"
 export AHL_DATA_DIR="$DATA" AHL_HUB_PORT="${AHL_HUB_PORT:-7461}"
 t0=$SECONDS
 echo "== collect fixed_0kg (8000 uniform postures)"
-AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixed_0kg 1 256 --generator uniform --count 8000
+AHL_RUN_DIR="$ROOT/runs/build-default-fixed" bash "$ROOT/deploy/collect.sh" fixed_0kg "" "" --generator uniform --count 8000
 echo "== collect fixed_3kg (8000 uniform postures at 3 kg)"
-AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg 1 256 --generator uniform --count 8000
+AHL_RUN_DIR="$ROOT/runs/build-default-fixed3" bash "$ROOT/deploy/collect.sh" fixed_3kg "" "" --generator uniform --count 8000
 echo "== train (signed with $OUT/model.key)"
 KEY="$OUT/model.key"
 "$PY" -m lab.trainer keygen --key "$KEY" --if-missing
@@ -40,7 +40,7 @@ if [ "${AHL_PROFILE:-ur5}" != ideal ]; then
     --hidden 300 --ridge-lambda 1e-4 --eval "$DATA/fixed_3kg" --sign-key "$KEY"
 fi
 if [ "${AHL_WITH_PREDICTOR:-0}" = 1 ]; then
-  AHL_RUN_DIR="$ROOT/runs/build-default-random" bash "$ROOT/deploy/collect.sh" random_0_5kg 1 256 --generator uniform --count 3000
+  AHL_RUN_DIR="$ROOT/runs/build-default-random" bash "$ROOT/deploy/collect.sh" random_0_5kg "" "" --generator uniform --count 3000
   "$PY" -m lab.trainer train --kind payload_predictor --data "$DATA/random_0_5kg" --out "$OUT/payload" \
     --hidden 500 --ridge-lambda 1e-6 --eval "$DATA/random_0_5kg" --sign-key "$KEY"
 fi

@@ -1,14 +1,21 @@
 #!/usr/bin/env bash
 # Collect one dataset preset with N sampler stacks of K arms on this machine.
-#   deploy/collect.sh PRESET [SAMPLERS=1] [ARMS=256] [extra collector flags...]
-# e.g. deploy/collect.sh fixed_0kg 1 256   -> data/fixed_0kg (15625 postures)
+#   deploy/collect.sh PRESET [SAMPLERS] [ARMS] [extra collector flags...]
+# e.g. deploy/collect.sh fixed_0kg         -> data/fixed_0kg (15625 postures)
+# SAMPLERS and ARMS default to deploy/config/collect.toml (2 stacks of 512 arms: the fastest layout
+# measured on a 2-core machine, docs/benchmarks.md).
 # Resumes when data/PRESET already holds part of the dataset. AHL_RECORD=FILE.rrd records sampler s0.
 # Data: ${AHL_DATA_DIR:-data}/PRESET; logs and PID files: ${AHL_RUN_DIR:-runs/collect-PRESET}.
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 PY="${AHL_PYTHON:-$ROOT/.venv/bin/python}"
 preset="${1:?preset: fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg uniform_0kg uniform_1kg uniform_3kg uniform_5kg}"
-samplers="${2:-1}"; arms="${3:-256}"; shift $(( $# < 3 ? $# : 3 ))
+# The machine layout and, per robot profile, the rests per posture (shared/deploy_defaults.py): an arm
+# with joint friction (every profile but ideal) is rested at from both sides, each row the centre of
+# the friction band with its half-width (docs/data.md). Flags given win over these.
+read -r d_samplers d_arms d_sides < <("$PY" -m shared.deploy_defaults "${AHL_PROFILE:-ur5}")
+[ -n "${d_sides:-}" ] || { echo "collect.sh: shared.deploy_defaults gave no layout" >&2; exit 1; }
+samplers="${2:-$d_samplers}"; arms="${3:-$d_arms}"; shift $(( $# < 3 ? $# : 3 ))
 export AHL_RUN_DIR="${AHL_RUN_DIR:-$ROOT/runs/collect-$preset}"
 export AHL_HUB_PORT="${AHL_HUB_PORT:-7451}"
 DATA="${AHL_DATA_DIR:-$ROOT/data}"
@@ -23,12 +30,9 @@ trap 'exit 143' TERM INT
 "$ROOT/deploy/ahl" hub start >/dev/null
 for n in $(seq 0 $((samplers - 1))); do "$ROOT/deploy/ahl" stack start "s$n" --arms "$arms" >/dev/null; done
 if [ -n "${AHL_RECORD:-}" ]; then "$ROOT/deploy/ahl" record s0 "$AHL_RECORD" >/dev/null; fi
-# An arm with joint friction (every profile but ideal) is rested at from both sides: each row is the
-# centre of the friction band, with its half-width (docs/data.md). Flags given win over this.
-SIDES=(--sides 2); [ "${AHL_PROFILE:-ur5}" = ideal ] && SIDES=()
 # In the background and waited for: a signal to this script is handled at once, not after the collector.
 "$PY" -m services.collector --connect "tcp/127.0.0.1:$AHL_HUB_PORT" --preset "$preset" \
-  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" "${SIDES[@]}" "$@" &
+  --dataset-dir "$DATA/$preset" --min-samplers "$samplers" --sides "$d_sides" "$@" &
 col=$!
 wait "$col"
 col=""

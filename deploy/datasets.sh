@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # All datasets of docs/results.md for one robot profile, 15625 postures each, into data/PROFILE/:
-#   deploy/datasets.sh [--profile ideal|ur5] [SAMPLERS=1] [ARMS=256]     (default profile ur5)
+#   deploy/datasets.sh [--profile ideal|ur5] [SAMPLERS] [ARMS]     (default profile ur5; SAMPLERS and ARMS
+#   as deploy/collect.sh: deploy/config/collect.toml)
 # The paper's six (fixed_{0,1,3,5}kg, random_0_5kg, random_5_10kg), the four uniform_{0,1,3,5}kg and
 # the mass/CoG presets of the payload estimation (cond_5kg_{x,y,z}, random_cog_0_5kg). A complete
 # dataset is checked and kept; a partial one is resumed. Every preset is collected even when the check
@@ -23,7 +24,7 @@ for preset in fixed_0kg fixed_1kg fixed_3kg fixed_5kg random_0_5kg random_5_10kg
   log="$RUNS/datasets-$PROFILE-$preset.log"
   echo "[$PROFILE] $preset" >&2
   AHL_RUN_DIR="$RUNS/datasets-$PROFILE-$preset" \
-    bash "$ROOT/deploy/collect.sh" "$preset" "${1:-1}" "${2:-256}" > "$log" 2>&1 &
+    bash "$ROOT/deploy/collect.sh" "$preset" "${1:-}" "${2:-}" > "$log" 2>&1 &
   child=$!
   wait "$child" || failed+=("$preset")
   child=""
