@@ -16,10 +16,11 @@ MAX_TORQUE_NM = 1e3
 def rows_in_joint_limits(q: np.ndarray) -> np.ndarray:
     """Per row: True where every joint of a finite row lies within the joint limits, or the row is all NaN."""
     q = np.asarray(q, dtype=float)
-    nan_row = np.isnan(q).all(axis=-1)
-    with np.errstate(invalid="ignore"):
-        inside = np.all(np.abs(q) <= JOINT_LIMIT_RAD, axis=-1)
-    return nan_row | inside
+    # NaN compares false without a warning: a NaN joint is outside, unless the whole row is NaN.
+    inside = (np.abs(q) <= JOINT_LIMIT_RAD).all(axis=-1)
+    if inside.all():                     # the common case, in one pass less
+        return inside
+    return inside | np.isnan(q).all(axis=-1)
 
 
 def payload_problem(rows: np.ndarray) -> str | None:

@@ -162,16 +162,18 @@ def predict_from_model(model, q, param) -> np.ndarray:
     Refuses (RequestError) postures outside the joint limits, a payload outside 0..MAX_PAYLOAD_KG,
     and any answer beyond the actuator limits."""
     flag = param[:, PARAM_HAS_PAYLOAD]
-    if not np.isin(flag, (0.0, 1.0)).all():
-        raise RequestError("the payload-given column must be 0 or 1")
     has = flag == 1.0
-    if has.any() and not has.all():
+    if not (has | (flag == 0.0)).all():
+        raise RequestError("the payload-given column must be 0 or 1")
+    given = has.all()
+    if not given and has.any():
         raise RequestError("either every row or no row of a request gives a payload")
-    payload = param[:, PARAM_PAYLOAD_KG] if has.all() else None
+    payload = param[:, PARAM_PAYLOAD_KG] if given else None
     if payload is not None and (np.any(payload < 0) or np.any(payload > MAX_PAYLOAD_KG)):
         raise RequestError(f"payload must be in 0..{MAX_PAYLOAD_KG:g} kg", "predict_outside_limits")
-    if not rows_in_joint_limits(q).all():
-        bad = np.flatnonzero(~rows_in_joint_limits(q))
+    inside = rows_in_joint_limits(q)
+    if not inside.all():
+        bad = np.flatnonzero(~inside)
         raise RequestError(f"postures {bad[:5].tolist()} outside the joint limits", "predict_outside_limits")
     try:
         tau = np.asarray(model.predict_torque(q, payload), dtype=float)

@@ -153,6 +153,8 @@ def test_diverged_arm_is_recovered_at_its_last_posture():
 def test_absurd_inputs_are_named():
     from shared.limits import payload_problem, rows_in_joint_limits, wrench_problem
     assert rows_in_joint_limits(np.array([[0.0] * 6, [np.nan] * 6, [7.0] + [0.0] * 5])).tolist() == [True, True, False]
+    assert rows_in_joint_limits(np.array([[np.nan] + [0.0] * 5, [np.inf] * 6])).tolist() == [False, False]   # partly NaN, inf
+    assert rows_in_joint_limits(np.zeros((3, 6))).tolist() == [True] * 3 and rows_in_joint_limits(np.zeros(6))
     assert payload_problem(np.array([[1e300, 0, 0, 0]])) and payload_problem(np.array([[1.0, 0, 0, 2.0]]))
     assert payload_problem(np.array([[5.0, 0, 0, 0.05], [np.nan] * 4])) is None
     assert wrench_problem(np.array([[1e5, 0, 0, 0, 0, 0]])) and wrench_problem(np.array([[0, 0, 0, 0, 0, 1e4]]))
