@@ -2,9 +2,9 @@
 Simulator of its own (its own model and data), stepped one after the other. No Zenoh, no clock.
 
 Why: compiling one model takes time that grows with the square of its arms (0.4 s for 256 arms,
-9.6 s for 1024, 40 s for 2048 on the development machine: MuJoCo's XML reader and compiler), and a
-model of a few hundred arms keeps its data in the core's cache (the physics per arm-tick is the same
-or cheaper). Why it is exact: an arm's trajectory is a function of its own state alone
+9.6 s for 1024, 40 s for 2048 on the development machine: MuJoCo's XML reader and compiler); the
+price is a little Python per model and tick (1024 arms on `ideal`, stepped alone: 1.31 us per
+arm-tick in models of 256 against 1.15 in one model). Why it is exact: an arm's trajectory is a function of its own state alone
 (services/sim/core.py: each arm is a kinematic tree of its own at the same base, friction and sensor
 noise are computed arm by arm, the noise stream keyed by the arm's global index or its posture), so
 which model an arm sits in, and beside which arms, changes nothing; tests/unit/test_sim_parts.py
