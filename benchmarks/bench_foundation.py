@@ -98,7 +98,8 @@ def zenoh_steps_per_s(arms: int, seconds: float, profile: str = "ideal", stacks:
     try:
         for n in range(stacks):
             started.append(Stack(f"b{n}", "--arms", str(arms), "--stats-period-s", "0.25", profile=profile))
-        a = [st.stats.wait(lambda s: s["tick"] > 200) for st in started]
+        for st in started:
+            st.stats.wait(lambda s: s["tick"] > 200)
         a = [st.stats.wait(fresh=True) for st in started]       # all stacks running: the window starts
         cpu_a = [(cpu_s(st.procs[1].pid), cpu_s(st.procs[2].pid)) for st in started]
         t0 = time.monotonic()
@@ -107,10 +108,10 @@ def zenoh_steps_per_s(arms: int, seconds: float, profile: str = "ideal", stacks:
         b = [st.stats.wait(fresh=True, timeout_s=30) for st in started]
         cpu_b = [(cpu_s(st.procs[1].pid), cpu_s(st.procs[2].pid)) for st in started]
         rate = sum(arms * (y["tick"] - x["tick"]) / (y["wall_s"] - x["wall_s"]) for x, y in zip(a, b))
-        ticks = [y["tick"] - x["tick"] for x, y in zip(a, b)]
-        sim_us = sum(1e6 * (cb[0] - ca[0]) / t for ca, cb, t in zip(cpu_a, cpu_b, ticks)) / stacks
-        pid_us = sum(1e6 * (cb[1] - ca[1]) / t for ca, cb, t in zip(cpu_a, cpu_b, ticks)) / stacks
-        return rate, sim_us, pid_us
+        # CPU us per tick of each stack's sim (0) and PID (1), averaged over the stacks
+        per_tick = np.mean([[1e6 * (cb[j] - ca[j]) / (y["tick"] - x["tick"]) for j in (0, 1)]
+                            for ca, cb, x, y in zip(cpu_a, cpu_b, a, b)], axis=0)
+        return rate, float(per_tick[0]), float(per_tick[1])
     finally:
         for st in started:
             st.close()
@@ -126,7 +127,7 @@ def b1(arm_counts, seconds, profile="ideal", stack_counts=(1,)):
         for k in arm_counts:
             base, base_cpu = in_process_steps_per_s(stacks * k, seconds, profile)
             over, sim_cpu, pid_cpu = zenoh_steps_per_s(k, seconds, profile, stacks)
-            rows.append((k, base, over, over / base))
+            rows.append((stacks, k, base, over, over / base))
             print(f"{stacks:>6} {k:>5} {base:>12.0f} {over:>12.0f} {over / base:>7.2f}   {'':>12} {base_cpu:>8.0f} "
                   f"{sim_cpu:>7.0f} {pid_cpu:>7.0f}", flush=True)
     return rows
@@ -205,8 +206,9 @@ def main():
     if len(args.profiles) > 1:
         first = args.profiles[0]
         for profile in args.profiles[1:]:
-            for (k, base, over, _), (_, base0, over0, _) in zip(rows.get(profile, []), rows.get(first, [])):
-                print(f"B1 K = {k}: {profile} / {first}: in-process {base / base0:.2f}, over Zenoh {over / over0:.2f}")
+            for (stacks, k, base, over, _), (_, _, base0, over0, _) in zip(rows.get(profile, []), rows.get(first, [])):
+                print(f"B1 {stacks} x {k}: {profile} / {first}: in-process {base / base0:.2f}, over Zenoh "
+                      f"{over / over0:.2f}")
             if profile in rt and first in rt:
                 print(f"B2: {profile} / {first}: rate {rt[profile]['rate_hz'] / rt[first]['rate_hz']:.3f}, "
                       f"latency p50 {rt[profile]['p50_us'] / rt[first]['p50_us']:.2f}")

@@ -124,8 +124,8 @@ class SimService(Service):
         """Publish this tick's STATE: the encoders' q, qd, and the measured torque (drawn once per tick)."""
         s = self.sim
         tau = s.measured_tau() if tau_meas is None else tau_meas
-        self._q_meas = s.measured_q()
-        self._last_state = codec.encode(Kind.STATE, self.seq, s.sim_time_s, self._q_meas, s.qd, tau, s.status())
+        self._q_meas, self._qd = s.measured_q(), s.qd     # as published: the sampler observes these
+        self._last_state = codec.encode(Kind.STATE, self.seq, s.sim_time_s, self._q_meas, self._qd, tau, s.status())
         self.pub_state.put(self._last_state)
         self._published_at = time.monotonic()
 
@@ -262,7 +262,7 @@ class SimService(Service):
                 self.apply_commands()
                 self.publish_state(tau_meas)
                 self.sim.prepare()  # overlaps the physics with the round trip to the PID
-                self.sampler.observe(self._q_meas, tau_meas, self.seq)
+                self.sampler.observe(self._q_meas, self._qd, tau_meas, self.seq)
             self.publish_stats_if_due()
 
     def run_realtime(self, stop) -> None:

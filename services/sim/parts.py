@@ -39,6 +39,16 @@ def part_slices(arms: int, parts: int) -> list[slice]:
     return out
 
 
+def _joined(name: str) -> property:
+    """A (K, ...) attribute: the parts' rows in order."""
+    return property(lambda self: np.concatenate([getattr(p, name) for p in self.parts]))
+
+
+def _joined_call(name: str):
+    """A method returning (K, ...): the parts' answers in order."""
+    return lambda self: np.concatenate([getattr(p, name)() for p in self.parts])
+
+
 class PartedSimulator:
     """The Simulator's interface over parts of consecutive arms (arrays (K, ...), rows are arms):
     a tick steps every part; commands split their rows to the parts, states join the parts' rows."""
@@ -56,50 +66,24 @@ class PartedSimulator:
         for p in self.parts:
             p.close()
 
-    # --- state, joined from the parts ---------------------------------------------------------------
-    def _join(self, name: str) -> np.ndarray:
-        return np.concatenate([getattr(p, name) for p in self.parts])
+    # --- state, joined from the parts' rows (copies: commands write through the methods below) ------
+    q = _joined("q")
+    qd = _joined("qd")
+    applied_tau = _joined("applied_tau")
+    teleport_epoch = _joined("teleport_epoch")
+    payload = _joined("payload")
+    measured_tau = _joined_call("measured_tau")
+    measured_q = _joined_call("measured_q")
+    status = _joined_call("status")
+    diverged = _joined_call("diverged")
 
     @property
     def sim_time_s(self) -> float:
         return self.tick * self.cfg.control_period_s
 
     @property
-    def q(self) -> np.ndarray:
-        """(K, 6) joint positions: a copy (write through teleport or start_episodes)."""
-        return self._join("q")
-
-    @property
-    def qd(self) -> np.ndarray:
-        return self._join("qd")
-
-    @property
-    def applied_tau(self) -> np.ndarray:
-        return self._join("applied_tau")
-
-    @property
-    def teleport_epoch(self) -> np.ndarray:
-        return self._join("teleport_epoch")
-
-    @property
-    def payload(self) -> np.ndarray:
-        return self._join("payload")
-
-    @property
     def braked(self) -> bool:
         return self.parts[0].braked
-
-    def measured_tau(self) -> np.ndarray:
-        return np.concatenate([p.measured_tau() for p in self.parts])
-
-    def measured_q(self) -> np.ndarray:
-        return np.concatenate([p.measured_q() for p in self.parts])
-
-    def status(self) -> np.ndarray:
-        return np.concatenate([p.status() for p in self.parts])
-
-    def diverged(self) -> np.ndarray:
-        return np.concatenate([p.diverged() for p in self.parts])
 
     # --- ticks: every part -------------------------------------------------------------------------
     def prepare(self) -> None:

@@ -70,7 +70,7 @@ class SamplerPorts:
         self.samples_seq = 0
         self.samples_key: bytes | None = None   # the job's key: SAMPLES carry its HMAC (shared.codec)
         self._finished: list = []                # episodes' Finished not yet published (publish_due)
-        self._finished_rows, self._finished_since = 0, 0
+        self._finished_since = 0                 # the tick the oldest of them finished
         self._batch_rows = max(1, cfg.arms // 8)
 
     def announce(self) -> None:
@@ -137,25 +137,24 @@ class SamplerPorts:
         """At a tick boundary, before its state is published: start the assignments due on idle arms."""
         start_due(self.sim, self.episodes)
 
-    def observe(self, q_meas: np.ndarray, tau_meas: np.ndarray, tick: int) -> None:
-        """After the boundary's state (encoders' q_meas, measured tau_meas) is published (the PID is
-        computing): observe it; the samples that end with it go out with others (publish_due)."""
-        fin = self.episodes.observe(q_meas, self.sim.qd, tau_meas, self.sim.applied_tau)
+    def observe(self, q_meas: np.ndarray, qd: np.ndarray, tau_meas: np.ndarray, tick: int) -> None:
+        """After the boundary's state (encoders' q_meas, qd, measured tau_meas) is published (the PID
+        is computing): observe it; the samples that end with it go out with others (publish_due)."""
+        fin = self.episodes.observe(q_meas, qd, tau_meas, self.sim.applied_tau)
         if len(fin):
             if not self._finished:
                 self._finished_since = tick
             self._finished.append(fin)
-            self._finished_rows += len(fin)
         self.publish_due(tick)
 
     def publish_due(self, tick: int) -> None:
         """Publish the finished samples as one SAMPLES message once there are an eighth of the arms'
         worth, or the oldest has waited SAMPLES_WAIT_TICKS, or nothing is left to sample: fewer,
         larger messages (each costs both ends a fixed time) at a bounded delay."""
-        if not self._finished_rows or (self._finished_rows < self._batch_rows and not self.episodes.out_of_work
-                                       and tick - self._finished_since < SAMPLES_WAIT_TICKS):
+        if not self._finished or (sum(len(f) for f in self._finished) < self._batch_rows
+                                  and not self.episodes.out_of_work and tick - self._finished_since < SAMPLES_WAIT_TICKS):
             return
-        parts, self._finished, self._finished_rows = self._finished, [], 0
+        parts, self._finished = self._finished, []
         join = lambda name: np.concatenate([getattr(f, name) for f in parts])   # noqa: E731
         q, tau, payload, band = join("q"), join("tau"), join("payload"), join("band")
         static = self.sim.static_torque(q, payload)
@@ -171,4 +170,4 @@ class SamplerPorts:
 
     def drop_finished(self) -> None:
         """Finished samples not yet published are of a job that ended: dropped."""
-        self._finished, self._finished_rows = [], 0
+        self._finished = []
