@@ -66,7 +66,8 @@ def signed_models(tmp_path_factory):
 
 def _realtime_stack(services, session, sid, *others, profile="ideal"):
     """A real-time sim + PID under sid on a robot profile, the arm teleported to Q0; others:
-    (module, args, name) started at the same time (start-up is most of a test's time)."""
+    (module, args, name) started at the same time (start-up is most of a test's time). Returns once
+    the arm rests at Q0."""
     services("services.sim", "--sampler-id", sid, "--clock-mode", "realtime", "--profile", profile, name=f"sim-{sid}")
     services("services.pid", "--sampler-id", sid, "--profile", profile, name=f"pid-{sid}")
     procs = [services(module, *args, name=name) for module, args, name in others]
@@ -75,7 +76,11 @@ def _realtime_stack(services, session, sid, *others, profile="ideal"):
     client = StackClient(session, sid)
     client.wait_state(timeout_s=30)
     client.teleport(Q0[None])
-    client.wait_state(timeout_s=30, predicate=lambda m: m["status"][0, codec.STATUS_EPOCH] >= 1)
+    # Back at Q0 and still: the PID starts from a zero integrator, so the arm sags for a few hundred
+    # ticks after the teleport; a posture read in that sag is not the one the arm holds.
+    atol = 2e-5 if profile == "ideal" else 2e-3
+    client.wait_state(timeout_s=30, predicate=lambda m: m["status"][0, codec.STATUS_EPOCH] >= 1
+                      and np.abs(m["q"][0] - Q0).max() <= atol and np.abs(m["qd"][0]).max() <= 1e-3)
     return client, procs
 
 
