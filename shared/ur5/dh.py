@@ -124,3 +124,17 @@ def static_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):
     payload_theta = np.concatenate([np.ones(q.shape[:-1] + (1,)), cog], axis=-1)  # per unit mass
     tau_payload = np.einsum("...jk,...k->...j", y[..., 20:24], payload_theta)
     return tau + payload_kg[..., None] * tau_payload
+
+
+def holding_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M, frames=None):
+    """static_torque(q, payload) in one vectorised pass (no loop over joint pairs): for the control
+    loops that need it every tick. Equal to static_torque to rounding (tested)."""
+    f = forward_frames(q) if frames is None else frames
+    z, p = f[..., :N_JOINTS, :3, 2], f[..., :N_JOINTS, :3, 3]                 # (..., joint j, 3)
+    rot, origin = f[..., 1:, :3, :3], f[..., 1:, :3, 3]                        # (..., link i, ...)
+    theta = nominal_parameters(payload_kg, payload_cog_m).reshape(N_JOINTS, 4)
+    # m_i times the link's CoM in the base frame: m_i o_i + R_i (m_i c_i)
+    moment = theta[:, :1] * origin + np.einsum("...iab,ib->...ia", rot, theta[:, 1:])
+    lever = moment[..., :, None, :] - theta[:, None, :1] * p[..., None, :, :]   # (..., i, j, 3)
+    vertical = _cross(z[..., None, :, :], lever)[..., 2]                       # e_z . (z_j x ...)
+    return GRAVITY_MPS2 * np.einsum("...ij,ij->...j", vertical, _LOWER)

@@ -79,3 +79,12 @@ def test_gravity_regressor_is_linear_in_parameters():
     # ur5.md: the six links' gravity regressor has rank 10.
     stacked = y[..., :24].reshape(-1, 24)
     assert np.linalg.matrix_rank(stacked, tol=1e-8) == 10
+
+
+@pytest.mark.parametrize("payload_kg, cog", [(0.0, (0.0, 0.0, 0.05)), (3.5, (0.08, -0.05, 0.1))])
+def test_the_vectorised_holding_torque_is_the_static_torque(payload_kg, cog):
+    q = np.random.default_rng(9).uniform(-3, 3, (40, 6))
+    np.testing.assert_allclose(dh.holding_torque(q, payload_kg, np.array(cog)), dh.static_torque(q, payload_kg, cog),
+                               rtol=0, atol=1e-12)
+    np.testing.assert_allclose(dh.holding_torque(q[0], payload_kg, np.array(cog)), dh.static_torque(q[0], payload_kg, cog),
+                               rtol=0, atol=1e-12)
