@@ -149,6 +149,16 @@ def replay_alive(sampler_id: str) -> str:
     return alive(sampler_id, "replay")
 
 
+def rtde_alive(sampler_id: str) -> str:
+    """Liveliness token of the RTDE endpoint of a sampler stack."""
+    return alive(sampler_id, "rtde")
+
+
+def rtde_stats(sampler_id: str) -> str:
+    """JSON stats of the RTDE endpoint of a sampler stack (connections, packages, refusals)."""
+    return _k(sampler_id, "rtde", "stats")
+
+
 def alive_all(service: str = "*") -> str:
     """Liveliness selector matching that service (every service: "*") of every sampler stack."""
     return _k(_ANY, "alive", "*" if service == "*" else check_id(service))
@@ -226,6 +236,12 @@ def interaction_identify(sampler_id: str) -> str:
     """Queryable, payload mode estimated: JSON request to identify the payload by two-sided rests
     (docs/handling.md, "Payload identification"); the reply says whether it started."""
     return _k(sampler_id, "interaction", "identify")
+
+
+def interaction_guiding(sampler_id: str) -> str:
+    """Queryable: JSON {"guiding": true|false} switches hand guiding on or off (a program that moves
+    the arm itself, e.g. through the RTDE endpoint, switches it off); the reply says what is in force."""
+    return _k(sampler_id, "interaction", "guiding")
 
 
 def interaction_alive(sampler_id: str) -> str:

@@ -252,6 +252,7 @@ INTERACTION = Table(
     Port("payload", keys.interaction_payload, PUBLISH, JSON, when="payload mode estimated"),
     Port("payload_query", keys.interaction_payload, QUERYABLE, EMPTY, JSON, when="payload mode estimated"),
     Port("identify", keys.interaction_identify, QUERYABLE, JSON, JSON, when="payload mode estimated"),
+    Port("guiding", keys.interaction_guiding, QUERYABLE, JSON, JSON),
     Port("state", keys.sim_state, SUBSCRIBE, Kind.STATE),
     Port("model_meta", keys.model_meta, SUBSCRIBE, JSON),
     Port("sim_alive", keys.sim_alive, WATCH, ALIVE, history=True),
@@ -298,12 +299,25 @@ REPLAY = Table(
     Port("alive", keys.replay_alive, TOKEN, ALIVE),
 )
 
+RTDE = Table(
+    "rtde", "RTDE endpoint (`python -m services.rtde`): UR's RTDE and Dashboard server for one arm",
+    Port("stats", keys.rtde_stats, PUBLISH, JSON),
+    Port("command", keys.pid_target, PUBLISH, Kind.TARGET, **_HOT),
+    Port("state", keys.sim_state, SUBSCRIBE, Kind.STATE),
+    Port("target", keys.pid_target, SUBSCRIBE, Kind.TARGET),
+    Port("torque", keys.pid_torque, SUBSCRIBE, Kind.TORQUE),
+    Port("sim_robot", keys.sim_robot, QUERY, EMPTY, JSON),
+    Port("guiding", keys.interaction_guiding, QUERY, JSON, JSON),
+    Port("interaction_alive", keys.interaction_alive, WATCH, ALIVE, history=True),
+    Port("alive", keys.rtde_alive, TOKEN, ALIVE),
+)
+
 ROUTER = Table(
     "router", "Hub (`python -m services.router`)",
     Port("alive", keys.router_alive, TOKEN, ALIVE),
 )
 
-TABLES = (SIM, PID, COLLECTOR, OPERATOR, MODEL_SERVER, INTERACTION, VIRTUAL_HUMAN, RECORDER, REPLAY, ROUTER)
+TABLES = (SIM, PID, COLLECTOR, OPERATOR, MODEL_SERVER, INTERACTION, VIRTUAL_HUMAN, RECORDER, REPLAY, RTDE, ROUTER)
 
 
 # --- declaring a port ------------------------------------------------------------------------------

@@ -111,7 +111,7 @@ class InteractionService(Service):
         self._sim_token_seen = 0
         self.counters.update(states=0, ticks=0, target_updates=0, absorbed=0, model_loads=0, models_refused=0,
                              hold_events=0, teleport_resets=0, stale_events=0, sim_robot_changes=0,
-                             sim_robot_conflicts=0)
+                             sim_robot_conflicts=0, guiding_switches=0)
         self.modes = ModeMachine(SETTLE_S)
         self.tracker = StateTracker(cfg.state_timeout_s)
         self._tick_us = []
@@ -129,6 +129,10 @@ class InteractionService(Service):
             self.declare(ports.queryable(session, INTERACTION["payload_query"].at(sid), self._on_payload_query))
             self.declare(ports.queryable(session, INTERACTION["identify"].at(sid), self._identify_requests.put))
         self.declare(ports.watch(session, INTERACTION["sim_alive"].at(sid), self._on_sim_token))
+        # Hand guiding on or off (a program that moves the arm switches it off): answered by the loop.
+        self.released = False
+        self._guiding_requests = queue.SimpleQueue()
+        self.declare(ports.queryable(session, INTERACTION["guiding"].at(sid), self._guiding_requests.put))
 
     def _on_sim_token(self, sample) -> None:
         self._sim_token_changes += 1     # Zenoh's thread: count only; the loop asks again
@@ -245,6 +249,36 @@ class InteractionService(Service):
         ports.reply(query, INTERACTION["payload_query"], self._payload_json)
         query.drop()
 
+    def take_guiding_requests(self) -> None:
+        """The guiding switch's queries (on the loop's thread), in order; each is answered with what
+        is in force after it. Switched on again, the service settles first: the arm may stand
+        anywhere the program left it, and the target is taken from there."""
+        while True:
+            try:
+                query = self._guiding_requests.get_nowait()
+            except queue.Empty:
+                return
+            raw = query.payload.to_bytes() if query.payload is not None else b""
+            ports.answer(query, INTERACTION["guiding"], lambda: self._switch_guiding(raw), self.rejections, "guiding")
+
+    def _switch_guiding(self, raw: bytes) -> dict:
+        try:
+            request = json.loads(raw) if raw else {}
+        except (ValueError, RecursionError) as e:
+            raise ValueError(f"not JSON: {e}") from None
+        if not isinstance(request, dict) or not isinstance(request.get("guiding"), bool) or len(request) != 1:
+            raise ValueError('the request must be {"guiding": true} or {"guiding": false}')
+        on = request["guiding"]
+        if not on and self.core is not None and self.core.identifying:
+            raise ValueError("a payload identification is running: guiding stays on until it ends")
+        if on and self.released:
+            self.modes.settle(time.monotonic())
+        if self.released == on:
+            self.counters["guiding_switches"] += 1
+            self.log.info("hand guiding switched %s on request", "on" if on else "off")
+        self.released = not on
+        return {"guiding": on, "mode": self.modes.mode.value}
+
     def take_identify_requests(self) -> None:
         """The identify queries that came (on the loop's thread): each starts an identification, or
         is refused with an error reply saying why (counted)."""
@@ -318,7 +352,7 @@ class InteractionService(Service):
         if t.hold_event:
             self.counters["hold_events"] += 1
             self.log.warning("HOLDING the posture: %s", t.reason)
-            if self.core is not None and self.core.target is not None and msg is not None:
+            if self.core is not None and self.core.target is not None and msg is not None and t.after is not Mode.RELEASED:
                 self.pub_target.put(codec.encode(Kind.TARGET, msg.seq, msg.sim_time_s, self.core.target))
         elif t.resumed:
             self.log.info("hand guiding active (was holding: %s)", t.previous_reason)
@@ -327,7 +361,7 @@ class InteractionService(Service):
         if self.models is None:
             return Facts(has_model=False, refused=self.refused)
         return Facts(has_model=True, source_problem=self.source.hold_reason(), robot_known=self.sim_robot is not None,
-                     robot_problem=self._robot_problem(), braked=braked_now, identifying=self.core.identifying,
+                     robot_problem=self._robot_problem(), released=self.released, braked=braked_now, identifying=self.core.identifying,
                      settling=self.modes.settling(now))
 
     # --- the tick ----------------------------------------------------------------------------
@@ -430,7 +464,7 @@ class InteractionService(Service):
         lat = np.asarray(self._tick_us[-5000:]) if self._tick_us else None
         core, m = self.core, self.models
         return dict(**self.base_stats(), sampler_id=self.cfg.sampler_id, holding=self.holding,
-                    hold_reason=self.hold_reason, mode=self.modes.mode.value, model=self.cfg.torque_model, model_version=self.model_version,
+                    hold_reason=self.hold_reason, mode=self.modes.mode.value, guiding=not self.released, model=self.cfg.torque_model, model_version=self.model_version,
                     model_kind=None if m is None else m.torque.kind, model_label=None if m is None else m.label,
                     model_refused=self.refused, payload_mode=self.cfg.payload_mode,
                     payload_range_kg=None if core is None else list(core.payload_range_kg),
@@ -467,6 +501,7 @@ class InteractionService(Service):
             if offered is not None:
                 self.take_models(offered)
             self.take_sim_robot()
+            self.take_guiding_requests()
             if self.estimated:
                 self.take_identify_requests()
             self.publish_stats_if_due()

@@ -9,6 +9,8 @@ first match wins:
     SOURCE_LOST     the model source says the model in use is not vouched for now (server gone)
     WAITING_ROBOT   the simulator's robot description is not known yet
     ROBOT_REFUSED   the model (or the band model) was made for another robot
+    RELEASED        hand guiding switched off (a program moves the arm): the target is the program's,
+                    this service publishes none
     BRAKED          the simulator's brakes hold the arm
     IDENTIFYING     a payload identification drives the arms (identify.py): no push is followed
     SETTLING        SETTLE_S after the first state, a teleport, a stale-state recovery or the brakes:
@@ -19,7 +21,7 @@ Two modes are entered by events rather than facts: STALE (no valid state for sta
 ``ModeMachine.stale``) and PREDICT_FAILED (the model raised on this state, ``ModeMachine.hold``);
 the next state's facts decide again. ``Transition`` says what the service does about a change:
 entering a hold from GUIDING is a hold event (counted, logged, the current target published once
-so the PID holds it); STALE is always one (it starts a recovery); leaving a hold for GUIDING is
+so the PID holds it, but for RELEASED: the target is the program's); STALE is always one (it starts a recovery); leaving a hold for GUIDING is
 logged; a change between holds, or between GUIDING and IDENTIFYING, only updates the reason.
 """
 from __future__ import annotations
@@ -35,6 +37,7 @@ class Mode(enum.Enum):
     SOURCE_LOST = "model source lost"
     WAITING_ROBOT = "waiting for the robot"
     ROBOT_REFUSED = "robot refused"
+    RELEASED = "guiding off"
     BRAKED = "braked"
     IDENTIFYING = "identifying"
     SETTLING = "settling"
@@ -49,6 +52,7 @@ MOVING = frozenset({Mode.GUIDING, Mode.IDENTIFYING})   # the modes that move the
 NO_MODEL_REASON = "no model yet (model server unreachable?)"
 WAITING_ROBOT_REASON = "waiting for the simulator's robot description"
 BRAKED_REASON = "the simulator's brakes hold the arm"
+RELEASED_REASON = "hand guiding switched off"
 
 
 @dataclass(frozen=True)
@@ -59,6 +63,7 @@ class Facts:
     source_problem: str | None = None   # the model source's hold reason
     robot_known: bool = True            # the simulator's robot description is known
     robot_problem: str | None = None    # why the model does not fit that robot
+    released: bool = False              # hand guiding switched off
     braked: bool = False
     identifying: bool = False           # a payload identification is running
     settling: bool = False
@@ -74,6 +79,8 @@ def decide_mode(f: Facts) -> tuple[Mode, str]:
         return Mode.WAITING_ROBOT, WAITING_ROBOT_REASON
     if f.robot_problem is not None:
         return Mode.ROBOT_REFUSED, f"model refused: {f.robot_problem}"
+    if f.released:
+        return Mode.RELEASED, RELEASED_REASON
     if f.braked:
         return Mode.BRAKED, BRAKED_REASON
     if f.identifying:

@@ -1,5 +1,6 @@
-"""deploy/ahl starts a sampler stack, records its PIDs and stops exactly those."""
+"""deploy/ahl starts a sampler stack and its RTDE endpoint, records their PIDs and stops exactly those."""
 import os
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -51,13 +52,18 @@ def test_stack_script_starts_and_stops_exactly_its_processes(tmp_path):
         assert _ahl(env, "hub", "start").returncode == 0
         r = _ahl(env, "stack", "start", "dep", "--arms", "2")
         assert r.returncode == 0, r.stderr
+        r = _ahl(env, "rtde", "start", "dep", "--host", "127.0.0.26")
+        assert r.returncode == 0, r.stderr
         pids = {p.stem: int(p.read_text()) for p in (tmp_path / "pids").glob("*.pid")}
-        assert set(pids) == {"hub", "sim-dep", "pid-dep"}
+        assert set(pids) == {"hub", "sim-dep", "pid-dep", "rtde-dep"}
         with zenoh.open(zenoh_config(DEFAULT_ZENOH_CONFIG, connect=[f"tcp/127.0.0.1:{port}"])) as s:
             wait_alive(s, keys.alive("dep", "sim"))
             wait_alive(s, keys.alive("dep", "pid"))
             assert StackClient(s, "dep").wait_state(timeout_s=20).arms == 2
+            wait_alive(s, keys.rtde_alive("dep"), 60)         # its RTDE port is open then
+        socket.create_connection(("127.0.0.26", 30004), timeout=5).close()
         assert "sim-dep running" in _ahl(env, "status").stdout
+        assert _ahl(env, "rtde", "stop", "dep").returncode == 0
         assert _ahl(env, "stack", "stop", "dep").returncode == 0
         assert _ahl(env, "stop", "hub").returncode == 0
         for name, pid in pids.items():

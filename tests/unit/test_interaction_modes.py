@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from services.interaction.modes import (
-    BRAKED_REASON, NO_MODEL_REASON, NO_PREDICTION, WAITING_ROBOT_REASON, Facts, Mode, ModeMachine, StateTracker,
-    decide_mode,
+    BRAKED_REASON, NO_MODEL_REASON, NO_PREDICTION, RELEASED_REASON, WAITING_ROBOT_REASON, Facts, Mode, ModeMachine,
+    StateTracker, decide_mode,
 )
 
 OK = Facts(has_model=True)
@@ -17,6 +17,7 @@ OK = Facts(has_model=True)
     (Facts(has_model=True, robot_known=False), Mode.WAITING_ROBOT, WAITING_ROBOT_REASON),
     (Facts(has_model=True, robot_problem="arm hash differs"), Mode.ROBOT_REFUSED, "model refused: arm hash differs"),
     (Facts(has_model=True, braked=True), Mode.BRAKED, BRAKED_REASON),
+    (Facts(has_model=True, released=True), Mode.RELEASED, RELEASED_REASON),
     (Facts(has_model=True, settling=True), Mode.SETTLING, "settling"),
     (OK, Mode.GUIDING, ""),
 ])
@@ -31,6 +32,8 @@ def test_the_first_matching_fact_wins():
     assert decide_mode(Facts(has_model=True, robot_known=False, braked=True))[0] is Mode.WAITING_ROBOT
     assert decide_mode(Facts(has_model=True, robot_problem="x", braked=True))[0] is Mode.ROBOT_REFUSED
     assert decide_mode(Facts(has_model=True, braked=True, settling=True))[0] is Mode.BRAKED
+    # switched off, the service holds whatever else is true (a program owns the target)
+    assert decide_mode(Facts(has_model=True, released=True, braked=True, identifying=True))[0] is Mode.RELEASED
     # without a model nothing else is asked
     assert decide_mode(Facts(has_model=False, braked=True))[0] is Mode.NO_MODEL
 

@@ -25,7 +25,7 @@ DOC = (ROOT / "docs" / "protocol.md").read_text()
 DECLARE_OK = ("shared/ports.py", "shared/stack_client.py")
 WIRED = {"pid": "PID", "collector": "COLLECTOR", "model_server": "MODEL_SERVER", "virtual_human": "VIRTUAL_HUMAN",
          "router": "ROUTER", "recorder/main.py": "RECORDER", "recorder/replay.py": "REPLAY", "sim": "SIM",
-         "interaction": "INTERACTION"}
+         "interaction": "INTERACTION", "rtde": "RTDE"}
 # Where a service's ports are declared besides services/<name>: its client library.
 ALSO = {"interaction": ("shared/model_client.py",)}
 
@@ -94,7 +94,7 @@ def test_the_profile_keeps_roles_apart():
     got = _granted(_profile().access_control(["s0", "s1"]))
     who = lambda f, m, k: {r for r, g in got.items() if (f, m, k) in g}  # noqa: E731
     assert who("ingress", "put", keys.sim_state("s0")) == {"sampler-s0", "replay-s0"}
-    assert who("ingress", "put", keys.pid_target("s0")) == {"interaction-s0"}   # and the collector's ahl/*/...
+    assert who("ingress", "put", keys.pid_target("s0")) == {"interaction-s0", "rtde-s0"}   # and the collector's ahl/*/...
     assert who("ingress", "put", keys.any_sampler(keys.pid_target)) == {"collector"}
     for key in (keys.model_predict(), keys.model_weights(), keys.model_identity()):
         assert who("ingress", "declare_queryable", key) == {"model-server"}

@@ -14,6 +14,7 @@ Roles (docs/security.md), each granted the ports of its tables in shared/ports.p
   virtual human user human-<sid>: the virtual human's (VIRTUAL_HUMAN)
   recorder      user recorder: the recorder's (RECORDER) of any sampler, and it reads everything
   replay        user replay-<sid>: the replay's (REPLAY), publishing as sampler id <sid>
+  rtde          user rtde-<sid>: the RTDE endpoint's (RTDE)
   observer      user observer: reads everything, publishes and queries nothing
 What each direction of a port asks of the router is GRANTS below. Default permission: deny. Ingress
 (client -> router) and egress (router -> client) rules are split, so that being allowed to receive a
@@ -40,7 +41,7 @@ import zenoh
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 from shared import keys  # noqa: E402
 from shared.ports import (COLLECTOR, INTERACTION, MODEL_SERVER, OPERATOR, PID, PUBLISH, QUERY,  # noqa: E402
-                          QUERYABLE, RECORDER, REPLAY, SAMPLER, SIM, SUBSCRIBE, TOKEN, VIRTUAL_HUMAN, WATCH)
+                          QUERYABLE, RECORDER, REPLAY, RTDE, SAMPLER, SIM, SUBSCRIBE, TOKEN, VIRTUAL_HUMAN, WATCH)
 
 DECLARES = ("declare_subscriber", "declare_liveliness_subscriber", "liveliness_query")
 # What a port of each direction needs: (flow, message) on its key. A liveliness subscriber with
@@ -55,7 +56,7 @@ GRANTS = {
 }
 # role -> (its tables, it reads everything); per sampler id: "<role>-<sid>", granted that id's keys.
 ROLES_PER_SAMPLER = {"sampler": ((SIM,), False), "controller": ((PID,), False), "interaction": ((INTERACTION,), False),
-                     "human": ((VIRTUAL_HUMAN,), False), "replay": ((REPLAY,), False)}
+                     "human": ((VIRTUAL_HUMAN,), False), "replay": ((REPLAY,), False), "rtde": ((RTDE,), False)}
 ROLES = {"collector": ((COLLECTOR, OPERATOR), True), "observer": ((), True), "model-server": ((MODEL_SERVER,), False),
          "recorder": ((RECORDER,), True)}
 

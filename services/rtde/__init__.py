@@ -1,0 +1,1 @@
+"""RTDE endpoint: UR's RTDE and Dashboard server for one simulated arm."""

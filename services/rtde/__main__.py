@@ -1,0 +1,3 @@
+from services.rtde.main import main
+
+main()
