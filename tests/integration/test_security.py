@@ -302,12 +302,13 @@ def test_rogue_repliers_are_never_asked(secure):
 
 # a key each role may put (deploy/zenoh/secure/profile.py), by user name less "-<sid>"
 OWN_KEY = {"interaction": keys.interaction_stats, "human": keys.sim_wrench, "model-server": lambda sid: keys.model_stats(),
-           "recorder": lambda sid: keys.recorder_stats(), "replay": keys.sim_state}
+           "recorder": lambda sid: keys.recorder_stats(), "replay": keys.sim_state, "rtde": keys.rtde_stats}
 
 
 @pytest.mark.parametrize("user, key_fn", [
     (f"interaction-{SID}", keys.sim_teleport), (f"human-{SID}", keys.pid_target), ("model-server", keys.pid_target),
     ("recorder", keys.sim_wrench), (f"replay-{SID}", keys.pid_target), (f"interaction-{SID}", keys.sim_wrench),
+    (f"rtde-{SID}", keys.sim_wrench),
 ])
 def test_each_new_role_puts_only_its_own_keys(secure, user, key_fn):
     key = key_fn(SID)

@@ -9,10 +9,12 @@
 """
 import ast
 import importlib.util
+import json
 import re
 from pathlib import Path
 
 import pytest
+import zenoh
 
 from services.recorder import core as recorder_core
 from shared import keys, ports
@@ -103,6 +105,15 @@ def test_the_profile_keeps_roles_apart():
                                                                         "declare_liveliness_subscriber", "liveliness_query"}
     for role, g in got.items():   # receiving a key never allows publishing it
         assert ("ingress", "put", EVERYTHING) not in g, role
+
+
+def test_every_role_has_its_users_and_the_router_takes_the_profile(tmp_path):
+    prof = _profile()
+    acl = prof.access_control(["s0", "s1"])
+    assert all(subject["usernames"] for subject in acl["subjects"]), [s["id"] for s in acl["subjects"] if not s["usernames"]]
+    assert all(policy["rules"] for policy in acl["policies"])
+    # Zenoh refuses a router config with an empty list anywhere in its access control
+    zenoh.Config.from_json5(json.dumps(prof.router_config(tmp_path, tmp_path / "passwords.txt", ["s0", "s1"])))
 
 
 def test_every_table_belongs_to_a_role():

@@ -101,6 +101,7 @@ def users_for(samplers) -> dict[str, str]:
         u[f"interaction-{sid}"] = f"interaction-{sid}"
         u[f"human-{sid}"] = f"human-{sid}"
         u[f"replay-{sid}"] = f"replay-{sid}"
+        u[f"rtde-{sid}"] = f"rtde-{sid}"
     return u
 
 
