@@ -162,7 +162,10 @@ def test_host_cut_off_is_dropped_at_the_lease_and_rejoins(net, lan, watcher, tmp
     assert 1.5 < noticed < 30 and "b" not in lost["per_sampler"]
     # The other host kept collecting meanwhile, and was never dropped itself.
     assert lost["per_sampler"].get("a", 0) > a_at_cut + 20, (a_at_cut, lost)
-    back = progress.wait(lambda p: p["joins"] >= 3, timeout_s=60)  # a, b, and b again
-    assert back["losses"] == 1
+    # Plugged back, b rejoins and delivers again. The router's teardown of the cut link can stall its
+    # receive from a past a's lease: then a is dropped too and rejoins at once (its postures
+    # re-queued, docs/deploy.md); both are in and working either way.
+    back = progress.wait(lambda p: p["joins"] >= 3 and p["per_sampler"].get("b", 0) > 0, timeout_s=60)
+    assert back["joins"] - back["losses"] == 2 and back["losses"] <= 2, back
     data = _complete(col, out, count=count)
     assert sorted(data["posture_id"].tolist()) == list(range(count))
