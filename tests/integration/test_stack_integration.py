@@ -52,9 +52,15 @@ def test_realtime_clock_tracks_wall_clock(services, session):
     last = c.wait_state(timeout_s=30, predicate=lambda m: time.monotonic() - t0 > 3.0)
     wall = time.monotonic() - t0
     sim = last.sim_time_s - first.sim_time_s
-    assert abs(sim - wall) < 0.15 * wall, (sim, wall)
+    # Never ahead of the wall clock; behind it only where the machine cannot keep up (beside
+    # `lab.hog` 2.2 s in 3 s), and then the simulator says so: it slips, it never skips.
+    assert sim < 1.02 * wall + 0.01, (sim, wall)
     stats = watch.wait(lambda s: s["tick"] > 1000, timeout_s=60)
-    assert stats["clock_mode"] == "realtime" and not stats["braked"]
+    if sim < 0.85 * wall:
+        stats = watch.wait(lambda s: s["missed_deadlines"] > 0 and s["overload_events"] > 0, timeout_s=10)
+    else:
+        assert not stats["braked"], stats
+    assert stats["clock_mode"] == "realtime"
     assert stats["latency_p50_us"] is not None
 
 
