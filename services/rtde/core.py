@@ -79,7 +79,7 @@ class Snapshot:
     @functools.cached_property
     def gravity_nm(self) -> np.ndarray:
         """The controller's own model of the torque gravity asks at q, with the payload it was told."""
-        return dh.holding_torque(self.t.q, self.c.payload_kg, np.asarray(self.c.payload_cog_m), self.frames)
+        return dh.static_torque(self.t.q, self.c.payload_kg, self.c.payload_cog_m, self.frames)
 
     @functools.cached_property
     def tcp_wrench(self) -> np.ndarray:

@@ -87,36 +87,39 @@ def nominal_parameters(payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):
     return theta.reshape(-1)
 
 
-def gravity_regressor(q):
-    """Y(q) with static torque tau = Y(q) @ theta, shape (..., 6, 24).
+def gravity_regressor(q, frames=None):
+    """Y(q) with static torque tau = Y(q) @ theta, shape (..., 6, 24). ``frames``: forward_frames(q)
+    when the caller has them.
 
     For body i (rigidly in frame i) and joint j <= i (axis z_{j-1} through o_{j-1}):
     dU/dq_j = g e_z . (z_{j-1} x (m_i o_i + R_i (m_i c_i) - m_i o_{j-1})), linear in (m_i, m_i c_i).
+    All pairs (j, i) in one pass: the control loops evaluate it every tick.
     """
-    frames = forward_frames(q)
-    batch = frames.shape[:-3]
-    y = np.zeros(batch + (N_JOINTS, N_JOINTS, 4))
-    ez = np.array([0.0, 0.0, 1.0])
-    for j in range(N_JOINTS):
-        z_axis = frames[..., j, :3, 2]
-        origin = frames[..., j, :3, 3]
-        for i in range(j, N_JOINTS):
-            rot = frames[..., i + 1, :3, :3]
-            o_i = frames[..., i + 1, :3, 3]
-            # Coefficient of m_i: g e_z . (z x (o_i - o_{j-1})); of m_i c_i: g e_z . (z x R_i e_k).
-            y[..., j, i, 0] = GRAVITY_MPS2 * np.cross(z_axis, o_i - origin) @ ez
-            for k in range(3):
-                y[..., j, i, 1 + k] = GRAVITY_MPS2 * np.cross(z_axis, rot[..., :, k]) @ ez
+    f = forward_frames(q) if frames is None else frames
+    batch = f.shape[:-3]
+    z, p = f[..., :N_JOINTS, :3, 2], f[..., :N_JOINTS, :3, 3]                 # (..., joint j, 3)
+    rot, origin = f[..., 1:, :3, :3], f[..., 1:, :3, 3]                        # (..., body i, ...)
+
+    def vertical(axis, v):    # e_z . (axis x v)
+        return axis[..., 0] * v[..., 1] - axis[..., 1] * v[..., 0]
+
+    y = np.empty(batch + (N_JOINTS, N_JOINTS, 4))
+    # coefficient of m_i: g e_z . (z_j x (o_i - o_j)); of m_i c_ik: g e_z . (z_j x R_i e_k)
+    y[..., 0] = vertical(z[..., :, None, :], origin[..., None, :, :] - p[..., :, None, :])
+    columns = np.swapaxes(rot, -1, -2)                                         # (..., i, k, 3)
+    y[..., 1:] = vertical(z[..., :, None, None, :], columns[..., None, :, :, :])
+    y *= GRAVITY_MPS2 * _LOWER.T[..., None]                                    # joint j moves body i >= j only
     return y.reshape(batch + (N_JOINTS, N_JOINTS * 4))
 
 
-def static_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):
+def static_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M, frames=None):
     """Joint torque that holds posture q still against gravity, (..., 6) Nm.
 
-    payload_kg may be a scalar or broadcast against q's batch shape; payload_cog_m is in the flange frame.
+    payload_kg may be a scalar or broadcast against q's batch shape; payload_cog_m is in the flange
+    frame. ``frames``: forward_frames(q) when the caller has them.
     """
     q = np.asarray(q, dtype=float)
-    y = gravity_regressor(q)
+    y = gravity_regressor(q, frames)
     links = nominal_parameters(0.0).reshape(N_JOINTS, 4)
     tau = y @ links.reshape(-1)
     payload_kg = np.asarray(payload_kg, dtype=float)
@@ -124,17 +127,3 @@ def static_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M):
     payload_theta = np.concatenate([np.ones(q.shape[:-1] + (1,)), cog], axis=-1)  # per unit mass
     tau_payload = np.einsum("...jk,...k->...j", y[..., 20:24], payload_theta)
     return tau + payload_kg[..., None] * tau_payload
-
-
-def holding_torque(q, payload_kg=0.0, payload_cog_m=DEFAULT_PAYLOAD_COG_M, frames=None):
-    """static_torque(q, payload) in one vectorised pass (no loop over joint pairs): for the control
-    loops that need it every tick. Equal to static_torque to rounding (tested)."""
-    f = forward_frames(q) if frames is None else frames
-    z, p = f[..., :N_JOINTS, :3, 2], f[..., :N_JOINTS, :3, 3]                 # (..., joint j, 3)
-    rot, origin = f[..., 1:, :3, :3], f[..., 1:, :3, 3]                        # (..., link i, ...)
-    theta = nominal_parameters(payload_kg, payload_cog_m).reshape(N_JOINTS, 4)
-    # m_i times the link's CoM in the base frame: m_i o_i + R_i (m_i c_i)
-    moment = theta[:, :1] * origin + np.einsum("...iab,ib->...ia", rot, theta[:, 1:])
-    lever = moment[..., :, None, :] - theta[:, None, :1] * p[..., None, :, :]   # (..., i, j, 3)
-    vertical = _cross(z[..., None, :, :], lever)[..., 2]                       # e_z . (z_j x ...)
-    return GRAVITY_MPS2 * np.einsum("...ij,ij->...j", vertical, _LOWER)

@@ -81,10 +81,25 @@ def test_gravity_regressor_is_linear_in_parameters():
     assert np.linalg.matrix_rank(stacked, tol=1e-8) == 10
 
 
+def _pairwise_regressor(q):
+    """Y(q) term by term, one joint-body pair at a time (the derivation in dh.gravity_regressor)."""
+    f = dh.forward_frames(q)
+    y = np.zeros((6, 6, 4))
+    for j in range(6):
+        z, o_j = f[j, :3, 2], f[j, :3, 3]
+        for i in range(j, 6):
+            y[j, i, 0] = dh.GRAVITY_MPS2 * np.cross(z, f[i + 1, :3, 3] - o_j)[2]
+            for k in range(3):
+                y[j, i, 1 + k] = dh.GRAVITY_MPS2 * np.cross(z, f[i + 1, :3, k])[2]
+    return y.reshape(6, 24)
+
+
 @pytest.mark.parametrize("payload_kg, cog", [(0.0, (0.0, 0.0, 0.05)), (3.5, (0.08, -0.05, 0.1))])
-def test_the_vectorised_holding_torque_is_the_static_torque(payload_kg, cog):
+def test_the_vectorised_regressor_is_the_pairwise_one(payload_kg, cog):
     q = np.random.default_rng(9).uniform(-3, 3, (40, 6))
-    np.testing.assert_allclose(dh.holding_torque(q, payload_kg, np.array(cog)), dh.static_torque(q, payload_kg, cog),
-                               rtol=0, atol=1e-12)
-    np.testing.assert_allclose(dh.holding_torque(q[0], payload_kg, np.array(cog)), dh.static_torque(q[0], payload_kg, cog),
-                               rtol=0, atol=1e-12)
+    y = dh.gravity_regressor(q)
+    for row, yq in zip(q, y):
+        np.testing.assert_allclose(yq, _pairwise_regressor(row), rtol=0, atol=1e-12)
+    tau = dh.static_torque(q, payload_kg, cog)
+    np.testing.assert_array_equal(dh.static_torque(q, payload_kg, cog, dh.forward_frames(q)), tau)
+    np.testing.assert_allclose(dh.static_torque(q[0], payload_kg, cog), tau[0], rtol=0, atol=1e-12)
