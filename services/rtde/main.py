@@ -21,6 +21,7 @@ open once it is known (as a controller's do once it has booted). Each STATE of t
 controller tick: the program's tick, then every started output recipe's data packages, sent from the
 STATE's receive thread; a client that does not take them within send_timeout_s is disconnected.
 """
+import contextlib
 import json
 import logging
 import socket
@@ -36,7 +37,7 @@ from services.rtde.core import (CB3_VERSION, DASHBOARD_GREETING, E_SERIES_VERSIO
                                 RUNTIME_STOPPED, ArmTick, Controller, RtdeSession, Snapshot, dashboard_reply,
                                 flange_pose)
 from services.rtde.program import ControlProgram, Step, is_rtde_control_script, register_offset
-from services.rtde.protocol import ERROR, PackageReader, ProtocolError, text_message
+from services.rtde.protocol import ERROR, Cmd, PackageReader, ProtocolError, text_message
 from shared import codec, ports
 from shared.codec import STATUS_EPOCH, CodecError, Kind, braked
 from shared.config import require
@@ -373,51 +374,54 @@ class RtdeService(Service):
                 conn.session.close()
         conn.close()
 
-    def _serve_rtde(self, sock: socket.socket, peer) -> None:
-        conn = _Connection(sock, peer, RtdeSession(self.controller, self.rate_hz))
+    @contextlib.contextmanager
+    def _connection(self, sock: socket.socket, peer, what: str, session: RtdeSession | None = None):
+        """One client's connection, listed while it lasts: a socket error ends it quietly (the client
+        went away), and it is dropped however it ends."""
+        conn = _Connection(sock, peer, session)
         with self._lock:
             self._connections.append(conn)
-        self.counters["rtde_connections"] += 1
-        self.log.info("RTDE client %s connected", peer)
-        reader = PackageReader()
         try:
-            while not self.closing:
-                data = sock.recv(65536)
-                if not data:
-                    break
-                for cmd, payload in reader.feed(data):
-                    with self._lock:
-                        before = conn.session.counts["refused"]
-                        replies = conn.session.handle(cmd, payload)
-                        refused = conn.session.counts["refused"] - before
-                        self.counters["data_packages_in"] = self.counters["data_packages_in"] + (cmd == 85)
-                    if refused:
-                        self.counters["refused"] += refused
-                        self.last_refusal = conn.session.last_refusal
-                        self.log.warning("RTDE client %s: refused %s", peer, conn.session.last_refusal)
-                    if replies:
-                        conn.send(b"".join(replies))
-        except ProtocolError as e:
-            self.rejections.reject("rtde", f"{peer}: {e}")
-            try:
-                conn.send(text_message(f"protocol error: {e}", "adaptive-handling", ERROR, conn.session.version))
-            except OSError:
-                pass
+            yield conn
         except OSError as e:
             if not conn.closed:
-                self.log.info("RTDE client %s: %s", peer, e)
+                self.log.info("%s client %s: %s", what, peer, e)
         finally:
             self._drop(conn)
-            self.log.info("RTDE client %s disconnected", peer)
+
+    def _serve_rtde(self, sock: socket.socket, peer) -> None:
+        self.counters["rtde_connections"] += 1
+        self.log.info("RTDE client %s connected", peer)
+        with self._connection(sock, peer, "RTDE", RtdeSession(self.controller, self.rate_hz)) as conn:
+            reader = PackageReader()
+            try:
+                while not self.closing:
+                    data = sock.recv(65536)
+                    if not data:
+                        break
+                    for cmd, payload in reader.feed(data):
+                        with self._lock:
+                            before = conn.session.counts["refused"]
+                            replies = conn.session.handle(cmd, payload)
+                            refused = conn.session.counts["refused"] - before
+                        if cmd == Cmd.DATA_PACKAGE:
+                            self.counters["data_packages_in"] += 1
+                        if refused:
+                            self.counters["refused"] += refused
+                            self.last_refusal = conn.session.last_refusal
+                            self.log.warning("RTDE client %s: refused %s", peer, conn.session.last_refusal)
+                        if replies:
+                            conn.send(b"".join(replies))
+            except ProtocolError as e:
+                self.rejections.reject("rtde", f"{peer}: {e}")
+                conn.send(text_message(f"protocol error: {e}", "adaptive-handling", ERROR, conn.session.version))
+        self.log.info("RTDE client %s disconnected", peer)
 
     def _serve_script(self, sock: socket.socket, peer) -> None:
         """A URScript port: each program (``def name():`` ... a line ``end`` at column 0) that
         comes is ur_rtde's control script, run in its place, or refused (not interpreted)."""
-        conn = _Connection(sock, peer, None)
-        with self._lock:
-            self._connections.append(conn)
-        buf = ""
-        try:
+        with self._connection(sock, peer, "script"):
+            buf = ""
             while not self.closing:
                 data = sock.recv(65536)
                 if not data:
@@ -437,19 +441,11 @@ class RtdeService(Service):
                         first = program.strip().splitlines()[0] if program.strip() else ""
                         self.log.warning("script %r from %s refused: URScript is not interpreted here, only "
                                          "ur_rtde's control script runs (docs/rtde.md)", first[:80], peer)
-        except OSError as e:
-            if not conn.closed:
-                self.log.info("script client %s: %s", peer, e)
-        finally:
-            self._drop(conn)
 
     def _serve_dashboard(self, sock: socket.socket, peer) -> None:
-        conn = _Connection(sock, peer, None)
-        with self._lock:
-            self._connections.append(conn)
         self.counters["dashboard_connections"] += 1
-        buf = b""
-        try:
+        with self._connection(sock, peer, "Dashboard") as conn:
+            buf = b""
             conn.send((DASHBOARD_GREETING + "\n").encode())
             while not self.closing:
                 data = sock.recv(4096)
@@ -470,11 +466,6 @@ class RtdeService(Service):
                     conn.send((answer + "\n").encode())
                     if close:
                         return
-        except OSError as e:
-            if not conn.closed:
-                self.log.info("Dashboard client %s: %s", peer, e)
-        finally:
-            self._drop(conn)
 
     def announce(self) -> None:
         """The token waits for the ports (run): a client that sees it can connect."""
