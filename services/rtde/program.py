@@ -48,6 +48,11 @@ def is_rtde_control_script(text: str) -> bool:
     return "def rtde_control():" in text and "RTDE Control Script" in text
 
 
+def _reachable(q: np.ndarray) -> bool:
+    """A posture a command may go to: finite, inside the joint limits."""
+    return bool(np.isfinite(q).all() and (np.abs(q) <= JOINT_LIMIT_RAD).all())
+
+
 def register_offset(text: str) -> int:
     """The int register offset ur_rtde injected into its script (0, or 24 for the upper range)."""
     m = re.search(r"global\s+reg_offset_int\s*=\s*(\d+)", text)
@@ -193,7 +198,7 @@ class ControlProgram:
             return
         if cmd == MOVEJ:
             goal, speed, accel = self._q(c), self._double(c, 6), self._double(c, 7)
-            if not (np.isfinite(goal).all() and (np.abs(goal) <= JOINT_LIMIT_RAD).all()):
+            if not _reachable(goal):
                 self._stop(step, f"moveJ to {np.round(goal, 4).tolist()}: outside the joint limits")
                 return
             self._leave_teach(step, q)
@@ -208,7 +213,7 @@ class ControlProgram:
                 self.blocking = name
         elif cmd == SERVOJ:
             goal = self._q(c)
-            if not (np.isfinite(goal).all() and (np.abs(goal) <= JOINT_LIMIT_RAD).all()):
+            if not _reachable(goal):
                 self._stop(step, f"servoJ to {np.round(goal, 4).tolist()}: outside the joint limits")
                 return
             self._leave_teach(step, q)
