@@ -253,13 +253,18 @@ class InteractionService(Service):
         """The guiding switch's queries (on the loop's thread), in order; each is answered with what
         is in force after it. Switched on again, the service settles first: the arm may stand
         anywhere the program left it, and the target is taken from there."""
+        self._answer_queued(self._guiding_requests, INTERACTION["guiding"], self._switch_guiding)
+
+    def _answer_queued(self, requests: queue.SimpleQueue, port: ports.Port, handle) -> None:
+        """Answer the queries a port's callback queued, in order: handle(raw) gives the JSON reply, a
+        ValueError the error reply (counted)."""
         while True:
             try:
-                query = self._guiding_requests.get_nowait()
+                query = requests.get_nowait()
             except queue.Empty:
                 return
             raw = query.payload.to_bytes() if query.payload is not None else b""
-            ports.answer(query, INTERACTION["guiding"], lambda: self._switch_guiding(raw), self.rejections, "guiding")
+            ports.answer(query, port, lambda: handle(raw), self.rejections, port.name)
 
     def _switch_guiding(self, raw: bytes) -> dict:
         try:
@@ -285,14 +290,7 @@ class InteractionService(Service):
         if self.core is not None and self.core.identify_result is not self._identify_seen:
             self._identify_seen = self.core.identify_result
             self.log.info("payload identification ended: %s", self._identify_seen)
-        while True:
-            try:
-                query = self._identify_requests.get_nowait()
-            except queue.Empty:
-                return
-            raw = query.payload.to_bytes() if query.payload is not None else b""
-            ports.answer(query, INTERACTION["identify"], lambda: self._start_identification(raw), self.rejections,
-                         "identify")
+        self._answer_queued(self._identify_requests, INTERACTION["identify"], self._start_identification)
 
     def _start_identification(self, raw: bytes) -> dict:
         """Validate an identify request (docs/handling.md, "Payload identification") and start it."""
