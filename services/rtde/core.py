@@ -262,8 +262,8 @@ class Controller:
     output_double: list = field(default_factory=lambda: [0.0] * REGISTERS)
     wrench_offset: np.ndarray = field(default_factory=lambda: np.zeros(6))   # zeroFtSensor's
     zero_wrench_pending: bool = False
-    program_loaded: bool = False
-    target_pose_cache: tuple = (b"", ())                          # a control program came (play restarts it)
+    program_loaded: bool = False                                  # a control program came (play restarts it)
+    target_pose_cache: tuple = (b"", ())                          # (target q bytes, its flange pose)
     inputs: dict = field(default_factory=dict)            # input field -> last value written
     claims: dict = field(default_factory=dict)            # input field -> the connection that set it up
 
@@ -318,7 +318,7 @@ class RtdeSession:
         self.started = False
         self.outputs: dict[int, OutputRecipe] = {}
         self.inputs: dict[int, InputRecipe] = {}
-        self.counts = {"packages": 0, "refused": 0, "data_in": 0, "data_out": 0}
+        self.counts = {"refused": 0}
         self._sent_at: dict[int, int] = {}      # recipe id -> the tick of its last package
         self.last_refusal = ""
 
@@ -330,7 +330,6 @@ class RtdeSession:
         self.c.release(self)
 
     def handle(self, cmd: int, payload: bytes) -> list[bytes]:
-        self.counts["packages"] += 1
         if cmd == Cmd.REQUEST_PROTOCOL_VERSION:
             if len(payload) != 2:
                 raise ProtocolError("protocol version request: 2 bytes expected")
@@ -430,7 +429,6 @@ class RtdeSession:
             return
         values = unflatten(recipe.types, recipe.struct.unpack(body))
         self.c.write_inputs(recipe.names, values)
-        self.counts["data_in"] += 1
 
     def due(self, snapshot: Snapshot, tick: int) -> list[bytes]:
         """The data packages of this tick: each output recipe at its own frequency (a package at the
@@ -447,7 +445,6 @@ class RtdeSession:
             values = [snapshot.value(n) for n in r.names]
             body = r.struct.pack(*flatten(r.types, values))
             out.append(package(Cmd.DATA_PACKAGE, (bytes([rid]) if self.version >= 2 else b"") + body))
-        self.counts["data_out"] += len(out)
         return out
 
 
